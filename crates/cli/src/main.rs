@@ -1,0 +1,55 @@
+//! `p2net`: the command-line tool. Argument parsing and glue only; the work
+//! is done in the library crates.
+
+mod common;
+mod eval;
+mod info;
+mod simulate;
+mod features;
+mod bench;
+mod train;
+mod refine;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "p2net", version, about = "Temporally consistent LiDAR semantic segmentation (P²Net)", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Synthetic LiDAR sequences with ground truth, in SemanticKITTI layout
+    Simulate(simulate::Args),
+    /// What a dataset holds: sequences, frames, points, labels, poses
+    Info(info::Args),
+    /// Official SemanticKITTI metric (mIoU, per-class IoU, accuracy) of predictions
+    Eval(eval::Args),
+    /// Dump the P²Net input feature matrix of one frame as .npy
+    Features(features::Args),
+    /// Time per frame of every stage of the pipeline
+    Bench(bench::Args),
+    /// Train P²Net on the scores of training sequences
+    Train(train::Args),
+    /// Refine the scores of sequences and write predictions
+    Refine(refine::Args),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Features(a) => features::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Refine(a) => refine::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

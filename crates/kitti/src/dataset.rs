@@ -1,0 +1,180 @@
+use std::path::{Path, PathBuf};
+
+use crate::{
+    KittiError, Result, Scan, SequencePoses, read_calib, read_labels, read_poses, read_scan,
+};
+
+/// A dataset root in SemanticKITTI layout: `ROOT/sequences/XX/...`. The same
+/// type serves prediction and score roots, which share the layout.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub root: PathBuf,
+}
+
+/// The path of a frame's file: `NNNNNN.ext`.
+pub fn frame_file_name(frame: u32, ext: &str) -> String {
+    format!("{frame:06}.{ext}")
+}
+
+/// Frame numbers of the files `NNNNNN.ext` in `dir`, sorted. Other files are
+/// ignored; a missing directory is an empty list.
+pub fn list_frames(dir: &Path, ext: &str) -> Result<Vec<u32>> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(KittiError::io(dir, e)),
+    };
+    let mut frames = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| KittiError::io(dir, e))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let Some(stem) = name.strip_suffix(ext).and_then(|s| s.strip_suffix('.')) else {
+            continue;
+        };
+        if !stem.is_empty() && stem.bytes().all(|b| b.is_ascii_digit())
+            && let Ok(n) = stem.parse::<u32>()
+        {
+            frames.push(n);
+        }
+    }
+    frames.sort_unstable();
+    Ok(frames)
+}
+
+impl Dataset {
+    pub fn new(root: impl Into<PathBuf>) -> Dataset {
+        Dataset { root: root.into() }
+    }
+
+    /// Opens an existing dataset: `ROOT/sequences` must be a directory.
+    pub fn open(root: impl Into<PathBuf>) -> Result<Dataset> {
+        let ds = Dataset::new(root);
+        let dir = ds.sequences_dir();
+        if !dir.is_dir() {
+            return Err(KittiError::Dataset {
+                path: ds.root.clone(),
+                msg: "not a SemanticKITTI dataset: no `sequences/` directory".into(),
+            });
+        }
+        Ok(ds)
+    }
+
+    pub fn sequences_dir(&self) -> PathBuf {
+        self.root.join("sequences")
+    }
+
+    pub fn sequence_dir(&self, id: &str) -> PathBuf {
+        self.sequences_dir().join(id)
+    }
+
+    /// Ids of the sequence directories present, sorted.
+    pub fn sequence_ids(&self) -> Result<Vec<String>> {
+        let dir = self.sequences_dir();
+        let mut ids = Vec::new();
+        for entry in std::fs::read_dir(&dir).map_err(|e| KittiError::io(&dir, e))? {
+            let entry = entry.map_err(|e| KittiError::io(&dir, e))?;
+            if entry.path().is_dir()
+                && let Some(name) = entry.file_name().to_str()
+                && !name.is_empty()
+                && name.bytes().all(|b| b.is_ascii_digit())
+            {
+                ids.push(name.to_string());
+            }
+        }
+        ids.sort();
+        Ok(ids)
+    }
+
+    /// A sequence with scans: its `velodyne/` must hold at least one scan.
+    pub fn sequence(&self, id: &str) -> Result<Sequence> {
+        let dir = self.sequence_dir(id);
+        if !dir.is_dir() {
+            let have = self.sequence_ids().unwrap_or_default().join(", ");
+            return Err(KittiError::Dataset {
+                path: dir,
+                msg: format!("sequence {id} does not exist (present: {have})"),
+            });
+        }
+        let frames = list_frames(&dir.join("velodyne"), "bin")?;
+        if frames.is_empty() {
+            return Err(KittiError::Dataset {
+                path: dir.join("velodyne"),
+                msg: format!("sequence {id} has no scans (velodyne/NNNNNN.bin)"),
+            });
+        }
+        Ok(Sequence {
+            id: id.to_string(),
+            dir,
+            frames,
+        })
+    }
+
+    /// `ROOT/sequences/XX/SUBDIR/NNNNNN.EXT`: where predictions
+    /// (`predictions`, `label`) and scores (`scores`, `npy`) live.
+    pub fn frame_path(&self, id: &str, subdir: &str, frame: u32, ext: &str) -> PathBuf {
+        self.sequence_dir(id)
+            .join(subdir)
+            .join(frame_file_name(frame, ext))
+    }
+}
+
+/// One sequence of a dataset and the frame numbers of its scans.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    pub id: String,
+    pub dir: PathBuf,
+    pub frames: Vec<u32>,
+}
+
+impl Sequence {
+    pub fn scan_path(&self, frame: u32) -> PathBuf {
+        self.dir.join("velodyne").join(frame_file_name(frame, "bin"))
+    }
+
+    pub fn label_path(&self, frame: u32) -> PathBuf {
+        self.dir.join("labels").join(frame_file_name(frame, "label"))
+    }
+
+    pub fn poses_path(&self) -> PathBuf {
+        self.dir.join("poses.txt")
+    }
+
+    pub fn calib_path(&self) -> PathBuf {
+        self.dir.join("calib.txt")
+    }
+
+    pub fn times_path(&self) -> PathBuf {
+        self.dir.join("times.txt")
+    }
+
+    pub fn has_labels(&self) -> bool {
+        self.dir.join("labels").is_dir()
+    }
+
+    pub fn read_scan(&self, frame: u32) -> Result<Scan> {
+        read_scan(&self.scan_path(frame))
+    }
+
+    /// Ground-truth labels, checked against the scan's point count.
+    pub fn read_labels(&self, frame: u32, points: usize) -> Result<Vec<u32>> {
+        read_labels(&self.label_path(frame), Some(points))
+    }
+
+    /// Poses and calibration; poses.txt must have a line for every scan
+    /// (line number = frame number).
+    pub fn poses(&self) -> Result<SequencePoses> {
+        let calib = read_calib(&self.calib_path())?;
+        let path = self.poses_path();
+        let poses = read_poses(&path)?;
+        let needed = *self.frames.last().unwrap() as usize + 1;
+        if poses.len() < needed {
+            return Err(KittiError::PoseCount {
+                path,
+                poses: poses.len(),
+                scans: needed,
+            });
+        }
+        Ok(SequencePoses::new(calib.cam_from_velo(), &poses))
+    }
+}

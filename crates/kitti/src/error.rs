@@ -1,0 +1,62 @@
+use std::path::PathBuf;
+
+pub type Result<T, E = KittiError> = std::result::Result<T, E>;
+
+/// Everything that can be wrong with a dataset file. Each variant names the
+/// file so that the message alone tells the user what to fix.
+#[derive(Debug, thiserror::Error)]
+pub enum KittiError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: size {len} bytes is not a multiple of 16 (4 float32 per point)")]
+    ScanSize { path: PathBuf, len: u64 },
+    #[error("{path}: size {len} bytes is not a multiple of 4 (one uint32 per point)")]
+    LabelSize { path: PathBuf, len: u64 },
+    #[error("{path}: point {index} has a non-finite value ({what})")]
+    NonFinite {
+        path: PathBuf,
+        index: usize,
+        what: String,
+    },
+    #[error("{path}: {found} labels, but the scan has {expected} points")]
+    LabelCount {
+        path: PathBuf,
+        found: usize,
+        expected: usize,
+    },
+    #[error("{path}, line {line}: {msg}")]
+    Line {
+        path: PathBuf,
+        line: usize,
+        msg: String,
+    },
+    #[error("{path}: {poses} poses for {scans} scans")]
+    PoseCount {
+        path: PathBuf,
+        poses: usize,
+        scans: usize,
+    },
+    #[error("{path}: {msg}")]
+    Calib { path: PathBuf, msg: String },
+    #[error("{path}: {msg}")]
+    Scores { path: PathBuf, msg: String },
+    #[error("label config {path}: {msg}")]
+    Config { path: PathBuf, msg: String },
+    #[error("{path}: {msg}")]
+    Dataset { path: PathBuf, msg: String },
+    #[error("sequence list {spec:?}: {msg}")]
+    SequenceList { spec: String, msg: String },
+}
+
+impl KittiError {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        KittiError::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}

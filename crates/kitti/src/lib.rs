@@ -1,0 +1,29 @@
+//! SemanticKITTI on disk: scans, labels, poses, calibration, times, score
+//! files and the label configuration, read with checks that name the file
+//! and the problem, and written atomically.
+//!
+//! Frames: "velo u" is the Velodyne frame of scan u, "cam u" the left
+//! rectified camera (cam0) of scan u, and "world" the Velodyne frame of
+//! scan 0 (as in SemanticKITTI's `generate_sequential.py`).
+
+mod atomic;
+mod config;
+mod dataset;
+mod error;
+mod labels;
+mod poses;
+mod scan;
+mod scores;
+mod seqlist;
+
+pub use atomic::{atomic_write, atomic_write_bytes};
+pub use config::{LabelConfig, RawToTrain};
+pub use dataset::{Dataset, Sequence, frame_file_name, list_frames};
+pub use error::{KittiError, Result};
+pub use labels::{instance_id, read_labels, semantic_id, write_labels};
+pub use poses::{
+    Calib, SequencePoses, read_calib, read_poses, read_times, write_calib, write_poses, write_times,
+};
+pub use scan::{Scan, read_scan, write_scan};
+pub use scores::{ScoreDtype, Scores, read_scores, write_scores};
+pub use seqlist::{format_sequence_id, parse_sequence_list};

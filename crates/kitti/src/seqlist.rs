@@ -1,0 +1,70 @@
+use crate::{KittiError, Result};
+
+/// SemanticKITTI names sequences with two digits ("04"); longer numbers are
+/// kept as they are.
+pub fn format_sequence_id(n: u32) -> String {
+    format!("{n:02}")
+}
+
+/// Parses `04,05` or `00-03,06,07` into sequence ids in the order given,
+/// without repeats.
+pub fn parse_sequence_list(spec: &str) -> Result<Vec<String>> {
+    let err = |msg: String| KittiError::SequenceList {
+        spec: spec.to_string(),
+        msg,
+    };
+    let parse = |s: &str| -> Result<u32> {
+        let s = s.trim();
+        if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(err(format!("{s:?} is not a sequence number")));
+        }
+        s.parse::<u32>()
+            .map_err(|_| err(format!("{s:?} is not a sequence number")))
+    };
+    let mut out: Vec<String> = Vec::new();
+    for part in spec.split(',') {
+        let ids = match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (parse(a)?, parse(b)?);
+                if a > b {
+                    return Err(err(format!("range {part:?} runs backwards")));
+                }
+                (a..=b).collect::<Vec<_>>()
+            }
+            None => vec![parse(part)?],
+        };
+        for id in ids {
+            let id = format_sequence_id(id);
+            if !out.contains(&id) {
+                out.push(id);
+            }
+        }
+    }
+    if out.is_empty() {
+        return Err(err("no sequences".into()));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_and_lists() {
+        assert_eq!(
+            parse_sequence_list("00-03,06,07,09,10").unwrap(),
+            ["00", "01", "02", "03", "06", "07", "09", "10"]
+        );
+        assert_eq!(parse_sequence_list("4,5,4").unwrap(), ["04", "05"]);
+        assert_eq!(parse_sequence_list(" 8 ").unwrap(), ["08"]);
+        assert_eq!(parse_sequence_list("123").unwrap(), ["123"]);
+    }
+
+    #[test]
+    fn bad_lists_are_errors() {
+        for bad in ["", "a", "3-1", "1,,2", "-1", "1-", "0x1"] {
+            assert!(parse_sequence_list(bad).is_err(), "{bad:?} accepted");
+        }
+    }
+}
