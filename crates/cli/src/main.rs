@@ -1,14 +1,14 @@
 //! `p2net`: the command-line tool. Argument parsing and glue only; the work
 //! is done in the library crates.
 
+mod bench;
 mod common;
 mod eval;
-mod info;
-mod simulate;
 mod features;
-mod bench;
-mod train;
+mod info;
 mod refine;
+mod simulate;
+mod train;
 
 use clap::{Parser, Subcommand};
 

@@ -44,8 +44,11 @@ pub struct LabelConfig {
 impl LabelConfig {
     /// The official SemanticKITTI configuration (20 train ids).
     pub fn semantic_kitti() -> LabelConfig {
-        LabelConfig::from_yaml_str(Path::new("<built-in semantic-kitti.yaml>"), SEMANTIC_KITTI_YAML)
-            .expect("the built-in label config is valid")
+        LabelConfig::from_yaml_str(
+            Path::new("<built-in semantic-kitti.yaml>"),
+            SEMANTIC_KITTI_YAML,
+        )
+        .expect("the built-in label config is valid")
     }
 
     pub fn from_path(path: &Path) -> Result<LabelConfig> {
@@ -62,7 +65,9 @@ impl LabelConfig {
         let raw: RawConfig = serde_yaml::from_str(text).map_err(|e| err(e.to_string()))?;
         let q = raw.learning_map_inv.len();
         if q < 2 {
-            return Err(err(format!("learning_map_inv has {q} train ids; need at least 2")));
+            return Err(err(format!(
+                "learning_map_inv has {q} train ids; need at least 2"
+            )));
         }
         let mut learning_map_inv = Vec::with_capacity(q);
         for (expected, (train, rawid)) in raw.learning_map_inv.iter().enumerate() {
@@ -92,7 +97,9 @@ impl LabelConfig {
         for (rawid, c) in &raw.color_map {
             let ok = c.len() == 3 && c.iter().all(|v| (0..=255).contains(v));
             if !ok {
-                return Err(err(format!("color_map entry {rawid} is not 3 values in 0..255")));
+                return Err(err(format!(
+                    "color_map entry {rawid} is not 3 values in 0..255"
+                )));
             }
             color_map_bgr.insert(*rawid, [c[0] as u8, c[1] as u8, c[2] as u8]);
         }
@@ -165,7 +172,13 @@ impl LabelConfig {
             }
         };
         for t in 0..self.num_classes() {
-            eat(format!("{t}:{}:{}:{};", self.learning_map_inv[t], self.class_name(t), self.learning_ignore[t]).as_bytes());
+            eat(format!(
+                "{t}:{}:{}:{};",
+                self.learning_map_inv[t],
+                self.class_name(t),
+                self.learning_ignore[t]
+            )
+            .as_bytes());
         }
         for (r, t) in &self.learning_map {
             eat(format!("{r}>{t};").as_bytes());
@@ -184,7 +197,11 @@ pub struct RawToTrain {
 
 impl RawToTrain {
     fn new(config: &LabelConfig) -> RawToTrain {
-        let max_key = *config.learning_map.keys().max().expect("learning_map is not empty");
+        let max_key = *config
+            .learning_map
+            .keys()
+            .max()
+            .expect("learning_map is not empty");
         let mut lut = vec![0u32; max_key as usize + 100];
         for (rawid, train) in &config.learning_map {
             lut[*rawid as usize] = *train;
@@ -239,13 +256,24 @@ mod tests {
     #[test]
     fn bad_configs_name_the_problem() {
         let cases = [
-            ("learning_map: {0: 0}\nlearning_map_inv: {0: 0, 2: 1}\nlabels: {}", "without gaps"),
-            ("learning_map: {0: 5}\nlearning_map_inv: {0: 0, 1: 1}\nlabels: {}", "train id 5"),
+            (
+                "learning_map: {0: 0}\nlearning_map_inv: {0: 0, 2: 1}\nlabels: {}",
+                "without gaps",
+            ),
+            (
+                "learning_map: {0: 5}\nlearning_map_inv: {0: 0, 1: 1}\nlabels: {}",
+                "train id 5",
+            ),
             ("labels: [", "x.yaml"),
-            ("learning_map: {0: 0}\nlearning_map_inv: {0: 0, 1: 1}\nlabels: {}\ncolor_map: {0: [1, 2]}", "color_map"),
+            (
+                "learning_map: {0: 0}\nlearning_map_inv: {0: 0, 1: 1}\nlabels: {}\ncolor_map: {0: [1, 2]}",
+                "color_map",
+            ),
         ];
         for (yaml, needle) in cases {
-            let e = LabelConfig::from_yaml_str(Path::new("x.yaml"), yaml).unwrap_err().to_string();
+            let e = LabelConfig::from_yaml_str(Path::new("x.yaml"), yaml)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(needle) && e.contains("x.yaml"), "{e}");
         }
     }

@@ -32,7 +32,8 @@ pub fn list_frames(dir: &Path, ext: &str) -> Result<Vec<u32>> {
         let Some(stem) = name.strip_suffix(ext).and_then(|s| s.strip_suffix('.')) else {
             continue;
         };
-        if !stem.is_empty() && stem.bytes().all(|b| b.is_ascii_digit())
+        if !stem.is_empty()
+            && stem.bytes().all(|b| b.is_ascii_digit())
             && let Ok(n) = stem.parse::<u32>()
         {
             frames.push(n);
@@ -129,11 +130,15 @@ pub struct Sequence {
 
 impl Sequence {
     pub fn scan_path(&self, frame: u32) -> PathBuf {
-        self.dir.join("velodyne").join(frame_file_name(frame, "bin"))
+        self.dir
+            .join("velodyne")
+            .join(frame_file_name(frame, "bin"))
     }
 
     pub fn label_path(&self, frame: u32) -> PathBuf {
-        self.dir.join("labels").join(frame_file_name(frame, "label"))
+        self.dir
+            .join("labels")
+            .join(frame_file_name(frame, "label"))
     }
 
     pub fn poses_path(&self) -> PathBuf {

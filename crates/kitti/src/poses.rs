@@ -9,7 +9,10 @@ use crate::{KittiError, Result, atomic_write_bytes};
 fn parse_floats(text: &str, n: usize) -> std::result::Result<Vec<f64>, String> {
     let values: Vec<f64> = text
         .split_whitespace()
-        .map(|t| t.parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .map(|t| {
+            t.parse::<f64>()
+                .map_err(|_| format!("{t:?} is not a number"))
+        })
         .collect::<std::result::Result<_, _>>()?;
     if values.len() != n {
         return Err(format!("expected {n} numbers, found {}", values.len()));
@@ -158,7 +161,8 @@ pub fn read_calib(path: &Path) -> Result<Calib> {
         let (key, rest) = line
             .split_once(':')
             .ok_or_else(|| line_err("expected `KEY: 12 numbers`".into()))?;
-        let values = parse_floats(rest, 12).map_err(|m| line_err(format!("{}: {m}", key.trim())))?;
+        let values =
+            parse_floats(rest, 12).map_err(|m| line_err(format!("{}: {m}", key.trim())))?;
         entries.push((key.trim().to_string(), values.try_into().unwrap()));
     }
     let calib = Calib { entries };

@@ -65,7 +65,11 @@ pub fn read_scan(path: &Path) -> Result<Scan> {
 }
 
 pub fn write_scan(path: &Path, scan: &Scan) -> Result<()> {
-    assert_eq!(scan.xyz.len(), scan.remission.len(), "scan columns differ in length");
+    assert_eq!(
+        scan.xyz.len(),
+        scan.remission.len(),
+        "scan columns differ in length"
+    );
     let bytes = scan.to_bytes();
     atomic_write(path, |w: &mut dyn Write| w.write_all(&bytes))
 }

@@ -62,10 +62,13 @@ pub fn read_scores(
         msg,
     };
     let bytes = std::fs::read(path).map_err(|e| KittiError::io(path, e))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| err(format!("not a valid .npy file: {e}")))?;
+    let npy =
+        npyz::NpyFile::new(&bytes[..]).map_err(|e| err(format!("not a valid .npy file: {e}")))?;
     let shape = npy.shape().to_vec();
     if shape.len() != 2 {
-        return Err(err(format!("shape {shape:?}: expected 2 dimensions (points x classes)")));
+        return Err(err(format!(
+            "shape {shape:?}: expected 2 dimensions (points x classes)"
+        )));
     }
     let (n, q) = (shape[0] as usize, shape[1] as usize);
     if let Some(rows) = expected_rows
@@ -94,7 +97,11 @@ pub fn read_scores(
             .into_iter()
             .map(f32::from)
             .collect(),
-        _ => return Err(err(format!("dtype {dtype}: expected float32 (<f4) or float16 (<f2)"))),
+        _ => {
+            return Err(err(format!(
+                "dtype {dtype}: expected float32 (<f4) or float16 (<f2)"
+            )));
+        }
     };
     if flat.len() != n * q {
         return Err(err(format!("{} values for shape {n} x {q}", flat.len())));
