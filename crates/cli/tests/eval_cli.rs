@@ -29,7 +29,11 @@ fn random_raw(rng: &mut ChaCha8Rng, present: &[u32]) -> u32 {
         2 => rng.random_range(0..359),
         _ => present[rng.random_range(0..present.len())],
     };
-    let instance = if rng.random_bool(0.3) { rng.random_range(1..1000u32) } else { 0 };
+    let instance = if rng.random_bool(0.3) {
+        rng.random_range(1..1000u32)
+    } else {
+        0
+    };
     id | (instance << 16)
 }
 
@@ -47,29 +51,58 @@ fn random_case(seed: u64) -> Case {
     let predictions = dir.path().join("pred");
     let config = LabelConfig::semantic_kitti();
     // Some classes are absent from the ground truth of this case.
-    let all: Vec<u32> = (1..config.num_classes()).map(|c| config.train_to_raw(c)).collect();
-    let present: Vec<u32> = all.iter().copied().filter(|_| rng.random_bool(0.6)).collect();
-    let present = if present.is_empty() { vec![10] } else { present };
+    let all: Vec<u32> = (1..config.num_classes())
+        .map(|c| config.train_to_raw(c))
+        .collect();
+    let present: Vec<u32> = all
+        .iter()
+        .copied()
+        .filter(|_| rng.random_bool(0.6))
+        .collect();
+    let present = if present.is_empty() {
+        vec![10]
+    } else {
+        present
+    };
     let seqs = ["04", "05"];
     for seq in seqs {
         let frames = rng.random_range(1..4);
         for f in 0..frames {
             let n = rng.random_range(1..400);
             let scan = Scan {
-                xyz: (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect(),
+                xyz: (0..n)
+                    .map(|_| [rng.random(), rng.random(), rng.random()])
+                    .collect(),
                 remission: (0..n).map(|_| rng.random()).collect(),
             };
             let name = format!("{f:06}");
-            write_scan(&dataset.join(format!("sequences/{seq}/velodyne/{name}.bin")), &scan).unwrap();
+            write_scan(
+                &dataset.join(format!("sequences/{seq}/velodyne/{name}.bin")),
+                &scan,
+            )
+            .unwrap();
             let gt: Vec<u32> = (0..n).map(|_| random_raw(&mut rng, &present)).collect();
             // Predictions: often right, sometimes an alias or anything.
             let pred: Vec<u32> = gt
                 .iter()
-                .map(|g| if rng.random_bool(0.5) { *g } else { random_raw(&mut rng, &all) })
+                .map(|g| {
+                    if rng.random_bool(0.5) {
+                        *g
+                    } else {
+                        random_raw(&mut rng, &all)
+                    }
+                })
                 .collect();
-            write_labels(&dataset.join(format!("sequences/{seq}/labels/{name}.label")), &gt).unwrap();
-            write_labels(&predictions.join(format!("sequences/{seq}/predictions/{name}.label")), &pred)
-                .unwrap();
+            write_labels(
+                &dataset.join(format!("sequences/{seq}/labels/{name}.label")),
+                &gt,
+            )
+            .unwrap();
+            write_labels(
+                &predictions.join(format!("sequences/{seq}/predictions/{name}.label")),
+                &pred,
+            )
+            .unwrap();
         }
     }
     Case {
@@ -82,20 +115,31 @@ fn random_case(seed: u64) -> Case {
 
 fn eval_json(case: &Case) -> serde_json::Value {
     let out = p2net()
-        .args(["eval", "--json", "--sequences", &case.sequences, "--dataset"])
+        .args([
+            "eval",
+            "--json",
+            "--sequences",
+            &case.sequences,
+            "--dataset",
+        ])
         .arg(&case.dataset)
         .arg("--predictions")
         .arg(&case.predictions)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
 /// None when python3 with numpy and yaml is not installed (allowed only
 /// outside CI).
 fn reference_json(case: &Case) -> Option<serde_json::Value> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/evaluate_semantics_ref.py");
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/evaluate_semantics_ref.py");
     let out = Command::new("python3")
         .arg(script)
         .arg(&case.dataset)
@@ -127,10 +171,15 @@ fn eval_matches_the_official_metric_on_random_cases() {
         println!("seed {seed}");
         let case = random_case(seed);
         let ours = eval_json(&case);
-        let Some(reference) = reference_json(&case) else { continue };
+        let Some(reference) = reference_json(&case) else {
+            continue;
+        };
         let close = |a: &serde_json::Value, b: &serde_json::Value, what: &str| {
             let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
-            assert!((a - b).abs() < 1e-9, "seed {seed} {what}: ours {a} official {b}");
+            assert!(
+                (a - b).abs() < 1e-9,
+                "seed {seed} {what}: ours {a} official {b}"
+            );
         };
         close(&ours["miou"], &reference["miou"], "miou");
         close(&ours["acc"], &reference["acc"], "acc");
@@ -173,30 +222,45 @@ fn eval_err(case: &Case) -> String {
 #[test]
 fn a_prediction_with_the_wrong_point_count_is_refused_by_name() {
     let case = random_case(7);
-    let path = case.predictions.join("sequences/05/predictions/000000.label");
+    let path = case
+        .predictions
+        .join("sequences/05/predictions/000000.label");
     let mut labels = p2net_kitti::read_labels(&path, None).unwrap();
     labels.push(10);
     write_labels(&path, &labels).unwrap();
     let err = eval_err(&case);
-    assert!(err.contains("05/predictions/000000.label") && err.contains("points"), "{err}");
+    assert!(
+        err.contains("05/predictions/000000.label") && err.contains("points"),
+        "{err}"
+    );
 }
 
 #[test]
 fn missing_and_extra_predictions_are_refused_by_name() {
     let case = random_case(8);
-    let path = case.predictions.join("sequences/04/predictions/000000.label");
+    let path = case
+        .predictions
+        .join("sequences/04/predictions/000000.label");
     std::fs::rename(&path, path.with_file_name("000042.label")).unwrap();
     let err = eval_err(&case);
-    assert!(err.contains("04/predictions/000000.label") && err.contains("missing"), "{err}");
+    assert!(
+        err.contains("04/predictions/000000.label") && err.contains("missing"),
+        "{err}"
+    );
     std::fs::copy(path.with_file_name("000042.label"), &path).unwrap();
     let err = eval_err(&case);
-    assert!(err.contains("000042.label") && err.contains("no ground truth"), "{err}");
+    assert!(
+        err.contains("000042.label") && err.contains("no ground truth"),
+        "{err}"
+    );
 }
 
 #[test]
 fn a_raw_id_past_the_lookup_table_is_refused() {
     let case = random_case(9);
-    let path = case.predictions.join("sequences/04/predictions/000000.label");
+    let path = case
+        .predictions
+        .join("sequences/04/predictions/000000.label");
     let mut labels = p2net_kitti::read_labels(&path, None).unwrap();
     labels[0] = 359;
     write_labels(&path, &labels).unwrap();
@@ -226,6 +290,9 @@ fn the_table_shows_miou_and_classes_in_percent() {
     let text = String::from_utf8_lossy(&out.stdout);
     let v = eval_json(&case);
     let miou = format!("{:.3} %", 100.0 * v["miou"].as_f64().unwrap());
-    assert!(text.contains("| mIoU |") && text.contains("traffic-sign") && text.contains(&miou), "{text}");
+    assert!(
+        text.contains("| mIoU |") && text.contains("traffic-sign") && text.contains(&miou),
+        "{text}"
+    );
     assert!(text.contains("predicted as an ignored class"), "{text}");
 }
