@@ -7,6 +7,11 @@ mod eval;
 mod features;
 mod info;
 mod refine;
+mod train_base;
+mod predict;
+mod render;
+mod export;
+mod demo;
 mod simulate;
 mod train;
 
@@ -35,6 +40,16 @@ enum Command {
     Train(train::Args),
     /// Refine the scores of sequences and write predictions
     Refine(refine::Args),
+    /// Train a PointNet or PointNet++ base segmenter
+    TrainBase(train_base::Args),
+    /// Write per-point class scores of a trained base segmenter
+    Predict(predict::Args),
+    /// Bird's-eye PNG panels of predictions, refinement and ground truth
+    Render(render::Args),
+    /// Coloured binary PLY of a frame for any 3D viewer
+    Export(export::Args),
+    /// The whole paper in miniature on a simulated dataset
+    Demo(demo::Args),
 }
 
 fn main() {
@@ -47,6 +62,11 @@ fn main() {
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
         Command::Refine(a) => refine::run(a),
+        Command::TrainBase(a) => train_base::run(a),
+        Command::Predict(a) => predict::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Export(a) => export::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
