@@ -1,0 +1,385 @@
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use glam::DMat4;
+use p2net_kitti::{Dataset, Scan, Scores, Sequence, SequencePoses};
+
+use crate::features::{Features, build_features};
+use crate::io::{load_frame, validate_scan, validate_scores};
+use crate::nn::{FrameTree, Neighbours};
+use crate::{Result, TemporalError, transform_points};
+
+/// One frame, ready to be searched: its points (own Velodyne coordinates),
+/// remission, class scores, pose and kd-tree.
+#[derive(Debug)]
+pub struct Frame {
+    /// Names the frame in errors ("sequence 04 frame 12", a file path, ...).
+    pub label: String,
+    pub world_from_velo: DMat4,
+    pub velo_from_world: DMat4,
+    pub scan: Scan,
+    pub scores: Scores,
+    pub tree: FrameTree,
+}
+
+impl Frame {
+    /// Checks the frame (not empty, one score row of finite values per
+    /// point) and builds its kd-tree.
+    pub fn new(
+        label: impl Into<String>,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+    ) -> Result<Frame> {
+        let label = label.into();
+        validate_scan(&label, &scan)?;
+        validate_scores(&label, scan.len(), None, &scores)?;
+        let tree = FrameTree::build(&scan.xyz, &label)?;
+        Ok(Frame {
+            label,
+            world_from_velo,
+            velo_from_world: world_from_velo.inverse(),
+            scan,
+            scores,
+            tree,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.scan.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.scan.is_empty()
+    }
+}
+
+/// The neighbours of frame t's points in one previous frame.
+#[derive(Debug, Clone)]
+pub struct Slot {
+    /// The frame searched: t-j, or the earliest frame when t-j is before the
+    /// start (the current frame itself at frame 0).
+    pub frame: Arc<Frame>,
+    /// How many frames back `frame` really is (0: frame t itself).
+    pub frames_back: usize,
+    /// `velo_t_from_velo_u`: moves points of `frame` into frame t.
+    pub t_from_u: DMat4,
+    /// For every point of frame t, its nearest point in `frame`.
+    pub neighbours: Arc<Neighbours>,
+}
+
+/// Frame t's correspondences: `slots[j - 1]` is previous frame t-j.
+#[derive(Debug, Clone)]
+pub struct Correspondences {
+    pub slots: Vec<Slot>,
+}
+
+/// Wall time of each stage for one frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Moving frame t's points into each previous frame.
+    pub align: Duration,
+    /// Building frame t's kd-tree (it serves frames t+1 .. t+K).
+    pub nn_build: Duration,
+    /// The nearest-neighbour queries.
+    pub nn_query: Duration,
+    /// Filling the feature matrix.
+    pub features: Duration,
+}
+
+impl StageTimes {
+    pub fn nn(&self) -> Duration {
+        self.nn_build + self.nn_query
+    }
+}
+
+/// The result of pushing frame t: the frame, its correspondences, times.
+#[derive(Debug, Clone)]
+pub struct StreamStep {
+    pub current: Arc<Frame>,
+    pub correspondences: Correspondences,
+    pub times: StageTimes,
+}
+
+impl StreamStep {
+    /// The P²Net feature matrix of frame t.
+    pub fn features(&self) -> Features {
+        let mut out = Features::empty();
+        build_features(&self.current, &self.correspondences, &mut out);
+        out
+    }
+
+    /// [`StreamStep::features`] into a reused matrix (no allocation and no
+    /// page faults once it has the size of a frame).
+    pub fn features_into(&self, out: &mut Features) {
+        build_features(&self.current, &self.correspondences, out);
+    }
+
+    /// [`crate::temporal_vote`] on this frame's correspondences.
+    pub fn temporal_vote(&self, max_dist: f32) -> Scores {
+        crate::baselines::temporal_vote(&self.current, &self.correspondences, max_dist)
+    }
+}
+
+/// Finds frame t's neighbours in its previous frames (`(frame, frames_back)`
+/// for t-1 .. t-K). A frame that appears in several slots is searched once;
+/// the current frame in a slot (frame 0) gives every point itself.
+pub fn correspond(
+    current: &Arc<Frame>,
+    previous: &[(Arc<Frame>, usize)],
+    times: &mut StageTimes,
+) -> Correspondences {
+    let mut slots: Vec<Slot> = Vec::with_capacity(previous.len());
+    for (frame, frames_back) in previous {
+        let t_from_u = if Arc::ptr_eq(frame, current) {
+            DMat4::IDENTITY
+        } else {
+            current.velo_from_world * frame.world_from_velo
+        };
+        let neighbours = if let Some(done) = slots.iter().find(|s| Arc::ptr_eq(&s.frame, frame)) {
+            done.neighbours.clone()
+        } else if Arc::ptr_eq(frame, current) {
+            Arc::new(Neighbours::identity(current.len()))
+        } else {
+            let t0 = Instant::now();
+            let u_from_t = frame.velo_from_world * current.world_from_velo;
+            let queries = transform_points(frame.tree.rotation() * u_from_t, &current.scan.xyz);
+            let t1 = Instant::now();
+            let nb = frame.tree.nearest_all_prepared(&queries);
+            times.align += t1 - t0;
+            times.nn_query += t1.elapsed();
+            Arc::new(nb)
+        };
+        slots.push(Slot {
+            frame: frame.clone(),
+            frames_back: *frames_back,
+            t_from_u,
+            neighbours,
+        });
+    }
+    Correspondences { slots }
+}
+
+/// Frames of a sequence pushed in order; each frame's kd-tree is built once
+/// and kept while the frame is among the K previous ones.
+#[derive(Debug)]
+pub struct CorrespondenceStream {
+    k: usize,
+    /// Most recent first, at most K.
+    ring: VecDeque<Arc<Frame>>,
+    q: Option<usize>,
+    pushed: usize,
+}
+
+impl CorrespondenceStream {
+    pub fn new(k: usize) -> Result<CorrespondenceStream> {
+        if k == 0 {
+            return Err(TemporalError::BadPrev(k));
+        }
+        Ok(CorrespondenceStream {
+            k,
+            ring: VecDeque::with_capacity(k + 1),
+            q: None,
+            pushed: 0,
+        })
+    }
+
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Frames pushed so far.
+    pub fn pushed(&self) -> usize {
+        self.pushed
+    }
+
+    /// Pushes the next frame of the sequence (the first push is frame 0).
+    pub fn push(
+        &mut self,
+        label: impl Into<String>,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+    ) -> Result<StreamStep> {
+        let label = label.into();
+        if let Some(q) = self.q
+            && scores.q != q
+        {
+            return Err(TemporalError::Scores {
+                what: label,
+                msg: format!(
+                    "{} classes per point, but the earlier frames have {q}",
+                    scores.q
+                ),
+            });
+        }
+        let mut times = StageTimes::default();
+        let t0 = Instant::now();
+        let current = Arc::new(Frame::new(label, world_from_velo, scan, scores)?);
+        times.nn_build = t0.elapsed();
+        let previous: Vec<(Arc<Frame>, usize)> = (1..=self.k)
+            .map(|j| match self.ring.get(j - 1) {
+                Some(f) => (f.clone(), j),
+                // Before the start: the earliest frame (still in the ring,
+                // nothing was dropped yet), or frame 0 itself.
+                None => match self.ring.back() {
+                    Some(f) => (f.clone(), self.ring.len()),
+                    None => (current.clone(), 0),
+                },
+            })
+            .collect();
+        let correspondences = correspond(&current, &previous, &mut times);
+        self.q = Some(current.scores.q);
+        self.ring.push_front(current.clone());
+        self.ring.truncate(self.k);
+        self.pushed += 1;
+        Ok(StreamStep {
+            current,
+            correspondences,
+            times,
+        })
+    }
+}
+
+/// The streaming P²Net feature builder: push the frames of a sequence in
+/// order, get each frame's feature matrix.
+#[derive(Debug)]
+pub struct FeatureStream {
+    inner: CorrespondenceStream,
+    last: Option<StreamStep>,
+}
+
+impl FeatureStream {
+    /// `k` previous frames (the paper: 2). Panics if `k == 0`; see
+    /// [`FeatureStream::try_new`].
+    pub fn new(k: usize) -> FeatureStream {
+        FeatureStream::try_new(k).expect("K must be at least 1")
+    }
+
+    pub fn try_new(k: usize) -> Result<FeatureStream> {
+        Ok(FeatureStream {
+            inner: CorrespondenceStream::new(k)?,
+            last: None,
+        })
+    }
+
+    pub fn k(&self) -> usize {
+        self.inner.k()
+    }
+
+    /// The next frame's features (copies the scan and scores; see
+    /// [`FeatureStream::push_owned`]).
+    pub fn push(
+        &mut self,
+        world_from_velo: DMat4,
+        scan: &Scan,
+        scores: &Scores,
+    ) -> Result<Features> {
+        self.push_owned(world_from_velo, scan.clone(), scores.clone())
+    }
+
+    pub fn push_owned(
+        &mut self,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+    ) -> Result<Features> {
+        let label = format!("frame {} of the stream", self.inner.pushed());
+        self.push_labelled(label, world_from_velo, scan, scores)
+    }
+
+    /// As [`FeatureStream::push_owned`], with the frame named in errors.
+    pub fn push_labelled(
+        &mut self,
+        label: impl Into<String>,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+    ) -> Result<Features> {
+        self.last = None;
+        let mut step = self.inner.push(label, world_from_velo, scan, scores)?;
+        let t0 = Instant::now();
+        let features = step.features();
+        step.times.features = t0.elapsed();
+        self.last = Some(step);
+        Ok(features)
+    }
+
+    /// The last pushed frame with its correspondences and stage times.
+    pub fn last_step(&self) -> Option<&StreamStep> {
+        self.last.as_ref()
+    }
+}
+
+/// Loads frame `frame` of a sequence and its K previous frames and returns
+/// its correspondences (one-off; for whole sequences use a stream). Scores
+/// come from `scores` (`SCORES/sequences/XX/scores/NNNNNN.npy`), or are
+/// uniform when `None`. "Previous" means the previous scans in the
+/// sequence's frame list (frame numbers t-1, t-2 in SemanticKITTI).
+pub fn step_for_frame(
+    seq: &Sequence,
+    poses: &SequencePoses,
+    scores: Option<&Dataset>,
+    frame: u32,
+    k: usize,
+    q: usize,
+) -> Result<StreamStep> {
+    if k == 0 {
+        return Err(TemporalError::BadPrev(k));
+    }
+    let pos =
+        seq.frames
+            .iter()
+            .position(|&f| f == frame)
+            .ok_or_else(|| TemporalError::NoSuchFrame {
+                sequence: seq.id.clone(),
+                frame,
+                first: seq.frames[0],
+                last: *seq.frames.last().unwrap(),
+            })?;
+    let mut times = StageTimes::default();
+    let mut loaded: Vec<(usize, Arc<Frame>)> = Vec::new();
+    let mut get = |p: usize, times: &mut StageTimes| -> Result<Arc<Frame>> {
+        if let Some((_, f)) = loaded.iter().find(|(q, _)| *q == p) {
+            return Ok(f.clone());
+        }
+        let fno = seq.frames[p];
+        let (scan, sc) = load_frame(seq, scores, fno, q)?;
+        let t0 = Instant::now();
+        let f = Arc::new(Frame::new(
+            format!("{}", seq.scan_path(fno).display()),
+            poses.world_from_velo(fno as usize),
+            scan,
+            sc,
+        )?);
+        times.nn_build += t0.elapsed();
+        loaded.push((p, f.clone()));
+        Ok(f)
+    };
+    let current = get(pos, &mut times)?;
+    let mut previous = Vec::with_capacity(k);
+    for j in 1..=k {
+        let p = pos.saturating_sub(j);
+        previous.push((get(p, &mut times)?, pos - p));
+    }
+    let correspondences = correspond(&current, &previous, &mut times);
+    Ok(StreamStep {
+        current,
+        correspondences,
+        times,
+    })
+}
+
+/// The P²Net feature matrix of one frame of a sequence (see
+/// [`step_for_frame`]).
+pub fn features_for_frame(
+    seq: &Sequence,
+    poses: &SequencePoses,
+    scores: Option<&Dataset>,
+    frame: u32,
+    k: usize,
+    q: usize,
+) -> Result<Features> {
+    Ok(step_for_frame(seq, poses, scores, frame, k, q)?.features())
+}
