@@ -23,7 +23,7 @@ impl Scan {
     /// Parses the raw `.bin` bytes: little-endian float32 `x y z remission`
     /// per point, no header. `path` is only used in errors.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Scan> {
-        if bytes.len() % 16 != 0 {
+        if !bytes.len().is_multiple_of(16) {
             return Err(KittiError::ScanSize {
                 path: path.to_path_buf(),
                 len: bytes.len() as u64,

@@ -402,5 +402,3 @@ fn readers_never_panic_on_random_bytes() {
         let _ = LabelConfig::from_path(&p);
     }
 }
-
-use std::io::Write as _;

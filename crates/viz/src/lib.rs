@@ -59,7 +59,7 @@ impl BevView {
         let col = (self.half_extent_m - (p[1] - self.center[1])) * scale;
         let row = (self.half_extent_m - (p[0] - self.center[0])) * scale;
         let n = self.pixels as f32;
-        (col >= 0.0 && row >= 0.0 && col < n && row < n).then(|| (col as u32, row as u32))
+        (col >= 0.0 && row >= 0.0 && col < n && row < n).then_some((col as u32, row as u32))
     }
 }
 
