@@ -1,0 +1,107 @@
+//! `p2net info` on a small dataset written here, and its flags for
+//! inconsistent data.
+
+use std::process::Command;
+
+use glam::DMat4;
+use p2net_kitti::{
+    Calib, Dataset, Scan, frame_file_name, write_calib, write_labels, write_poses, write_scan,
+};
+
+fn dataset(dir: &std::path::Path, frames: u32) -> Dataset {
+    let ds = Dataset::new(dir);
+    let seq = ds.sequence_dir("03");
+    for f in 0..frames {
+        let n = 10 + f as usize;
+        let scan = Scan {
+            xyz: vec![[1.0, 2.0, 3.0]; n],
+            remission: vec![0.5; n],
+        };
+        write_scan(&seq.join("velodyne").join(frame_file_name(f, "bin")), &scan).unwrap();
+        // Half cars, half road.
+        let labels: Vec<u32> = (0..n).map(|i| if i % 2 == 0 { 10 } else { 40 }).collect();
+        write_labels(
+            &seq.join("labels").join(frame_file_name(f, "label")),
+            &labels,
+        )
+        .unwrap();
+    }
+    write_poses(
+        &seq.join("poses.txt"),
+        &vec![DMat4::IDENTITY; frames as usize],
+    )
+    .unwrap();
+    write_calib(
+        &seq.join("calib.txt"),
+        &Calib::new(DMat4::from_rotation_x(0.5), [[0.0; 12]; 4]),
+    )
+    .unwrap();
+    ds
+}
+
+fn info(ds: &Dataset) -> (bool, serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["info", "--json", "--dataset"])
+        .arg(&ds.root)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    (
+        out.status.success(),
+        serde_json::from_slice(&out.stdout).unwrap(),
+        stderr,
+    )
+}
+
+#[test]
+fn info_counts_frames_points_and_classes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), 3);
+    let (ok, v, err) = info(&ds);
+    assert!(ok, "{err}");
+    let s = &v["sequences"][0];
+    assert_eq!(s["id"], "03");
+    assert_eq!(s["frames"], 3);
+    assert_eq!(
+        (
+            s["points_min"].as_u64(),
+            s["points_median"].as_u64(),
+            s["points_max"].as_u64()
+        ),
+        (Some(10), Some(11), Some(12))
+    );
+    // 33 points: 17 cars (train id 1), 16 road (train id 9).
+    assert_eq!(s["label_histogram"][1], 17);
+    assert_eq!(s["label_histogram"][9], 16);
+    assert_eq!(v["problems"], 0);
+}
+
+#[test]
+fn info_flags_inconsistencies_and_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), 3);
+    let seq = ds.sequence_dir("03");
+    write_labels(&seq.join("labels/000001.label"), &[10; 3]).unwrap();
+    write_poses(&seq.join("poses.txt"), &[DMat4::IDENTITY; 2]).unwrap();
+    std::fs::write(seq.join("velodyne/000002.bin"), [0u8; 20]).unwrap();
+    let (ok, v, err) = info(&ds);
+    assert!(!ok);
+    assert!(err.contains("problem"), "{err}");
+    let problems: Vec<String> = v["sequences"][0]["problems"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap().to_string())
+        .collect();
+    let all = problems.join("\n");
+    assert!(
+        all.contains("000001.label") && all.contains("3 labels"),
+        "{all}"
+    );
+    assert!(all.contains("2 poses for 3 scans"), "{all}");
+    assert!(
+        all.contains("000002.bin") && all.contains("multiple of 16"),
+        "{all}"
+    );
+}
