@@ -1,1 +1,44 @@
-//! See Cargo.toml.
+//! p2net-models: the P²Net network (burn 0.22), its folded inference form,
+//! training with checkpoints, and run directories.
+//!
+//! - [`NetConfig`] / [`P2Net`]: the per-point MLP `(F, 128, 1024, 512, 256,
+//!   128, q)`, BatchNorm + ReLU after every layer but the last,
+//!   `F = K * (q + 5) + q + 1`.
+//! - [`FoldedNet`]: the eval form, BatchNorm folded into the preceding
+//!   Linear; takes a plain row-major `n x F` `&[f32]`, gives softmax
+//!   probabilities (`n x q`) in large batches without autodiff.
+//! - [`train()`]: Adam, cross-entropy ignoring train id 0, one frame per step,
+//!   per-epoch learning-rate decay, a validation callback after each epoch,
+//!   `metrics.csv`, `config.json`, safetensors weights for the last and best
+//!   epoch, resumable. Frames come from a [`FrameSource`] that is run on a
+//!   producer thread, so feature building overlaps with the network step.
+//! - [`load_model`]: a trained run directory back as a [`FoldedNet`], with the
+//!   label-config / q checks.
+//!
+//! Devices: [`device_from_name`] (`cpu` = burn flex; `cuda` with this crate's
+//! `cuda` feature).
+
+mod error;
+mod infer;
+mod net;
+mod run;
+mod train;
+
+pub use error::{ModelError, Result};
+pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
+pub use net::{NetConfig, P2Net};
+pub use run::{
+    BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, RunConfig, TrainSettings, Which,
+    load_model, load_run_config,
+};
+pub use train::{
+    EpochReport, FrameSource, PointSampler, SourceError, TrainEvent, TrainFrame, TrainSummary,
+    train,
+};
+
+/// The version of this crate (the workspace version of p2net), written into
+/// every run's `config.json`.
+pub const P2NET_VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// Re-exported so that callers can name devices without depending on burn.
+pub use burn::tensor::Device;

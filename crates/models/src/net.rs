@@ -1,0 +1,159 @@
+use burn::module::Module;
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+use crate::infer::{FoldedLayer, FoldedNet};
+
+/// The shape of a P²Net: number of classes `q`, number of previous frames
+/// `k`, and the hidden widths (the paper's `128, 1024, 512, 256, 128` by
+/// default). The input width is `k * (q + 5) + q + 1`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NetConfig {
+    pub q: usize,
+    pub k: usize,
+    pub hidden: Vec<usize>,
+}
+
+impl NetConfig {
+    /// The paper's hidden widths.
+    pub const PAPER_HIDDEN: [usize; 5] = [128, 1024, 512, 256, 128];
+
+    /// The paper's network for `q` classes and `k` previous frames.
+    pub fn paper(q: usize, k: usize) -> NetConfig {
+        NetConfig {
+            q,
+            k,
+            hidden: Self::PAPER_HIDDEN.to_vec(),
+        }
+    }
+
+    /// `F = k * (q + 5) + q + 1` (71 for q = 20, k = 2).
+    pub fn input_dim(&self) -> usize {
+        self.k * (self.q + 5) + self.q + 1
+    }
+
+    /// All layer widths, input first, output (`q`) last.
+    pub fn widths(&self) -> Vec<usize> {
+        let mut w = vec![self.input_dim()];
+        w.extend(&self.hidden);
+        w.push(self.q);
+        w
+    }
+
+    /// Multiply-adds per point of one forward pass (830,848 for the paper's
+    /// network with q = 20, k = 2).
+    pub fn macs_per_point(&self) -> u64 {
+        self.widths().windows(2).map(|w| (w[0] * w[1]) as u64).sum()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.q < 2 {
+            return Err(ModelError::Input(format!(
+                "q = {} classes; P²Net needs at least 2",
+                self.q
+            )));
+        }
+        if self.hidden.iter().any(|&h| h == 0) {
+            return Err(ModelError::Input(format!(
+                "hidden widths {:?} contain 0",
+                self.hidden
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The trainable P²Net: `layers[i]` is followed by `norms[i]` and a ReLU for
+/// every layer but the last. Parameter names in the safetensors files are
+/// `layers.{i}.weight` (`[in, out]`), `layers.{i}.bias`, `norms.{i}.gamma`,
+/// `norms.{i}.beta`, `norms.{i}.running_mean`, `norms.{i}.running_var`.
+#[derive(Module, Debug)]
+pub struct P2Net {
+    pub layers: Vec<Linear>,
+    pub norms: Vec<BatchNorm>,
+}
+
+impl P2Net {
+    /// A freshly initialised network (burn's default Linear init, which is
+    /// drawn from the device's RNG: call `device.seed(..)` first for a
+    /// reproducible start).
+    pub fn new(config: &NetConfig, device: &Device) -> Result<P2Net> {
+        config.validate()?;
+        let widths = config.widths();
+        let n_layers = widths.len() - 1;
+        let layers = (0..n_layers)
+            .map(|i| LinearConfig::new(widths[i], widths[i + 1]).init(device))
+            .collect();
+        let norms = (0..n_layers - 1)
+            .map(|i| BatchNormConfig::new(widths[i + 1]).init(device))
+            .collect();
+        Ok(P2Net { layers, norms })
+    }
+
+    /// Logits `[n, q]` for features `[n, F]`. BatchNorm uses batch
+    /// statistics on an autodiff device (training) and the running ones
+    /// otherwise.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        let mut x = x;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i < last {
+                x = relu(self.norms[i].forward(x));
+            }
+        }
+        x
+    }
+
+    /// The eval form: every BatchNorm (with its running statistics) folded
+    /// into the Linear before it, on `device` (a plain, non-autodiff device
+    /// is best; an autodiff one is replaced by its inner device).
+    pub fn fold(&self, device: &Device) -> FoldedNet {
+        let net = self.valid();
+        let last = net.layers.len() - 1;
+        let mut folded = Vec::with_capacity(net.layers.len());
+        for (i, layer) in net.layers.iter().enumerate() {
+            let w = host(layer.weight.val());
+            let [d_in, d_out] = layer.weight.val().dims();
+            let b = match &layer.bias {
+                Some(b) => host(b.val()),
+                None => vec![0.0; d_out],
+            };
+            let (mut w, mut b): (Vec<f64>, Vec<f64>) = (
+                w.iter().map(|&v| v as f64).collect(),
+                b.iter().map(|&v| v as f64).collect(),
+            );
+            if i < last {
+                let bn = &net.norms[i];
+                let gamma = host(bn.gamma.val());
+                let beta = host(bn.beta.val());
+                let mean = host(bn.running_mean.value());
+                let var = host(bn.running_var.value());
+                for j in 0..d_out {
+                    let s = gamma[j] as f64 / (var[j] as f64 + bn.epsilon).sqrt();
+                    for r in 0..d_in {
+                        w[r * d_out + j] *= s;
+                    }
+                    b[j] = (b[j] - mean[j] as f64) * s + beta[j] as f64;
+                }
+            }
+            folded.push(FoldedLayer {
+                d_in,
+                d_out,
+                weight: w.iter().map(|&v| v as f32).collect(),
+                bias: b.iter().map(|&v| v as f32).collect(),
+            });
+        }
+        FoldedNet::new(folded, device)
+    }
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float tensor data")
+}
