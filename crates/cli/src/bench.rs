@@ -1,8 +1,142 @@
-//! `p2net bench` (not built yet).
+//! `p2net bench`: median time per frame of every pipeline stage (the
+//! paper's Table IV). The timing loop is `p2net_temporal::bench`; later
+//! stages (the P²Net network, ...) join by passing a
+//! `p2net_temporal::bench::Stage` in `extra_stages` below.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use p2net_kitti::Dataset;
+use p2net_temporal::DEFAULT_PREV;
+use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
+
+use crate::common::{ConfigArg, progress};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset root in SemanticKITTI layout
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// Sequence id, e.g. 08
+    #[arg(long, value_name = "XX")]
+    pub sequence: String,
+    /// Scores root (SCORES/sequences/XX/scores/NNNNNN.npy) [default: uniform scores 1/q]
+    #[arg(long, value_name = "DIR")]
+    pub scores: Option<PathBuf>,
+    /// Time only the first N frames [default: all]
+    #[arg(long, value_name = "N")]
+    pub frames: Option<usize>,
+    /// Number of previous frames K
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    pub prev: usize,
+    /// Worker threads [default: all logical CPUs]
+    #[arg(long, value_name = "T")]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`p2net bench` is not implemented yet")
+/// Stages that run after the features of each frame. Empty for now; the
+/// network stage goes here when it exists.
+fn extra_stages() -> Vec<Box<dyn Stage>> {
+    Vec::new()
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if let Some(t) = args.threads {
+        anyhow::ensure!(t > 0, "--threads must be at least 1");
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    let config = args.config.load()?;
+    let q = config.num_classes();
+    let ds = Dataset::open(&args.dataset)?;
+    let ids = p2net_kitti::parse_sequence_list(&args.sequence)?;
+    anyhow::ensure!(
+        ids.len() == 1,
+        "--sequence takes one sequence, got {}",
+        args.sequence
+    );
+    let seq = ds.sequence(&ids[0])?;
+    let poses = seq.poses()?;
+    let scores = match &args.scores {
+        Some(p) => Some(Dataset::open(p).context("--scores")?),
+        None => None,
+    };
+    let count = args
+        .frames
+        .unwrap_or(seq.frames.len())
+        .min(seq.frames.len());
+    anyhow::ensure!(count > 0, "--frames 0: nothing to time");
+    let bar = progress(count as u64, "bench");
+    let mut extra = extra_stages();
+    let opts = BenchOptions {
+        q,
+        k: args.prev,
+        max_frames: Some(count),
+    };
+    let report = bench_sequence(&seq, &poses, scores.as_ref(), opts, &mut extra, |_| {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+    let m = machine();
+    let scores_desc = match &args.scores {
+        Some(p) => p.display().to_string(),
+        None => format!("uniform 1/{q} (no --scores given)"),
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&to_json(&report, &m, &seq.id, args.prev, &scores_desc))?
+        );
+    } else {
+        print_table(&report, &m, &seq.id, args.prev, &scores_desc);
+    }
+    Ok(())
+}
+
+fn to_json(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) -> serde_json::Value {
+    let stages: serde_json::Map<String, serde_json::Value> = r
+        .stages
+        .iter()
+        .zip(&r.median_ms)
+        .map(|(s, v)| (s.clone(), serde_json::json!(v)))
+        .collect();
+    serde_json::json!({
+        "sequence": seq,
+        "frames": r.frames,
+        "points_mean": r.points_mean,
+        "prev": k,
+        "scores": scores,
+        "stages_ms": stages,
+        "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
+        "statistic": "median over frames, ms per frame",
+        "machine": {
+            "cpu": m.cpu,
+            "logical_cpus": m.logical_cpus,
+            "threads": m.threads,
+        },
+    })
+}
+
+fn print_table(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) {
+    println!(
+        "sequence {seq}: {} frames, {:.0} points per frame on average, K = {k}",
+        r.frames, r.points_mean
+    );
+    println!("scores: {scores}");
+    println!("machine: {m}");
+    println!("{:<10} {:>12}", "stage", "median ms");
+    for (s, v) in r.stages.iter().zip(&r.median_ms) {
+        println!("{s:<10} {v:>12.2}");
+    }
+    println!(
+        "(nn = tree build {:.2} ms + queries {:.2} ms; paper, Table IV: nearest-neighbour search 1039.79 ms)",
+        r.nn_build_ms, r.nn_query_ms
+    );
 }

@@ -163,21 +163,30 @@ pub fn bench_frames(
     })
 }
 
-/// [`bench_frames`] over the first `max_frames` frames of a sequence (all
-/// when `None`), scores from `scores` or uniform.
+/// What [`bench_sequence`] runs.
+#[derive(Debug, Clone, Copy)]
+pub struct BenchOptions {
+    /// Classes per point (the label config's q).
+    pub q: usize,
+    /// Previous frames K.
+    pub k: usize,
+    /// Only the first this many frames (all when `None`).
+    pub max_frames: Option<usize>,
+}
+
+/// [`bench_frames`] over the frames of a sequence, scores from `scores`
+/// (checked) or uniform when `None`.
 pub fn bench_sequence(
     seq: &Sequence,
     poses: &SequencePoses,
     scores: Option<&Dataset>,
-    q: usize,
-    k: usize,
-    max_frames: Option<usize>,
+    opts: BenchOptions,
     extra: &mut [Box<dyn Stage>],
     on_frame: impl FnMut(&FrameTiming),
 ) -> Result<BenchReport> {
-    let take = max_frames.unwrap_or(usize::MAX);
+    let take = opts.max_frames.unwrap_or(usize::MAX);
     let frames = seq.frames.iter().take(take).map(|&f| {
-        let (scan, sc) = load_frame(seq, scores, f, q)?;
+        let (scan, sc) = load_frame(seq, scores, f, opts.q)?;
         Ok(BenchFrame {
             label: seq.scan_path(f).display().to_string(),
             world_from_velo: poses.world_from_velo(f as usize),
@@ -185,7 +194,7 @@ pub fn bench_sequence(
             scores: sc,
         })
     });
-    bench_frames(frames, k, extra, on_frame)
+    bench_frames(frames, opts.k, extra, on_frame)
 }
 
 fn ms(d: std::time::Duration) -> f64 {

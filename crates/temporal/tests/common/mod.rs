@@ -90,13 +90,6 @@ pub fn brute_nn(cloud: &[DVec3], p: DVec3) -> (usize, f64) {
     best
 }
 
-/// The second-smallest distance^2 to `p` (to recognise near ties).
-pub fn second_nn(cloud: &[DVec3], p: DVec3) -> f64 {
-    let mut d: Vec<f64> = cloud.iter().map(|c| (*c - p).length_squared()).collect();
-    d.sort_by(f64::total_cmp);
-    if d.len() > 1 { d[1] } else { f64::INFINITY }
-}
-
 /// The feature matrix of frame `t`, written out from the definition:
 /// previous frames moved into frame t with T_t^-1 T_u, missing frames
 /// replaced by frame 0, exhaustive nearest neighbour search.
@@ -127,8 +120,17 @@ pub fn reference_features(
             let p = cur.scan.xyz[i];
             let pt = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             let (m, d2) = brute_nn(&moved, pt);
-            let d2b = second_nn(&moved, pt);
-            tie[i] = d2b - d2 < 1e-6 * (1.0 + d2);
+            // A near tie that matters: another point about as close whose
+            // position, remission or scores differ (exact duplicates with
+            // the same data give the same feature whichever is taken).
+            let eps = 1e-6 * (1.0 + d2);
+            tie[i] = moved.iter().enumerate().any(|(o, c)| {
+                o != m
+                    && (*c - pt).length_squared() - d2 < eps
+                    && (prev.scan.xyz[o] != prev.scan.xyz[m]
+                        || prev.scan.remission[o] != prev.scan.remission[m]
+                        || prev.scores.row(o) != prev.scores.row(m))
+            });
             let row = &mut out[i * cols..(i + 1) * cols];
             let o = (j - 1) * (q + 5);
             let dv = moved[m] - pt;
