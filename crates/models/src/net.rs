@@ -1,7 +1,9 @@
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ModelError, Result};
@@ -77,15 +79,35 @@ pub struct P2Net {
 }
 
 impl P2Net {
-    /// A freshly initialised network (burn's default Linear init, which is
-    /// drawn from the device's RNG: call `device.seed(..)` first for a
-    /// reproducible start).
-    pub fn new(config: &NetConfig, device: &Device) -> Result<P2Net> {
+    /// A freshly initialised network: Linear weights and biases drawn from
+    /// `U(-k, k)`, `k = 1 / sqrt(d_in)` (burn's and PyTorch's default), from
+    /// a ChaCha8 stream seeded with `seed` (independent of burn's global
+    /// RNG, so the same seed gives the same network in any thread).
+    pub fn new(config: &NetConfig, device: &Device, seed: u64) -> Result<P2Net> {
         config.validate()?;
         let widths = config.widths();
         let n_layers = widths.len() - 1;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layers = (0..n_layers)
-            .map(|i| LinearConfig::new(widths[i], widths[i + 1]).init(device))
+            .map(|i| {
+                let (d_in, d_out) = (widths[i], widths[i + 1]);
+                let k = 1.0 / (d_in as f32).sqrt();
+                let mut draw = |len: usize| -> Vec<f32> {
+                    (0..len).map(|_| rng.random_range(-k..k)).collect()
+                };
+                let w = draw(d_in * d_out);
+                let b = draw(d_out);
+                let mut linear = LinearConfig::new(d_in, d_out).init(device);
+                linear.weight = Param::from_tensor(Tensor::from_data(
+                    TensorData::new(w, [d_in, d_out]),
+                    device,
+                ));
+                linear.bias = Some(Param::from_tensor(Tensor::from_data(
+                    TensorData::new(b, [d_out]),
+                    device,
+                )));
+                linear
+            })
             .collect();
         let norms = (0..n_layers - 1)
             .map(|i| BatchNormConfig::new(widths[i + 1]).init(device))

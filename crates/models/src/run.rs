@@ -213,7 +213,7 @@ pub(crate) fn load_safetensors(config: &NetConfig, path: &Path, device: &Device)
         return Err(ModelError::file(path, "weights not found"));
     }
     let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
-    let mut model = P2Net::new(config, device)?;
+    let mut model = P2Net::new(config, device, 0)?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = model
         .load_from(&mut store)

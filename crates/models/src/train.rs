@@ -261,8 +261,7 @@ pub fn train(
 
     let ad_device = device.clone().inner().autodiff();
     let plain = device.clone().inner();
-    ad_device.seed(settings.seed);
-    let mut model = P2Net::new(&config.net, &ad_device)?;
+    let mut model = P2Net::new(&config.net, &ad_device, settings.seed)?;
     let mut optim = AdamConfig::new().init();
     let mut progress = Progress {
         epochs_done: 0,

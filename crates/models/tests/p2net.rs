@@ -39,8 +39,7 @@ fn to_host(t: Tensor<2>) -> Vec<f32> {
 fn folded_matches_unfolded() {
     let config = NetConfig::paper(20, 2);
     let ad = Device::flex().autodiff();
-    ad.seed(7);
-    let net = P2Net::new(&config, &ad).unwrap();
+    let net = P2Net::new(&config, &ad, 7).unwrap();
     // Training-mode forwards on shifted, scaled data move the running stats.
     for i in 0..5 {
         let x = Tensor::<2>::random([256, 71], Distribution::Normal(i as f64, 3.0), &ad);
@@ -92,7 +91,7 @@ fn wrong_feature_width_is_refused() {
         k: 1,
         hidden: vec![8],
     };
-    let net = P2Net::new(&config, &Device::flex())
+    let net = P2Net::new(&config, &Device::flex(), 0)
         .unwrap()
         .fold(&Device::flex());
     let err = net.predict_proba(&[0.0; 20], 2, 10).unwrap_err();
