@@ -1,0 +1,447 @@
+//! The two networks: PointNet (segmentation) and PointNet++ SSG
+//! (segmentation), and their configurations.
+//!
+//! Input per point: `x, y, z, remission` (metres, Velodyne frame). One
+//! frame is one batch: tensors are `[points, channels]`, BatchNorm
+//! normalises over the points of the frame (the groups' points for the
+//! set-abstraction MLPs).
+
+use burn::module::Module;
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::geom::{self, Tree};
+
+/// Input channels per point: x, y, z, remission.
+pub const IN_CHANNELS: usize = 4;
+
+/// A shared MLP: Linear, BatchNorm, ReLU for every layer.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+    pub norms: Vec<BatchNorm>,
+}
+
+impl Mlp {
+    /// `widths[0]` in, then one layer per further width.
+    pub fn new(widths: &[usize], device: &Device) -> Mlp {
+        let layers = widths
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
+        let norms = widths[1..]
+            .iter()
+            .map(|&w| BatchNormConfig::new(w).init(device))
+            .collect();
+        Mlp { layers, norms }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let mut x = x;
+        for (l, n) in self.layers.iter().zip(&self.norms) {
+            x = relu(n.forward(l.forward(x)));
+        }
+        x
+    }
+}
+
+fn scale(widths: &[usize], f: f64) -> Vec<usize> {
+    widths
+        .iter()
+        .map(|&w| ((w as f64 * f).round() as usize).max(8))
+        .collect()
+}
+
+// ---------------------------------------------------------------- PointNet
+
+/// PointNet segmentation network: shared MLP `local` (paper: 64, 64) gives
+/// per-point features, shared MLP `global` (64, 128, 1024) then a max-pool
+/// over the frame gives the global feature, which is concatenated to every
+/// point's local feature and fed to `head` (512, 256, 128) and a final
+/// linear layer to `q` logits. (The input and feature transform nets of the
+/// original are left out, as in the common SemanticKITTI baseline code.)
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointNetConfig {
+    pub q: usize,
+    pub local: Vec<usize>,
+    pub global: Vec<usize>,
+    pub head: Vec<usize>,
+}
+
+impl PointNetConfig {
+    /// The original widths.
+    pub fn paper(q: usize) -> PointNetConfig {
+        PointNetConfig {
+            q,
+            local: vec![64, 64],
+            global: vec![64, 128, 1024],
+            head: vec![512, 256, 128],
+        }
+    }
+
+    /// Every hidden width times `f` (at least 8), for CPU budgets.
+    pub fn scaled(&self, f: f64) -> PointNetConfig {
+        PointNetConfig {
+            q: self.q,
+            local: scale(&self.local, f),
+            global: scale(&self.global, f),
+            head: scale(&self.head, f),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.q < 2 {
+            return Err(format!("q = {} classes; need at least 2", self.q));
+        }
+        if self.local.is_empty() || self.global.is_empty() {
+            return Err("PointNet needs at least one local and one global layer".into());
+        }
+        if [&self.local, &self.global, &self.head]
+            .iter()
+            .any(|v| v.contains(&0))
+        {
+            return Err("a layer width is 0".into());
+        }
+        Ok(())
+    }
+
+    /// Multiply-adds per point of a forward pass.
+    pub fn macs_per_point(&self) -> u64 {
+        let mut w = vec![IN_CHANNELS];
+        w.extend(&self.local);
+        let local_out = *w.last().unwrap();
+        let mut g = vec![local_out];
+        g.extend(&self.global);
+        let mut h = vec![local_out + self.global.last().unwrap()];
+        h.extend(&self.head);
+        h.push(self.q);
+        [w, g, h]
+            .iter()
+            .flat_map(|v| v.windows(2).map(|p| (p[0] * p[1]) as u64))
+            .sum()
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PointNet {
+    pub local: Mlp,
+    pub global: Mlp,
+    pub head: Mlp,
+    pub out: Linear,
+}
+
+impl PointNet {
+    pub fn new(c: &PointNetConfig, device: &Device) -> PointNet {
+        let mut w = vec![IN_CHANNELS];
+        w.extend(&c.local);
+        let local_out = *w.last().unwrap();
+        let mut g = vec![local_out];
+        g.extend(&c.global);
+        let mut h = vec![local_out + c.global.last().unwrap()];
+        h.extend(&c.head);
+        let head_out = *h.last().unwrap();
+        PointNet {
+            local: Mlp::new(&w, device),
+            global: Mlp::new(&g, device),
+            head: Mlp::new(&h, device),
+            out: LinearConfig::new(head_out, c.q).init(device),
+        }
+    }
+
+    /// Logits `[n, q]` of the points `[n, 4]` of one frame.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let [n, _] = x.dims();
+        let local = self.local.forward(x);
+        let global = self
+            .global
+            .forward(local.clone())
+            .max_dim(0)
+            .repeat_dim(0, n);
+        let h = self.head.forward(Tensor::cat(vec![local, global], 1));
+        self.out.forward(h)
+    }
+}
+
+// -------------------------------------------------------------- PointNet++
+
+/// One set-abstraction level: `npoint` centroids by farthest point sampling
+/// (fewer if the level below has fewer points), groups of `nsample` points
+/// within `radius` metres by ball query, a shared MLP on `[features,
+/// (xyz - centroid) / radius]` and a max-pool over each group.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SaLevel {
+    pub npoint: usize,
+    pub radius: f32,
+    pub nsample: usize,
+    pub mlp: Vec<usize>,
+}
+
+/// PointNet++ SSG segmentation network: set-abstraction levels, then one
+/// feature-propagation MLP per level (coarsest first) on `[3-NN
+/// inverse-distance interpolated coarse features, skip features of the
+/// finer level]`, then `head` and a final linear layer to `q` logits. The
+/// level-0 features are the input channels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointNet2Config {
+    pub q: usize,
+    pub levels: Vec<SaLevel>,
+    /// `fp[0]` belongs to the coarsest level, the last one ends at the
+    /// input points.
+    pub fp: Vec<Vec<usize>>,
+    pub head: Vec<usize>,
+}
+
+impl PointNet2Config {
+    /// The original ScanNet SSG network (4 levels: 32-32-64, 64-64-128,
+    /// 128-128-256, 256-256-512; FP 256-256, 256-256, 256-128,
+    /// 128-128-128; head 128), with centroid counts and radii for LiDAR
+    /// scans of tens of thousands of points (metres).
+    pub fn paper(q: usize) -> PointNet2Config {
+        PointNet2Config {
+            q,
+            levels: vec![
+                SaLevel {
+                    npoint: 4096,
+                    radius: 1.0,
+                    nsample: 32,
+                    mlp: vec![32, 32, 64],
+                },
+                SaLevel {
+                    npoint: 1024,
+                    radius: 2.0,
+                    nsample: 32,
+                    mlp: vec![64, 64, 128],
+                },
+                SaLevel {
+                    npoint: 256,
+                    radius: 4.0,
+                    nsample: 32,
+                    mlp: vec![128, 128, 256],
+                },
+                SaLevel {
+                    npoint: 64,
+                    radius: 8.0,
+                    nsample: 32,
+                    mlp: vec![256, 256, 512],
+                },
+            ],
+            fp: vec![
+                vec![256, 256],
+                vec![256, 256],
+                vec![256, 128],
+                vec![128, 128, 128],
+            ],
+            head: vec![128],
+        }
+    }
+
+    /// Only the first `levels` set-abstraction levels (and the matching
+    /// feature-propagation layers, the finest ones).
+    pub fn with_levels(&self, levels: usize) -> PointNet2Config {
+        let levels = levels.clamp(1, self.levels.len());
+        let drop = self.levels.len() - levels;
+        PointNet2Config {
+            q: self.q,
+            levels: self.levels[..levels].to_vec(),
+            fp: self.fp[drop..].to_vec(),
+            head: self.head.clone(),
+        }
+    }
+
+    /// Every hidden width times `f` (at least 8).
+    pub fn scaled(&self, f: f64) -> PointNet2Config {
+        PointNet2Config {
+            q: self.q,
+            levels: self
+                .levels
+                .iter()
+                .map(|l| SaLevel {
+                    mlp: scale(&l.mlp, f),
+                    ..l.clone()
+                })
+                .collect(),
+            fp: self.fp.iter().map(|v| scale(v, f)).collect(),
+            head: scale(&self.head, f),
+        }
+    }
+
+    /// Centroid counts times `f` (at least 1).
+    pub fn with_npoint_scale(&self, f: f64) -> PointNet2Config {
+        let mut c = self.clone();
+        for l in &mut c.levels {
+            l.npoint = ((l.npoint as f64 * f).round() as usize).max(1);
+        }
+        c
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.q < 2 {
+            return Err(format!("q = {} classes; need at least 2", self.q));
+        }
+        if self.levels.is_empty() {
+            return Err("PointNet++ needs at least one set-abstraction level".into());
+        }
+        if self.fp.len() != self.levels.len() {
+            return Err(format!(
+                "{} feature-propagation layers for {} levels",
+                self.fp.len(),
+                self.levels.len()
+            ));
+        }
+        for l in &self.levels {
+            if l.npoint == 0 || l.nsample == 0 || l.mlp.is_empty() || l.mlp.contains(&0) {
+                return Err(format!("bad set-abstraction level {l:?}"));
+            }
+            if !(l.radius.is_finite() && l.radius > 0.0) {
+                return Err(format!("bad radius {}", l.radius));
+            }
+        }
+        if self.fp.iter().any(|v| v.is_empty() || v.contains(&0)) || self.head.contains(&0) {
+            return Err("a layer width is 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// The sampling and grouping of one frame for a PointNet++ (computed on the
+/// CPU before the network runs; no gradients flow through it).
+#[derive(Clone, Debug)]
+pub struct Pn2Geometry {
+    /// Points per level: `sizes[0]` = input points, `sizes[l + 1]` = centroids
+    /// of level `l`.
+    pub sizes: Vec<usize>,
+    pub levels: Vec<LevelGeometry>,
+}
+
+#[derive(Clone, Debug)]
+pub struct LevelGeometry {
+    pub nsample: usize,
+    /// `m x nsample` indices into the level below.
+    pub group: Vec<u32>,
+    /// `m x nsample x 3`: `(xyz - centroid) / radius`.
+    pub rel: Vec<f32>,
+    /// 3-NN interpolation from this level's centroids to the level below.
+    pub interp: geom::Interp,
+}
+
+impl Pn2Geometry {
+    /// FPS (starting at point 0), ball queries and 3-NN interpolation
+    /// weights for every level.
+    pub fn build(c: &PointNet2Config, xyz: &[[f32; 3]]) -> Pn2Geometry {
+        let mut sizes = vec![xyz.len()];
+        let mut levels = Vec::with_capacity(c.levels.len());
+        let mut below: Vec<[f32; 3]> = xyz.to_vec();
+        for l in &c.levels {
+            let idx = geom::farthest_point_sampling(&below, l.npoint, 0);
+            let centers: Vec<[f32; 3]> = idx.iter().map(|&i| below[i as usize]).collect();
+            let tree = Tree::new(&below);
+            let group = geom::ball_query_with(&tree, &centers, l.radius, l.nsample);
+            let inv = 1.0 / l.radius;
+            let mut rel = Vec::with_capacity(group.len() * 3);
+            for (g, &j) in group.iter().enumerate() {
+                let c = centers[g / l.nsample];
+                let p = below[j as usize];
+                rel.extend([
+                    (p[0] - c[0]) * inv,
+                    (p[1] - c[1]) * inv,
+                    (p[2] - c[2]) * inv,
+                ]);
+            }
+            let interp = geom::three_nn_interp(&centers, &below);
+            sizes.push(centers.len());
+            levels.push(LevelGeometry {
+                nsample: l.nsample,
+                group,
+                rel,
+                interp,
+            });
+            below = centers;
+        }
+        Pn2Geometry { sizes, levels }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PointNet2 {
+    pub sa: Vec<Mlp>,
+    pub fp: Vec<Mlp>,
+    pub head: Mlp,
+    pub out: Linear,
+}
+
+fn int_tensor(v: &[u32], device: &Device) -> Tensor<1, Int> {
+    Tensor::<1, Int>::from_data(
+        TensorData::new(v.iter().map(|&i| i as i64).collect::<Vec<_>>(), [v.len()]),
+        device,
+    )
+}
+
+impl PointNet2 {
+    pub fn new(c: &PointNet2Config, device: &Device) -> PointNet2 {
+        // Feature widths per level: level 0 = input channels.
+        let mut feat = vec![IN_CHANNELS];
+        let mut sa = Vec::new();
+        for l in &c.levels {
+            let mut w = vec![feat.last().unwrap() + 3];
+            w.extend(&l.mlp);
+            feat.push(*w.last().unwrap());
+            sa.push(Mlp::new(&w, device));
+        }
+        // Feature propagation, coarsest first: interpolated (current) +
+        // skip (the finer level's SA output).
+        let mut fp = Vec::new();
+        let mut cur = *feat.last().unwrap();
+        for (i, widths) in c.fp.iter().enumerate() {
+            let finer = c.levels.len() - 1 - i;
+            let mut w = vec![cur + feat[finer]];
+            w.extend(widths);
+            cur = *w.last().unwrap();
+            fp.push(Mlp::new(&w, device));
+        }
+        let mut h = vec![cur];
+        h.extend(&c.head);
+        let head_out = *h.last().unwrap();
+        PointNet2 {
+            sa,
+            fp,
+            head: Mlp::new(&h, device),
+            out: LinearConfig::new(head_out, c.q).init(device),
+        }
+    }
+
+    /// Logits `[n, q]` of the points `[n, 4]` of one frame whose sampling
+    /// and grouping is `g`.
+    pub fn forward(&self, x: Tensor<2>, g: &Pn2Geometry) -> Tensor<2> {
+        let device = x.device();
+        let mut feats = vec![x];
+        for (l, (mlp, lg)) in self.sa.iter().zip(&g.levels).enumerate() {
+            let m = g.sizes[l + 1];
+            let k = lg.nsample;
+            let below = feats[l].clone();
+            let grouped = below.select(0, int_tensor(&lg.group, &device));
+            let rel = Tensor::<2>::from_data(TensorData::new(lg.rel.clone(), [m * k, 3]), &device);
+            let h = mlp.forward(Tensor::cat(vec![grouped, rel], 1));
+            let [_, c] = h.dims();
+            let pooled = h.reshape([m, k, c]).max_dim(1).reshape([m, c]);
+            feats.push(pooled);
+        }
+        let levels = g.levels.len();
+        let mut cur = feats[levels].clone();
+        for (i, mlp) in self.fp.iter().enumerate() {
+            let level = levels - 1 - i; // interpolate from level+1 to level
+            let lg = &g.levels[level];
+            let n = g.sizes[level];
+            let [_, c] = cur.dims();
+            let picked = cur.select(0, int_tensor(&lg.interp.index, &device));
+            let w = Tensor::<2>::from_data(
+                TensorData::new(lg.interp.weight.clone(), [n * 3, 1]),
+                &device,
+            );
+            let interp = (picked * w).reshape([n, 3, c]).sum_dim(1).reshape([n, c]);
+            cur = mlp.forward(Tensor::cat(vec![interp, feats[level].clone()], 1));
+        }
+        self.out.forward(self.head.forward(cur))
+    }
+}
