@@ -62,7 +62,7 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     /// HDL-64E-like: 64 beams from +2.0 to -24.8 degrees, 2048 azimuth
-    /// steps, 120 m, 2 cm range noise; 40 frames, seed 0.
+    /// steps, 120 m, 1.5 cm range noise; 40 frames, seed 0.
     fn default() -> Self {
         SimConfig {
             frames: 40,
@@ -72,7 +72,7 @@ impl Default for SimConfig {
             max_range: 120.0,
             fov_up_deg: 2.0,
             fov_down_deg: -24.8,
-            range_noise_m: 0.02,
+            range_noise_m: 0.015,
             dropout: 0.02,
         }
     }

@@ -19,6 +19,8 @@ pub(crate) struct Surface {
     pub remission: f32,
     /// Extra range scatter in metres (foliage lets the beam in a little).
     pub depth_scatter: f32,
+    /// Extra probability of no return (glass).
+    pub extra_dropout: f32,
 }
 
 #[derive(Default)]

@@ -205,8 +205,15 @@ impl Builder {
             label: raw | (instance << 16),
             remission,
             depth_scatter,
+            extra_dropout: 0.0,
         });
         (self.surfaces.len() - 1) as u32
+    }
+    /// Window glass: part of the building, dark and mostly without return.
+    fn glass(&mut self) -> u32 {
+        let s = self.surf_r(BUILDING, 0.03, 0.1);
+        self.surfaces[s as usize].extra_dropout = 0.6;
+        s
     }
     fn surf_r(&mut self, raw: u32, lo: f32, hi: f32) -> u32 {
         let rem = self.r(lo, hi);
@@ -794,6 +801,7 @@ fn hedge(b: &mut Builder, road: &Road, sign: f32, s0: f32, s1: f32, d: f32, z: f
 fn fence_along(b: &mut Builder, road: &Road, sign: f32, s0: f32, s1: f32, d: f32, z: f32) {
     let s = b.surf_r(FENCE, 0.2, 0.5);
     let h = b.r(0.9, 2.0);
+    let picket = b.p(0.5);
     let mut x = s0;
     while x < s1 - 0.5 {
         let x1 = (x + 2.5).min(s1);
@@ -806,13 +814,16 @@ fn fence_along(b: &mut Builder, road: &Road, sign: f32, s0: f32, s1: f32, d: f32
             road.point(x, sign * d, z),
             road.point(x1, sign * d, z),
             h,
+            picket,
             s,
         );
         x = x1;
     }
 }
 
-fn fence_panel(b: &mut Builder, a: Vec3, c: Vec3, h: f32, s: u32) {
+/// One fence panel from `a` to `c` (on the ground): a post at `a`, then
+/// either a solid board or rails with pickets.
+fn fence_panel(b: &mut Builder, a: Vec3, c: Vec3, h: f32, picket: bool, s: u32) {
     let dir = c - a;
     let len = dir.truncate().length();
     if len < 0.05 {
@@ -820,8 +831,164 @@ fn fence_panel(b: &mut Builder, a: Vec3, c: Vec3, h: f32, s: u32) {
     }
     let yaw = dir.y.atan2(dir.x);
     let xf = Affine3A::from_translation(a) * Affine3A::from_rotation_z(yaw);
+    let v = Vec3::new;
     b.mesh
-        .cuboid(&xf, Vec3::new(0.0, -0.03, -0.1), Vec3::new(len, 0.03, h), s);
+        .cuboid(&xf, v(-0.05, -0.05, -0.1), v(0.05, 0.05, h + 0.08), s);
+    if !picket {
+        b.mesh
+            .cuboid(&xf, v(0.05, -0.02, 0.05), v(len - 0.05, 0.02, h), s);
+        return;
+    }
+    for z in [0.25, h - 0.2] {
+        b.mesh
+            .cuboid(&xf, v(0.05, -0.05, z), v(len - 0.05, -0.02, z + 0.08), s);
+    }
+    let period = 0.16;
+    let mut x = 0.1;
+    while x + 0.07 < len - 0.05 {
+        b.mesh
+            .cuboid(&xf, v(x, -0.02, 0.08), v(x + 0.07, 0.0, h), s);
+        x += period;
+    }
+}
+
+/// Facade of one building section in its local frame (x along the road,
+/// y into the building, front plane at y = `y`): bays (one window wide)
+/// set forward or back by up to `bay_depth`, each with a recessed window
+/// per floor; shop windows on the ground floor.
+struct Facade {
+    floor_h: f32,
+    win_w: f32,
+    period: f32,
+    win_h: f32,
+    sill: f32,
+    recess: f32,
+    shop: bool,
+    bay_depth: f32,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn facade(
+    m: &mut Mesh,
+    rng: &mut ChaCha8Rng,
+    xf: &Affine3A,
+    f: &Facade,
+    x0: f32,
+    x1: f32,
+    y: f32,
+    top: f32,
+    wall: u32,
+    glass: u32,
+) {
+    let p = |x: f32, yy: f32, z: f32| xf.transform_point3(Vec3::new(x, yy, z));
+    let rect = |m: &mut Mesh, xa: f32, xb: f32, yy: f32, za: f32, zb: f32| {
+        if xb - xa > 1e-3 && zb - za > 1e-3 {
+            m.quad(
+                p(xa, yy, za),
+                p(xb, yy, za),
+                p(xb, yy, zb),
+                p(xa, yy, zb),
+                wall,
+            );
+        }
+    };
+    let width = x1 - x0;
+    let n = ((width - 0.4) / f.period).floor().max(0.0) as usize;
+    if n == 0 {
+        rect(m, x0, x1, y, 0.0, top);
+        return;
+    }
+    let margin = (width - n as f32 * f.period) / 2.0;
+    // vertical strips: (x start, x end, front plane, window column)
+    let mut strips = vec![(x0, x0 + margin, y, false)];
+    for j in 0..n {
+        let a = x0 + margin + j as f32 * f.period;
+        let off = match rng.random_range(0..3) {
+            0 => -0.5 * f.bay_depth,
+            1 => 0.0,
+            _ => 0.3 * f.bay_depth,
+        };
+        let c0 = a + (f.period - f.win_w) / 2.0 - 0.1;
+        let c1 = c0 + f.win_w + 0.2;
+        // piers either side of the window column stand forward
+        strips.push((a, c0, y + off - f.bay_depth, false));
+        strips.push((c0, c1, y + off, true));
+        strips.push((c1, a + f.period, y + off - f.bay_depth, false));
+    }
+    strips.push((x1 - margin, x1, y, false));
+    // the sides between strips of different depth
+    for w in strips.windows(2) {
+        let (xa, ya, yb) = (w[0].1, w[0].2, w[1].2);
+        if (ya - yb).abs() > 1e-3 {
+            m.quad(
+                p(xa, ya, 0.0),
+                p(xa, yb, 0.0),
+                p(xa, yb, top),
+                p(xa, ya, top),
+                wall,
+            );
+        }
+    }
+    for &(sx0, sx1, ys, windows) in &strips {
+        let mut z = 0.0;
+        let mut floor = 0;
+        while z < top - 1e-3 {
+            let (wh, sill, recess) = if floor == 0 && f.shop {
+                (f.floor_h - 0.9, 0.35, 2.0 * f.recess + 0.3)
+            } else {
+                (f.win_h.min(f.floor_h - f.sill - 0.45), f.sill, f.recess)
+            };
+            let zt = (z + f.floor_h).min(top);
+            if !windows || zt - z < sill + wh + 0.3 {
+                rect(m, sx0, sx1, ys, z, zt);
+            } else {
+                let (za, zb) = (z + sill, z + sill + wh);
+                let (xa, xb) = (sx0 + 0.1, sx1 - 0.1);
+                rect(m, sx0, sx1, ys, z, za);
+                rect(m, sx0, sx1, ys, zb, zt);
+                rect(m, sx0, xa, ys, za, zb);
+                rect(m, xb, sx1, ys, za, zb);
+                let r = ys + recess;
+                m.quad(
+                    p(xa, ys, za),
+                    p(xa, r, za),
+                    p(xa, r, zb),
+                    p(xa, ys, zb),
+                    wall,
+                );
+                m.quad(
+                    p(xb, ys, za),
+                    p(xb, ys, zb),
+                    p(xb, r, zb),
+                    p(xb, r, za),
+                    wall,
+                );
+                m.quad(
+                    p(xa, ys, za),
+                    p(xb, ys, za),
+                    p(xb, r, za),
+                    p(xa, r, za),
+                    wall,
+                );
+                m.quad(
+                    p(xa, ys, zb),
+                    p(xa, r, zb),
+                    p(xb, r, zb),
+                    p(xb, ys, zb),
+                    wall,
+                );
+                m.quad(
+                    p(xa, r, za),
+                    p(xb, r, za),
+                    p(xb, r, zb),
+                    p(xa, r, zb),
+                    glass,
+                );
+            }
+            z = zt;
+            floor += 1;
+        }
+    }
 }
 
 /// A building whose front face is at |d| = `front`, spanning s0..s0+w.
@@ -837,27 +1004,69 @@ fn building(
     z: f32,
 ) {
     let s = b.surf_r(BUILDING, 0.12, 0.45);
+    let glass = b.glass();
     let height = b.r(4.0, 17.0);
     let sm = s0 + w / 2.0;
+    let win_w = b.r(0.9, 1.6);
+    let f = Facade {
+        floor_h: b.r(2.8, 3.5),
+        win_w,
+        period: win_w + b.r(0.8, 2.0),
+        win_h: b.r(1.2, 1.8),
+        sill: b.r(0.8, 1.0),
+        recess: b.r(0.2, 0.4),
+        shop: b.p(0.5),
+        bay_depth: if b.p(0.85) { b.r(0.2, 0.5) } else { 0.0 },
+    };
     // local frame: x along the road, y pointing away from it
-    let xf = road.frame(sm, sign * (front + depth / 2.0), z - 0.3, 0.0)
-        * Affine3A::from_scale(Vec3::new(1.0, -sign, 1.0));
+    // buildings are not quite parallel to the street
+    let yaw = b.r(-0.05, 0.05);
+    let front = front + 0.5 * w * yaw.abs() + 0.7;
+    let xf = road.frame(sm, sign * (front + depth / 2.0), z - 0.3, yaw)
+        * Affine3A::from_scale(Vec3::new(1.0, sign, 1.0));
     let sections = b.rng.random_range(1..=3);
     let sw = w / sections as f32;
+    let p = |x: f32, y: f32, z: f32| xf.transform_point3(Vec3::new(x, y, z));
     for k in 0..sections {
         let off = if k == 0 { 0.0 } else { b.r(-0.5, 0.8) };
         let hk = height * b.r(0.85, 1.0);
-        let x0 = -w / 2.0 + k as f32 * sw;
-        b.mesh.cuboid(
-            &xf,
-            Vec3::new(x0, -depth / 2.0 + off, 0.0),
-            Vec3::new(x0 + sw, depth / 2.0, hk),
+        let (x0, x1) = (-w / 2.0 + k as f32 * sw, -w / 2.0 + (k + 1) as f32 * sw);
+        let (y0, y1) = (-depth / 2.0 + off, depth / 2.0);
+        // back, sides and roof; the front is the facade
+        let m = &mut b.mesh;
+        m.quad(
+            p(x0, y1, 0.0),
+            p(x1, y1, 0.0),
+            p(x1, y1, hk),
+            p(x0, y1, hk),
             s,
         );
+        m.quad(
+            p(x0, y0, 0.0),
+            p(x0, y1, 0.0),
+            p(x0, y1, hk),
+            p(x0, y0, hk),
+            s,
+        );
+        m.quad(
+            p(x1, y0, 0.0),
+            p(x1, y0, hk),
+            p(x1, y1, hk),
+            p(x1, y1, 0.0),
+            s,
+        );
+        m.quad(
+            p(x0, y0, hk),
+            p(x0, y1, hk),
+            p(x1, y1, hk),
+            p(x1, y0, hk),
+            s,
+        );
+        facade(m, &mut b.rng, &xf, &f, x0, x1, y0, hk, s, glass);
     }
     // balconies on the street side
     if height > 7.0 && b.p(0.35) {
-        let mut floor = 3.2;
+        let mut floor = f.floor_h + 0.1;
         while floor < height - 1.0 {
             let mut x = -w / 2.0 + 1.0;
             while x + 2.5 < w / 2.0 {
@@ -869,7 +1078,7 @@ fn building(
                 );
                 x += 4.0;
             }
-            floor += 3.0;
+            floor += f.floor_h;
         }
     }
 }
@@ -963,7 +1172,7 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
             let h = b.r(6.0, 9.0);
             let r = b.r(0.07, 0.12);
             b.mesh.prism_z(&xf, r, -0.1, h, 6, s_pole);
-            let arm = Affine3A::from_scale(Vec3::new(1.0, -sg, 1.0));
+            let arm = Affine3A::from_scale(Vec3::new(1.0, sg, 1.0));
             b.mesh.cuboid(
                 &(xf * arm),
                 Vec3::new(-0.06, -1.6, h - 0.15),
@@ -1107,6 +1316,7 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
                                 road.point(gm, sg * (v + 0.3), z_far),
                                 road.point(gm, sg * (v + sb + depth), z_far),
                                 h,
+                                false,
                                 s,
                             );
                         } else if u < 0.75 {
@@ -1140,6 +1350,7 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
                         road.point(x, sg * (v + 0.3), z_far),
                         road.point(x, sg * (v + back), z_far),
                         h,
+                        false,
                         s,
                     );
                     if lot > 10.0 {

@@ -225,6 +225,7 @@ impl Caster<'_> {
             (base * (0.3 + 0.7 * cos) * (1.0 - 0.35 * rel) + 0.015 * rng.normal()).clamp(0.0, 1.0);
         let grazing = (1.0 - cos).powi(8);
         let p_drop = self.cfg.dropout
+            + surface.extra_dropout
             + 0.4 * grazing
             + 0.3 * rel * rel * rel
             + if remission < 0.03 { 0.3 } else { 0.0 };
