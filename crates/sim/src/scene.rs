@@ -1,7 +1,7 @@
 //! The procedural scene of one sequence: road layout, static structure,
 //! parked and moving things, and the ego trajectory.
 
-use std::f32::consts::{FRAC_PI_2, PI};
+use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
 use glam::{Affine3A, DMat4, DQuat, DVec3, EulerRot, Vec2, Vec3};
 use parry3d::partitioning::Bvh;
@@ -46,9 +46,7 @@ impl Road {
                     let angle = rng.random_range(0.15..0.8f32);
                     let sign = if th > 0.45 {
                         -1.0
-                    } else if th < -0.45 {
-                        1.0
-                    } else if rng.random::<bool>() {
+                    } else if th < -0.45 || rng.random::<bool>() {
                         1.0
                     } else {
                         -1.0
@@ -569,7 +567,7 @@ impl Scene {
         // --- ego poses ----------------------------------------------------
         let mut world_from_velo = Vec::with_capacity(frames);
         let mut s_e = s0;
-        let (ph1, ph2, ph3) = (b.r(0.0, 6.28), b.r(0.0, 6.28), b.r(0.0, 6.28));
+        let (ph1, ph2, ph3) = (b.r(0.0, TAU), b.r(0.0, TAU), b.r(0.0, TAU));
         let d_base = -(lane_w / 2.0 - 0.15);
         for f in 0..frames {
             let d_of = |s: f32| d_base + 0.08 * (s / 23.0 + ph1).sin();
@@ -1248,7 +1246,7 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
             let count = b.rng.random_range(1..=3);
             for p in 0..count {
                 let d = k + side.walk_w * b.r(0.6, 0.85);
-                let yaw = b.r(0.0, 6.28);
+                let yaw = b.r(0.0, TAU);
                 place_parked(
                     b,
                     road,

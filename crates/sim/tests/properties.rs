@@ -10,6 +10,15 @@ use p2net_sim::{SequenceSim, SimConfig, SimError, simulate_dataset};
 
 const SEED: u64 = 20_261_213;
 
+/// The seed of the default-set test: `SEED`, or `P2NET_SIM_TEST_SEED` to
+/// sweep others.
+fn test_seed() -> u64 {
+    std::env::var("P2NET_SIM_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(SEED)
+}
+
 /// Upright static structure: building, fence, trunk, pole, traffic-sign.
 fn upright(raw: u32) -> bool {
     matches!(raw, 50 | 51 | 71 | 80 | 81)
@@ -78,15 +87,16 @@ fn files_under(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 #[test]
 fn default_two_sequence_set() {
     let dir = tempfile::tempdir().unwrap();
+    let seed = test_seed();
     let cfg = SimConfig {
         frames: 12,
-        seed: SEED,
+        seed,
         ..SimConfig::default()
     };
     let ids = ["00".to_string(), "01".to_string()];
     let summary = simulate_dataset(dir.path(), &ids, &cfg, |_| {}).unwrap();
     println!(
-        "seed {SEED}: {} frames, {:.0} points/frame, {:.1} frames/s (ray casting {:.1} frames/s)",
+        "seed {seed}: {} frames, {:.0} points/frame, {:.1} frames/s (ray casting {:.1} frames/s)",
         summary.frames,
         summary.points as f64 / summary.frames as f64,
         summary.frames_per_second(),
@@ -110,7 +120,7 @@ fn default_two_sequence_set() {
         assert_eq!(poses.len(), 12);
         let tr = poses.cam_from_velo();
         assert!(
-            (tr - DMat4::IDENTITY).abs_diff_eq(DMat4::ZERO, 0.5) == false,
+            !tr.abs_diff_eq(DMat4::IDENTITY, 0.5),
             "Tr must not be the identity"
         );
         let times = p2net_kitti::read_times(&seq.times_path()).unwrap();
