@@ -22,23 +22,23 @@ fn main() {
             }
         })
         .collect();
-    let report = bench_frames(data.into_iter().map(Ok), k, &mut [], |t| {
-        eprintln!(
-            "{}: {} points, {:?} (build {:.2}, query {:.2})",
-            t.label, t.points, t.ms, t.nn_build_ms, t.nn_query_ms
-        )
-    })
-    .unwrap();
+    let report = bench_frames(data.into_iter().map(Ok), k, &mut [], |_| {}).unwrap();
     println!("machine: {}", machine());
     println!(
-        "frames {} points_mean {:.0}",
+        "frames {} points_mean {:.0}, K = {k}",
         report.frames, report.points_mean
     );
     for (s, v) in report.stages.iter().zip(&report.median_ms) {
         println!("{s:>10}: {v:8.2} ms");
     }
     println!(
-        "nn build {:.2} ms, nn query {:.2} ms",
+        "nn build {:.2} ms, nn query {:.2} ms (overlapping)",
         report.nn_build_ms, report.nn_query_ms
     );
+    if let Some(c) = report.cpu_ms {
+        println!(
+            "cpu ms (all threads): align+nn {:.2}, features {:.2}",
+            c[1], c[2]
+        );
+    }
 }

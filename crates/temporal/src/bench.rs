@@ -43,6 +43,9 @@ pub struct FrameTiming {
     pub ms: Vec<f64>,
     pub nn_build_ms: f64,
     pub nn_query_ms: f64,
+    /// CPU time of the process (all threads) during `load`, `align + nn`
+    /// and `features`, ms; `None` where /proc is not available.
+    pub cpu_ms: Option<[f64; 3]>,
 }
 
 #[derive(Debug, Clone)]
@@ -57,6 +60,11 @@ pub struct BenchReport {
     /// K queries.
     pub nn_build_ms: f64,
     pub nn_query_ms: f64,
+    /// Median CPU time (all threads together) of `load`, `align + nn` and
+    /// `features`, ms per frame. Unlike wall time it hardly changes when
+    /// other work shares the machine: CPU / threads is what the wall time
+    /// would be on idle cores with perfect parallelism.
+    pub cpu_ms: Option<[f64; 3]>,
     pub per_frame: Vec<FrameTiming>,
 }
 
@@ -103,10 +111,12 @@ pub fn bench_frames(
     let mut frames = frames;
     let mut features = Features::empty();
     loop {
+        let c0 = process_cpu_ns();
         let t0 = Instant::now();
         let Some(frame) = frames.next() else { break };
         let frame = frame?;
         let load = t0.elapsed();
+        let c1 = process_cpu_ns();
         let t1 = Instant::now();
         let points = frame.scan.len();
         let mut step = stream.push(
@@ -115,13 +125,23 @@ pub fn bench_frames(
             frame.scan,
             frame.scores,
         )?;
+        let c2 = process_cpu_ns();
         let tf = Instant::now();
         step.features_into(&mut features);
         step.times.features = tf.elapsed();
+        let c3 = process_cpu_ns();
+        let cpu_ms = match (c0, c1, c2, c3) {
+            (Some(a), Some(b), Some(c), Some(d)) => Some([
+                b.saturating_sub(a) as f64 / 1e6,
+                c.saturating_sub(b) as f64 / 1e6,
+                d.saturating_sub(c) as f64 / 1e6,
+            ]),
+            _ => None,
+        };
         let mut ms = vec![
             ms(load),
             ms(step.times.align),
-            ms(step.times.nn()),
+            ms(step.times.nn),
             ms(step.times.features),
         ];
         for s in extra.iter_mut() {
@@ -140,6 +160,7 @@ pub fn bench_frames(
             ms,
             nn_build_ms: self::ms(step.times.nn_build),
             nn_query_ms: self::ms(step.times.nn_query),
+            cpu_ms,
         };
         on_frame(&timing);
         per_frame.push(timing);
@@ -159,6 +180,19 @@ pub fn bench_frames(
         median_ms,
         nn_build_ms: median(&per_frame.iter().map(|f| f.nn_build_ms).collect::<Vec<_>>()),
         nn_query_ms: median(&per_frame.iter().map(|f| f.nn_query_ms).collect::<Vec<_>>()),
+        cpu_ms: if n > 0 && per_frame.iter().all(|f| f.cpu_ms.is_some()) {
+            let col = |k: usize| {
+                median(
+                    &per_frame
+                        .iter()
+                        .map(|f| f.cpu_ms.unwrap()[k])
+                        .collect::<Vec<_>>(),
+                )
+            };
+            Some([col(0), col(1), col(2)])
+        } else {
+            None
+        },
         per_frame,
     })
 }
@@ -199,6 +233,25 @@ pub fn bench_sequence(
 
 fn ms(d: std::time::Duration) -> f64 {
     d.as_secs_f64() * 1e3
+}
+
+/// CPU time used so far by all threads of this process, in ns (Linux:
+/// the sum of `/proc/self/task/*/schedstat`); `None` elsewhere.
+pub fn process_cpu_ns() -> Option<u64> {
+    let mut total = 0u64;
+    for entry in std::fs::read_dir("/proc/self/task").ok()? {
+        let path = entry.ok()?.path().join("schedstat");
+        // A thread may end between listing and reading: skip it.
+        if let Ok(text) = std::fs::read_to_string(path)
+            && let Some(ns) = text
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+        {
+            total += ns;
+        }
+    }
+    Some(total)
 }
 
 /// The machine a benchmark ran on.

@@ -93,7 +93,7 @@ impl FrameTree {
         }
         let rotation = tree_rotation();
         let rotated = transform_points(rotation, points);
-        let tree = Tree::new_from_slice_parallel(&rotated).map_err(|e| TemporalError::Tree {
+        let tree = Tree::new_from_slice(&rotated).map_err(|e| TemporalError::Tree {
             what: what.to_string(),
             msg: e.to_string(),
         })?;

@@ -80,18 +80,15 @@ pub struct Correspondences {
 pub struct StageTimes {
     /// Moving frame t's points into each previous frame.
     pub align: Duration,
-    /// Building frame t's kd-tree (it serves frames t+1 .. t+K).
+    /// The nearest-neighbour stage: building frame t's kd-tree (it serves
+    /// frames t+1 .. t+K) and the queries, which run at the same time.
+    pub nn: Duration,
+    /// Of `nn`: the tree build (overlaps the queries).
     pub nn_build: Duration,
-    /// The nearest-neighbour queries.
+    /// Of `nn`: the queries.
     pub nn_query: Duration,
     /// Filling the feature matrix.
     pub features: Duration,
-}
-
-impl StageTimes {
-    pub fn nn(&self) -> Duration {
-        self.nn_build + self.nn_query
-    }
 }
 
 /// The result of pushing frame t: the frame, its correspondences, times.
@@ -130,34 +127,113 @@ pub fn correspond(
     previous: &[(Arc<Frame>, usize)],
     times: &mut StageTimes,
 ) -> Correspondences {
-    let mut slots: Vec<Slot> = Vec::with_capacity(previous.len());
-    for (frame, frames_back) in previous {
-        let t_from_u = if Arc::ptr_eq(frame, current) {
-            DMat4::IDENTITY
-        } else {
-            current.velo_from_world * frame.world_from_velo
-        };
-        let neighbours = if let Some(done) = slots.iter().find(|s| Arc::ptr_eq(&s.frame, frame)) {
-            done.neighbours.clone()
-        } else if Arc::ptr_eq(frame, current) {
-            Arc::new(Neighbours::identity(current.len()))
-        } else {
-            let t0 = Instant::now();
-            let u_from_t = frame.velo_from_world * current.world_from_velo;
-            let queries = transform_points(frame.tree.rotation() * u_from_t, &current.scan.xyz);
-            let t1 = Instant::now();
-            let nb = frame.tree.nearest_all_prepared(&queries);
-            times.align += t1 - t0;
-            times.nn_query += t1.elapsed();
-            Arc::new(nb)
-        };
-        slots.push(Slot {
-            frame: frame.clone(),
-            frames_back: *frames_back,
-            t_from_u,
-            neighbours,
-        });
+    let sources: Vec<Option<(Arc<Frame>, usize)>> = previous
+        .iter()
+        .map(|(f, b)| (!Arc::ptr_eq(f, current)).then(|| (f.clone(), *b)))
+        .collect();
+    let (_, found) = search(
+        current.world_from_velo,
+        &current.scan.xyz,
+        &sources,
+        None,
+        times,
+    );
+    assemble(current, &sources, found)
+}
+
+/// The searches of one frame. `sources[j]`: previous frame t-1-j, `None`
+/// for the frame itself. Distinct frames are searched once. With `build`,
+/// the frame's own tree is built at the same time as the queries run
+/// (`rayon::join`: the build's serial parts overlap the parallel queries).
+/// Returns the tree (when built) and, per distinct source, its neighbours.
+fn search(
+    world_from_velo: DMat4,
+    xyz: &[[f32; 3]],
+    sources: &[Option<(Arc<Frame>, usize)>],
+    build: Option<&str>,
+    times: &mut StageTimes,
+) -> (
+    Option<Result<FrameTree>>,
+    Vec<(Arc<Frame>, Arc<Neighbours>)>,
+) {
+    let t0 = Instant::now();
+    let mut distinct: Vec<Arc<Frame>> = Vec::new();
+    for (f, _) in sources.iter().flatten() {
+        if !distinct.iter().any(|d| Arc::ptr_eq(d, f)) {
+            distinct.push(f.clone());
+        }
     }
+    let queries: Vec<Vec<[f32; 3]>> = distinct
+        .iter()
+        .map(|f| transform_points(f.tree.rotation() * f.velo_from_world * world_from_velo, xyz))
+        .collect();
+    times.align += t0.elapsed();
+    let t1 = Instant::now();
+    let run_queries = || {
+        distinct
+            .iter()
+            .zip(&queries)
+            .map(|(f, q)| {
+                let t = Instant::now();
+                let nb = f.tree.nearest_all_prepared(q);
+                (Arc::new(nb), t.elapsed())
+            })
+            .collect::<Vec<_>>()
+    };
+    let (tree, results) = match build {
+        Some(label) => {
+            let (tree, results) = rayon::join(
+                || {
+                    let t = Instant::now();
+                    (FrameTree::build(xyz, label), t.elapsed())
+                },
+                run_queries,
+            );
+            times.nn_build += tree.1;
+            (Some(tree.0), results)
+        }
+        None => (None, run_queries()),
+    };
+    times.nn_query += results.iter().map(|(_, d)| *d).sum::<Duration>();
+    times.nn += t1.elapsed();
+    let found = distinct
+        .into_iter()
+        .zip(results)
+        .map(|(f, (nb, _))| (f, nb))
+        .collect();
+    (tree, found)
+}
+
+fn assemble(
+    current: &Arc<Frame>,
+    sources: &[Option<(Arc<Frame>, usize)>],
+    found: Vec<(Arc<Frame>, Arc<Neighbours>)>,
+) -> Correspondences {
+    let mut identity: Option<Arc<Neighbours>> = None;
+    let slots = sources
+        .iter()
+        .map(|src| match src {
+            Some((f, back)) => Slot {
+                frame: f.clone(),
+                frames_back: *back,
+                t_from_u: current.velo_from_world * f.world_from_velo,
+                neighbours: found
+                    .iter()
+                    .find(|(g, _)| Arc::ptr_eq(f, g))
+                    .unwrap()
+                    .1
+                    .clone(),
+            },
+            None => Slot {
+                frame: current.clone(),
+                frames_back: 0,
+                t_from_u: DMat4::IDENTITY,
+                neighbours: identity
+                    .get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())))
+                    .clone(),
+            },
+        })
+        .collect();
     Correspondences { slots }
 }
 
@@ -214,22 +290,34 @@ impl CorrespondenceStream {
                 ),
             });
         }
+        validate_scan(&label, &scan)?;
+        validate_scores(&label, scan.len(), None, &scores)?;
         let mut times = StageTimes::default();
-        let t0 = Instant::now();
-        let current = Arc::new(Frame::new(label, world_from_velo, scan, scores)?);
-        times.nn_build = t0.elapsed();
-        let previous: Vec<(Arc<Frame>, usize)> = (1..=self.k)
+        // Before the start: the earliest frame (still in the ring, nothing
+        // was dropped yet), or frame 0 itself (`None`).
+        let sources: Vec<Option<(Arc<Frame>, usize)>> = (1..=self.k)
             .map(|j| match self.ring.get(j - 1) {
-                Some(f) => (f.clone(), j),
-                // Before the start: the earliest frame (still in the ring,
-                // nothing was dropped yet), or frame 0 itself.
-                None => match self.ring.back() {
-                    Some(f) => (f.clone(), self.ring.len()),
-                    None => (current.clone(), 0),
-                },
+                Some(f) => Some((f.clone(), j)),
+                None => self.ring.back().map(|f| (f.clone(), self.ring.len())),
             })
             .collect();
-        let correspondences = correspond(&current, &previous, &mut times);
+        let (tree, found) = search(
+            world_from_velo,
+            &scan.xyz,
+            &sources,
+            Some(&label),
+            &mut times,
+        );
+        let tree = tree.expect("built")?;
+        let current = Arc::new(Frame {
+            label,
+            world_from_velo,
+            velo_from_world: world_from_velo.inverse(),
+            scan,
+            scores,
+            tree,
+        });
+        let correspondences = assemble(&current, &sources, found);
         self.q = Some(current.scores.q);
         self.ring.push_front(current.clone());
         self.ring.truncate(self.k);
