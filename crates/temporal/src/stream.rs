@@ -146,16 +146,16 @@ pub fn correspond(
 /// the frame's own tree is built at the same time as the queries run
 /// (`rayon::join`: the build's serial parts overlap the parallel queries).
 /// Returns the tree (when built) and, per distinct source, its neighbours.
+/// Per distinct searched frame, its neighbours.
+type Found = Vec<(Arc<Frame>, Arc<Neighbours>)>;
+
 fn search(
     world_from_velo: DMat4,
     xyz: &[[f32; 3]],
     sources: &[Option<(Arc<Frame>, usize)>],
     build: Option<&str>,
     times: &mut StageTimes,
-) -> (
-    Option<Result<FrameTree>>,
-    Vec<(Arc<Frame>, Arc<Neighbours>)>,
-) {
+) -> (Option<Result<FrameTree>>, Found) {
     let t0 = Instant::now();
     let mut distinct: Vec<Arc<Frame>> = Vec::new();
     for (f, _) in sources.iter().flatten() {
@@ -207,7 +207,7 @@ fn search(
 fn assemble(
     current: &Arc<Frame>,
     sources: &[Option<(Arc<Frame>, usize)>],
-    found: Vec<(Arc<Frame>, Arc<Neighbours>)>,
+    found: Found,
 ) -> Correspondences {
     let mut identity: Option<Arc<Neighbours>> = None;
     let slots = sources
