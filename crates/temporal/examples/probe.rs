@@ -62,6 +62,13 @@ fn main() {
     let rc = transform_points(rot, &c.xyz);
     let rq2 = transform_points(rot * m2, &b.xyz);
     type T16 = KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, 16>, 3, 16>;
+    run!("t-1 unrotated", T16, &a.xyz, qs);
+    run!("t-1 eytz arenas 8", KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, 8>, 3, 8>, &ra, rq);
+    run!("t-1 eytz arenas 24", KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, 24>, 3, 24>, &ra, rq);
+    run!("t-1 eytz arenas 32", KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, 32>, 3, 32>, &ra, rq);
+    run!("t-1 eytz flat 16", KdTree<f32, u32, Eytzinger, FlatVec<f32, u32, 3, 16>, 3, 16>, &ra, rq);
+    run!("t-1 donnelly3 flat 16", KdTree<f32, u32, Donnelly<3>, FlatVec<f32, u32, 3, 16>, 3, 16>, &ra, rq);
+    run!("self queries", T16, &ra, ra);
     run!("t-1 scan order", T16, &ra, rq);
     run!("t-2 scan order", T16, &rc, rq2);
     let mut shuffled = rq2.clone();

@@ -141,14 +141,14 @@ pub fn correspond(
     assemble(current, &sources, found)
 }
 
+/// Per distinct searched frame, its neighbours.
+type Found = Vec<(Arc<Frame>, Arc<Neighbours>)>;
+
 /// The searches of one frame. `sources[j]`: previous frame t-1-j, `None`
 /// for the frame itself. Distinct frames are searched once. With `build`,
 /// the frame's own tree is built at the same time as the queries run
 /// (`rayon::join`: the build's serial parts overlap the parallel queries).
 /// Returns the tree (when built) and, per distinct source, its neighbours.
-/// Per distinct searched frame, its neighbours.
-type Found = Vec<(Arc<Frame>, Arc<Neighbours>)>;
-
 fn search(
     world_from_velo: DMat4,
     xyz: &[[f32; 3]],
