@@ -1,8 +1,131 @@
-//! `p2net predict` (not built yet).
+//! `p2net predict`: per-point class scores (and predictions) of a trained
+//! base segmenter for every frame of the given sequences.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use p2net_kitti::{Dataset, ScoreDtype};
+use p2net_segmenters::{Segmenter, Which, device_from_name, predict_sequence};
+
+use crate::common::{ConfigArg, progress};
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dtype {
+    F16,
+    F32,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Weights {
+    /// Best validation mIoU
+    Best,
+    /// Last finished epoch
+    Last,
+}
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Run directory of `p2net train-base`
+    #[arg(long, value_name = "RUN")]
+    pub model: PathBuf,
+    /// Dataset root in SemanticKITTI layout
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// Sequences to score
+    #[arg(long, value_name = "LIST")]
+    pub sequences: String,
+    /// Output root: SCORES/sequences/XX/scores/NNNNNN.npy and predictions/NNNNNN.label
+    #[arg(long, value_name = "SCORES")]
+    pub out: PathBuf,
+    /// Score file precision
+    #[arg(long, value_enum, default_value = "f16")]
+    pub dtype: Dtype,
+    #[arg(long, value_enum, default_value = "best")]
+    pub weights: Weights,
+    /// Points the network takes per frame [default: the training --points]
+    #[arg(long, value_name = "N")]
+    pub points: Option<usize>,
+    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Print a JSON summary at the end
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`p2net predict` is not implemented yet")
+pub fn run(args: Args) -> Result<()> {
+    let labels = args.config.load()?;
+    let ds = Dataset::open(&args.dataset).context("--dataset")?;
+    let ids = p2net_kitti::parse_sequence_list(&args.sequences)?;
+    let device = device_from_name(&args.device)?;
+    let which = match args.weights {
+        Weights::Best => Which::Best,
+        Weights::Last => Which::Last,
+    };
+    let mut seg = Segmenter::load(&args.model, which, &labels, &device)
+        .with_context(|| format!("--model {}", args.model.display()))?;
+    if let Some(p) = args.points {
+        seg = seg.with_points(p);
+    }
+    let dtype = match args.dtype {
+        Dtype::F16 => ScoreDtype::F16,
+        Dtype::F32 => ScoreDtype::F32,
+    };
+    // Every sequence checked before any work.
+    let mut total = 0usize;
+    for id in &ids {
+        total += ds.sequence(id)?.frames.len();
+    }
+    let out = Dataset::new(&args.out);
+    let bar = progress(total as u64, "predict");
+    let mut results = Vec::new();
+    for id in &ids {
+        let r = predict_sequence(&seg, &ds, id, &out, dtype, &labels, &mut |_| bar.inc(1))?;
+        let ms = 1000.0 * r.timing.total() / r.frames.max(1) as f64;
+        let miou = r
+            .confusion
+            .as_ref()
+            .map(|c| c.report(&labels.learning_ignore).miou);
+        bar.println(format!(
+            "sequence {id}: {} frames, {} points, {ms:.1} ms/frame (network {:.1} ms){}",
+            r.frames,
+            r.points,
+            1000.0 * r.timing.network / r.frames.max(1) as f64,
+            miou.map(|m| format!(", mIoU {:.2} %", 100.0 * m))
+                .unwrap_or_default()
+        ));
+        results.push((r, miou, ms));
+    }
+    bar.finish_and_clear();
+    if args.json {
+        let seqs: Vec<_> = results
+            .iter()
+            .map(|(r, miou, ms)| {
+                serde_json::json!({
+                    "sequence": r.sequence, "frames": r.frames, "points": r.points,
+                    "ms_per_frame": ms,
+                    "ms_per_frame_network": 1000.0 * r.timing.network / r.frames.max(1) as f64,
+                    "seconds": r.seconds, "miou": miou,
+                })
+            })
+            .collect();
+        let v = serde_json::json!({
+            "model": args.model.display().to_string(),
+            "arch": seg.arch(),
+            "points": seg.points,
+            "out": args.out.display().to_string(),
+            "sequences": seqs,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{} scores of {} frames -> {}",
+            seg.arch(),
+            total,
+            args.out.display()
+        );
+    }
+    Ok(())
 }

@@ -7,6 +7,8 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::store::{ModuleRecord, ModuleSnapshot, SafetensorsStore};
 
 use burn::tensor::{Bytes, Device, Gradients, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SegError};
@@ -74,12 +76,13 @@ impl ArchConfig {
         }
     }
 
-    /// A freshly initialised network (burn's default init from the device
-    /// RNG: seed the device first for a reproducible start).
-    pub fn init(&self, device: &Device) -> Net {
+    /// A freshly initialised network, drawn from a ChaCha8 stream seeded
+    /// with `seed` (see [`crate::nets::seeded_linear`]).
+    pub fn init(&self, device: &Device, seed: u64) -> Net {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         match self {
-            ArchConfig::PointNet(c) => Net::PointNet(PointNet::new(c, device)),
-            ArchConfig::PointNet2(c) => Net::PointNet2(PointNet2::new(c, device)),
+            ArchConfig::PointNet(c) => Net::PointNet(PointNet::new(c, &mut rng, device)),
+            ArchConfig::PointNet2(c) => Net::PointNet2(PointNet2::new(c, &mut rng, device)),
         }
     }
 }
@@ -163,7 +166,7 @@ impl Net {
         bytes: Vec<u8>,
         device: &Device,
     ) -> std::result::Result<Net, String> {
-        let mut net = arch.init(device);
+        let mut net = arch.init(device, 0);
         let mut store = SafetensorsStore::from_bytes(Some(bytes));
         let result = match &mut net {
             Net::PointNet(m) => m.load_from(&mut store),
@@ -417,7 +420,6 @@ mod tests {
     fn safetensors_round_trip_gives_identical_outputs() {
         let device = Device::flex();
         let ad = device.clone().autodiff();
-        ad.seed(3);
         let pts: Vec<[f32; 3]> = (0..300)
             .map(|i| {
                 let t = i as f32 * 0.37;
@@ -443,7 +445,7 @@ mod tests {
             let p = arch.prepare(&pts, &rem);
             // One training-mode forward moves the BatchNorm running stats
             // away from their initial values.
-            let net = arch.init(&ad);
+            let net = arch.init(&ad, 3);
             let _ = net.forward(&p, &ad);
             let valid = net.valid();
             let bytes = valid.to_safetensors().unwrap();
@@ -454,10 +456,10 @@ mod tests {
             assert_eq!(a, b, "{}", arch.name());
             // Training state bytes round trip too.
             let state = valid.state_bytes().unwrap();
-            let again = arch.init(&device).load_state(state).unwrap();
+            let again = arch.init(&device, 4).load_state(state).unwrap();
             assert_eq!(a, host(again.forward(&p, &device)));
             // A fresh network differs.
-            let fresh = arch.init(&device);
+            let fresh = arch.init(&device, 5);
             assert_ne!(a, host(fresh.forward(&p, &device)));
             // Wrong shape is refused.
             let wrong = match &arch {

@@ -6,16 +6,35 @@
 //! normalises over the points of the frame (the groups' points for the
 //! set-abstraction MLPs).
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::geom::{self, Tree};
 
 /// Input channels per point: x, y, z, remission.
 pub const IN_CHANNELS: usize = 4;
+
+/// A Linear layer with weights and bias drawn from `U(-k, k)`, `k = 1 /
+/// sqrt(d_in)` (burn's and PyTorch's default) from `rng`, so that a seed
+/// gives the same network whatever burn's global RNG did before.
+pub fn seeded_linear(d_in: usize, d_out: usize, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
+    let k = 1.0 / (d_in as f32).sqrt();
+    let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.random_range(-k..k)).collect();
+    let b: Vec<f32> = (0..d_out).map(|_| rng.random_range(-k..k)).collect();
+    let mut linear = LinearConfig::new(d_in, d_out).init(device);
+    linear.weight =
+        Param::from_tensor(Tensor::from_data(TensorData::new(w, [d_in, d_out]), device));
+    linear.bias = Some(Param::from_tensor(Tensor::from_data(
+        TensorData::new(b, [d_out]),
+        device,
+    )));
+    linear
+}
 
 /// A shared MLP: Linear, BatchNorm, ReLU for every layer.
 #[derive(Module, Debug)]
@@ -26,10 +45,10 @@ pub struct Mlp {
 
 impl Mlp {
     /// `widths[0]` in, then one layer per further width.
-    pub fn new(widths: &[usize], device: &Device) -> Mlp {
+    pub fn new(widths: &[usize], rng: &mut ChaCha8Rng, device: &Device) -> Mlp {
         let layers = widths
             .windows(2)
-            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .map(|w| seeded_linear(w[0], w[1], rng, device))
             .collect();
         let norms = widths[1..]
             .iter()
@@ -133,7 +152,7 @@ pub struct PointNet {
 }
 
 impl PointNet {
-    pub fn new(c: &PointNetConfig, device: &Device) -> PointNet {
+    pub fn new(c: &PointNetConfig, rng: &mut ChaCha8Rng, device: &Device) -> PointNet {
         let mut w = vec![IN_CHANNELS];
         w.extend(&c.local);
         let local_out = *w.last().unwrap();
@@ -143,10 +162,10 @@ impl PointNet {
         h.extend(&c.head);
         let head_out = *h.last().unwrap();
         PointNet {
-            local: Mlp::new(&w, device),
-            global: Mlp::new(&g, device),
-            head: Mlp::new(&h, device),
-            out: LinearConfig::new(head_out, c.q).init(device),
+            local: Mlp::new(&w, rng, device),
+            global: Mlp::new(&g, rng, device),
+            head: Mlp::new(&h, rng, device),
+            out: seeded_linear(head_out, c.q, rng, device),
         }
     }
 
@@ -379,7 +398,7 @@ fn int_tensor(v: &[u32], device: &Device) -> Tensor<1, Int> {
 }
 
 impl PointNet2 {
-    pub fn new(c: &PointNet2Config, device: &Device) -> PointNet2 {
+    pub fn new(c: &PointNet2Config, rng: &mut ChaCha8Rng, device: &Device) -> PointNet2 {
         // Feature widths per level: level 0 = input channels.
         let mut feat = vec![IN_CHANNELS];
         let mut sa = Vec::new();
@@ -387,7 +406,7 @@ impl PointNet2 {
             let mut w = vec![feat.last().unwrap() + 3];
             w.extend(&l.mlp);
             feat.push(*w.last().unwrap());
-            sa.push(Mlp::new(&w, device));
+            sa.push(Mlp::new(&w, rng, device));
         }
         // Feature propagation, coarsest first: interpolated (current) +
         // skip (the finer level's SA output).
@@ -398,7 +417,7 @@ impl PointNet2 {
             let mut w = vec![cur + feat[finer]];
             w.extend(widths);
             cur = *w.last().unwrap();
-            fp.push(Mlp::new(&w, device));
+            fp.push(Mlp::new(&w, rng, device));
         }
         let mut h = vec![cur];
         h.extend(&c.head);
@@ -406,8 +425,8 @@ impl PointNet2 {
         PointNet2 {
             sa,
             fp,
-            head: Mlp::new(&h, device),
-            out: LinearConfig::new(head_out, c.q).init(device),
+            head: Mlp::new(&h, rng, device),
+            out: seeded_linear(head_out, c.q, rng, device),
         }
     }
 

@@ -279,8 +279,7 @@ pub fn train(
 
     let plain = device.clone().inner();
     let ad = plain.clone().autodiff();
-    ad.seed(settings.seed);
-    let mut net = opts.arch.init(&ad);
+    let mut net = opts.arch.init(&ad, mix(settings.seed, 0x1417));
     let mut optim = AdamConfig::new().init();
     let mut progress = Progress {
         epochs_done: 0,
