@@ -354,6 +354,9 @@ impl SequenceSim {
     /// `T_i`: the Velodyne frame of scan `frame` to that of scan 0.
     pub fn velo0_from_velo(&self, frame: usize) -> DMat4 {
         let w = &self.scene.world_from_velo;
+        if frame == 0 {
+            return DMat4::IDENTITY;
+        }
         w[0].inverse() * w[frame]
     }
 
@@ -363,7 +366,10 @@ impl SequenceSim {
         let tr = cam_from_velo();
         let tr_inv = tr.inverse();
         (0..self.cfg.frames)
-            .map(|i| tr * self.velo0_from_velo(i) * tr_inv)
+            .map(|i| match i {
+                0 => DMat4::IDENTITY,
+                _ => tr * self.velo0_from_velo(i) * tr_inv,
+            })
             .collect()
     }
 

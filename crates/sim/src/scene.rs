@@ -509,7 +509,7 @@ impl Scene {
                 let s1 = if forced { s1.max(s0 + 70.0) } else { s1 };
                 let parking = forced || b.p(0.6);
                 let edge_line = b.p(0.6);
-                let verge_other = !forced && b.p(0.3);
+                let verge_other = !forced && b.p(0.4);
                 let verge = if verge_other {
                     b.surf_r(OTHER_GROUND, 0.22, 0.36)
                 } else {
@@ -1101,11 +1101,13 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
             let mut forced = if near_ego {
                 vec![
                     Thing::Car,
-                    Thing::Truck,
+                    Thing::Car,
                     Thing::Motorcycle,
                     Thing::Car,
-                    Thing::Bus,
+                    Thing::Truck,
                     Thing::Car,
+                    Thing::Car,
+                    Thing::Bus,
                 ]
             } else {
                 Vec::new()
