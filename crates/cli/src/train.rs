@@ -1,8 +1,263 @@
-//! `p2net train` (not built yet).
+//! `p2net train`: train P²Net on the scores of training sequences, with
+//! the official validation mIoU after every epoch.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses};
+use p2net_metrics::ConfusionMatrix;
+use p2net_models::{
+    FoldedNet, FrameSource, NetConfig, PointSampler, RunConfig, SourceError, TrainEvent,
+    TrainFrame, TrainSettings, device_from_name, train,
+};
+use p2net_temporal::{DEFAULT_PREV, features_for_frame};
+
+use crate::common::{ConfigArg, progress};
+use crate::refine::{Producer, ground_truth, preflight, refined_scores, stream_sequence};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset root in SemanticKITTI layout (with labels/ for the sequences used)
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy (the segmenter's probabilities)
+    #[arg(long, value_name = "DIR")]
+    pub scores: PathBuf,
+    /// Training sequences
+    #[arg(long, value_name = "LIST", default_value = "00-03,06,07,09,10")]
+    pub train: String,
+    /// Validation sequences (official mIoU after every epoch; "" for none)
+    #[arg(long, value_name = "LIST", default_value = "08")]
+    pub val: String,
+    /// Run directory: config.json, metrics.csv, last/best.safetensors, state/
+    #[arg(long, value_name = "RUN")]
+    pub out: PathBuf,
+    /// Number of previous frames K
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    pub prev: usize,
+    /// Points sampled per frame and step (all if a frame has fewer)
+    #[arg(long, value_name = "N", default_value_t = 75_000)]
+    pub points: usize,
+    #[arg(long, value_name = "N", default_value_t = 43)]
+    pub epochs: usize,
+    /// Initial learning rate (Adam)
+    #[arg(long, value_name = "LR", default_value_t = 0.01)]
+    pub lr: f64,
+    /// Learning rate multiplier per epoch: lr * lr_decay^epoch
+    #[arg(long, value_name = "F", default_value_t = 0.9)]
+    pub lr_decay: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Hidden layer widths
+    #[arg(
+        long,
+        value_name = "LIST",
+        default_value = "128,1024,512,256,128",
+        value_delimiter = ','
+    )]
+    pub hidden: Vec<usize>,
+    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Continue the interrupted run in --out from its last finished epoch
+    #[arg(long)]
+    pub resume: bool,
+    /// Training frames built ahead of the network
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    pub prefetch: usize,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Print a JSON summary at the end
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`p2net train` is not implemented yet")
+struct KittiFrames {
+    seqs: Vec<(Sequence, SequencePoses)>,
+    items: Vec<(usize, u32)>,
+    scores: Dataset,
+    k: usize,
+    q: usize,
+    map: RawToTrain,
+}
+
+impl FrameSource for KittiFrames {
+    fn num_frames(&self) -> usize {
+        self.items.len()
+    }
+
+    fn load(&self, index: usize, sampler: &PointSampler) -> Result<TrainFrame, SourceError> {
+        let (s, frame) = self.items[index];
+        let (seq, poses) = &self.seqs[s];
+        let f = features_for_frame(seq, poses, Some(&self.scores), frame, self.k, self.q)?;
+        let labels = ground_truth(seq, frame, f.n, &self.map)
+            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
+        Ok(sampler.apply(TrainFrame {
+            n: f.n,
+            cols: f.cols,
+            features: f.data,
+            labels,
+        }))
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config = args.config.load()?;
+    let q = config.num_classes();
+    let ds = Dataset::open(&args.dataset).context("--dataset")?;
+    let scores = Dataset::open(&args.scores).context("--scores")?;
+    let train_ids = p2net_kitti::parse_sequence_list(&args.train)?;
+    let val_ids = if args.val.trim().is_empty() {
+        Vec::new()
+    } else {
+        p2net_kitti::parse_sequence_list(&args.val)?
+    };
+    let device = device_from_name(&args.device)?;
+
+    // Everything checked before any work: sequences, labels, poses, q.
+    let mut seqs = Vec::new();
+    let mut items = Vec::new();
+    for id in &train_ids {
+        let (seq, poses) = preflight(&ds, &scores, id, q, true)?;
+        items.extend(seq.frames.iter().map(|&f| (seqs.len(), f)));
+        seqs.push((seq, poses));
+    }
+    let mut val = Vec::new();
+    for id in &val_ids {
+        val.push(preflight(&ds, &scores, id, q, true)?);
+    }
+
+    let run_config = RunConfig {
+        p2net_version: p2net_models::P2NET_VERSION.into(),
+        net: NetConfig {
+            q,
+            k: args.prev,
+            hidden: args.hidden.clone(),
+        },
+        train: TrainSettings {
+            epochs: args.epochs,
+            points: args.points,
+            lr: args.lr,
+            lr_decay: args.lr_decay,
+            seed: args.seed,
+            prefetch: args.prefetch,
+        },
+        label_config_fingerprint: config.fingerprint(),
+        train_sequences: train_ids.clone(),
+        val_sequences: val_ids.clone(),
+        extra: serde_json::json!({
+            "dataset": args.dataset.display().to_string(),
+            "scores": args.scores.display().to_string(),
+            "label_config": args.config.config.as_ref().map(|p| p.display().to_string()),
+            "device": args.device,
+        }),
+    };
+    let source = KittiFrames {
+        seqs,
+        items,
+        scores: Dataset::open(&args.scores)?,
+        k: args.prev,
+        q,
+        map: config.raw_to_train(),
+    };
+    let frames = source.num_frames();
+    let classes = config.scored_classes();
+    let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
+    let map = config.raw_to_train();
+
+    let mut validate = |_epoch: usize, net: &FoldedNet| -> Result<f64, SourceError> {
+        if val.is_empty() {
+            return Ok(f64::NAN);
+        }
+        let mut conf = ConfusionMatrix::new(q);
+        for (seq, poses) in &val {
+            stream_sequence(
+                seq,
+                poses,
+                &scores,
+                q,
+                Producer::Features { k: args.prev },
+                |fw| {
+                    let refined = refined_scores(fw.work, Some(net), q)?;
+                    let pred: Vec<u32> = refined
+                        .argmax_among(&classes)
+                        .iter()
+                        .map(|&c| c as u32)
+                        .collect();
+                    let gt = ground_truth(seq, fw.frame, refined.n, &map)?;
+                    conf.add_all(&pred, &gt);
+                    Ok(())
+                },
+            )
+            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
+        }
+        Ok(conf.report(&ignore).miou)
+    };
+
+    let bar = progress((frames * args.epochs) as u64, "train");
+    let mut on_event = |ev: TrainEvent<'_>| match ev {
+        TrainEvent::Step {
+            epoch, step, loss, ..
+        } => {
+            bar.set_position((epoch * frames + step + 1) as u64);
+            bar.set_message(format!("ep {epoch} loss {loss:.3}"));
+        }
+        TrainEvent::Validating { epoch } => bar.set_message(format!("ep {epoch} val")),
+        TrainEvent::Epoch(r) => {
+            bar.set_position(((r.epoch + 1) * frames) as u64);
+            bar.println(format!(
+                "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s{}",
+                r.epoch,
+                r.loss,
+                r.lr,
+                100.0 * r.val_miou,
+                r.seconds,
+                if r.best { "  (best)" } else { "" }
+            ));
+        }
+    };
+    let summary = train(
+        &args.out,
+        &run_config,
+        args.resume,
+        &device,
+        &source,
+        &mut validate,
+        &mut on_event,
+    )?;
+    bar.finish_and_clear();
+    if args.json {
+        let reports: Vec<_> = summary
+            .reports
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "epoch": r.epoch, "loss": r.loss, "lr": r.lr,
+                    "val_miou": r.val_miou, "seconds": r.seconds, "best": r.best,
+                })
+            })
+            .collect();
+        let v = serde_json::json!({
+            "out": args.out.display().to_string(),
+            "start_epoch": summary.start_epoch,
+            "epochs": args.epochs,
+            "frames_per_epoch": frames,
+            "best_epoch": summary.best_epoch,
+            "best_val_miou": summary.best_miou,
+            "reports": reports,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "trained {} epochs (from epoch {}) on {frames} frames of {} -> {}",
+            summary.reports.len(),
+            summary.start_epoch,
+            train_ids.join(","),
+            args.out.display()
+        );
+        if let (Some(e), Some(m)) = (summary.best_epoch, summary.best_miou) {
+            println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m);
+        }
+    }
+    Ok(())
 }
