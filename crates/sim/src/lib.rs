@@ -82,8 +82,8 @@ impl SimConfig {
     /// Checks that every setting is in a range the simulator supports.
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |msg: String| Err(SimError::Config(msg));
-        if self.frames == 0 || self.frames > 100_000 {
-            return bad(format!("frames must be 1..=100000, got {}", self.frames));
+        if self.frames == 0 || self.frames > 20_000 {
+            return bad(format!("frames must be 1..=20000, got {}", self.frames));
         }
         if self.beams == 0 || self.beams > 512 {
             return bad(format!("beams must be 1..=512, got {}", self.beams));

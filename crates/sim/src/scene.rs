@@ -150,20 +150,33 @@ impl Side {
     }
 }
 
-/// A moving thing: its mesh in its own frame and its pose per frame.
+/// A moving thing: its mesh in its own frame and its path along the road.
 pub(crate) struct Mover {
     pub mesh: Mesh,
     pub bvh: Bvh,
     pub center: Vec3,
     pub radius: f32,
-    /// `world_from_local` per frame, `None` where it is off the modelled road.
-    pub poses: Vec<Option<Affine3A>>,
+    s_start: f32,
+    /// Metres along the road per frame (negative: oncoming).
+    speed: f32,
+    d: f32,
+    z: f32,
+}
+
+impl Mover {
+    /// `world_from_local` at `frame`, `None` where it is off the modelled road.
+    pub fn pose(&self, road: &Road, frame: usize) -> Option<Affine3A> {
+        let s = self.s_start + self.speed * frame as f32;
+        let yaw = if self.speed < 0.0 { PI } else { 0.0 };
+        (s > 2.0 && s < road.len() - 2.0).then(|| road.frame(s, self.d, self.z, yaw))
+    }
 }
 
 pub(crate) struct Scene {
     pub surfaces: Vec<Surface>,
     pub mesh: Mesh,
     pub movers: Vec<Mover>,
+    pub road: Road,
     /// Sensor pose per frame in the simulator's world (z up, road at z = 0).
     pub world_from_velo: Vec<DMat4>,
 }
@@ -605,6 +618,7 @@ impl Scene {
             surfaces: b.surfaces,
             mesh: b.mesh,
             movers,
+            road,
             world_from_velo,
         }
     }
@@ -1512,14 +1526,9 @@ fn movers(
         let aabb = mesh.aabb();
         let center = (aabb.mins + aabb.maxs) * 0.5;
         let radius = (aabb.maxs - aabb.mins).length() * 0.5;
-        let yaw = if v < 0.0 { PI } else { 0.0 };
-        let poses: Vec<Option<Affine3A>> = (0..frames)
-            .map(|f| {
-                let s = s_start + v * f as f32;
-                (s > 2.0 && s < len - 2.0).then(|| road.frame(s, d, z, yaw))
-            })
-            .collect();
-        if poses.iter().all(Option::is_none) {
+        // skip things that never come onto the modelled road
+        let s_last = s_start + v * frames.saturating_sub(1) as f32;
+        if s_start.max(s_last) <= 2.0 || s_start.min(s_last) >= len - 2.0 {
             continue;
         }
         let bvh = mesh.bvh();
@@ -1528,7 +1537,10 @@ fn movers(
             bvh,
             center,
             radius,
-            poses,
+            s_start,
+            speed: v,
+            d,
+            z,
         });
     }
     out

@@ -123,7 +123,7 @@ impl Caster<'_> {
         let mut active = Vec::new();
         let mut boxes = Vec::new();
         for m in &self.scene.movers {
-            let Some(world_from_local) = m.poses[frame] else {
+            let Some(world_from_local) = m.pose(&self.scene.road, frame) else {
                 continue;
             };
             let c = world_from_local.transform_point3(m.center);
@@ -139,7 +139,8 @@ impl Caster<'_> {
                 local_from_world: world_from_local.inverse(),
             });
         }
-        let movers_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &boxes);
+        let movers_bvh =
+            (!boxes.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &boxes));
         let ego = ego_boxes();
         let frame_key = mix(self.seed ^ (frame as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
 
@@ -163,7 +164,7 @@ impl Caster<'_> {
                 best = t;
                 hit = Some((normal(&tris[k as usize]), self.scene.mesh.surf[k as usize]));
             }
-            if !active.is_empty()
+            if let Some(movers_bvh) = &movers_bvh
                 && let Some((k, h)) = movers_bvh.find_best(
                     best,
                     |node, so_far| node.cast_ray(&ray, so_far),
