@@ -115,6 +115,10 @@ fn to_json(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) -> s
         "scores": scores,
         "stages_ms": stages,
         "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
+        "cpu_ms": r.cpu_ms.map(|c| serde_json::json!({
+            "load": c[0], "align_nn": c[1], "features": c[2],
+            "note": "median CPU time of all threads together, ms per frame",
+        })),
         "statistic": "median over frames, ms per frame",
         "machine": {
             "cpu": m.cpu,
@@ -136,7 +140,17 @@ fn print_table(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) 
         println!("{s:<10} {v:>12.2}");
     }
     println!(
-        "(nn = tree build {:.2} ms + queries {:.2} ms; paper, Table IV: nearest-neighbour search 1039.79 ms)",
+        "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",
         r.nn_build_ms, r.nn_query_ms
     );
+    if let Some(c) = r.cpu_ms {
+        println!(
+            "CPU time, all threads together (median ms per frame): load {:.2}, align + nn {:.2}, features {:.2}; divided by {} threads: {:.2} for align + nn + features",
+            c[0],
+            c[1],
+            c[2],
+            m.threads,
+            (c[1] + c[2]) / m.threads as f64
+        );
+    }
 }
