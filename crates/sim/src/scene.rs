@@ -538,7 +538,7 @@ impl Scene {
                 } else {
                     Frontage::Open
                 };
-                let verge_trees = forced || b.p(0.6);
+                let verge_trees = forced || b.p(0.75);
                 let strip = if parking {
                     b.surf_r(PARKING, 0.18, 0.33)
                 } else {
@@ -1316,6 +1316,15 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
                             fence_along(b, road, sg, x, x + w, v + 0.3, z_far);
                         } else {
                             hedge(b, road, sg, x, x + w, v + 0.6, z_far);
+                        }
+                    } else if sb > 1.5 && b.p(0.4) {
+                        // bushes in the front garden
+                        let mut y = x + b.r(0.5, 3.0);
+                        while y < x + w - 0.5 {
+                            let xf = road.frame(y, sg * (v + 0.5 * sb), z_far, 0.0);
+                            let r = b.r(0.35, (0.45 * sb).min(1.1));
+                            bush(b, &xf, r);
+                            y += b.r(1.5, 4.0);
                         }
                     }
                     let gap = if b.p(0.35) { 0.0 } else { b.r(2.0, 12.0) };
