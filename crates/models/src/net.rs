@@ -58,7 +58,7 @@ impl NetConfig {
                 self.q
             )));
         }
-        if self.hidden.iter().any(|&h| h == 0) {
+        if self.hidden.contains(&0) {
             return Err(ModelError::Input(format!(
                 "hidden widths {:?} contain 0",
                 self.hidden
