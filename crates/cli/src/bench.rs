@@ -154,3 +154,62 @@ fn print_table(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) 
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use p2net_kitti::{Calib, write_calib, write_poses, write_scan};
+    use p2net_temporal::synthetic;
+
+    #[test]
+    fn times_every_stage() {
+        let tmp = tempfile::tempdir().unwrap();
+        let seq = tmp.path().join("sequences/00");
+        let street = synthetic::Street::new(3, 20.0);
+        let mut poses = Vec::new();
+        for i in 0..3 {
+            write_scan(
+                &seq.join(format!("velodyne/{i:06}.bin")),
+                &synthetic::scan(&street, i, 16, 256, 5),
+            )
+            .unwrap();
+            poses.push(synthetic::pose(i));
+        }
+        write_poses(&seq.join("poses.txt"), &poses).unwrap();
+        let p = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        write_calib(
+            &seq.join("calib.txt"),
+            &Calib::new(synthetic::pose(0), [p; 4]),
+        )
+        .unwrap();
+        let ds = Dataset::open(tmp.path()).unwrap();
+        let s = ds.sequence("00").unwrap();
+        let poses = s.poses().unwrap();
+        let opts = BenchOptions {
+            q: 20,
+            k: 2,
+            max_frames: None,
+        };
+        let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
+        assert_eq!(r.frames, 3);
+        assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
+        let v = to_json(&r, &machine(), "00", 2, "uniform");
+        for k in ["load", "align", "nn", "features", "total"] {
+            assert!(v["stages_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
+        }
+        assert_eq!(v["frames"], 3);
+        assert!(v["machine"]["cpu"].is_string());
+        // The command itself, on the same data.
+        let args = Args {
+            dataset: tmp.path().to_path_buf(),
+            sequence: "00".into(),
+            scores: None,
+            frames: Some(2),
+            prev: 2,
+            threads: None,
+            config: ConfigArg { config: None },
+            json: true,
+        };
+        run(args).unwrap();
+    }
+}

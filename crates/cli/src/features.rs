@@ -92,3 +92,96 @@ pub fn run(args: Args) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use p2net_kitti::{Calib, read_scores, write_calib, write_poses, write_scan};
+    use p2net_temporal::{features_for_frame, synthetic};
+
+    /// A small synthetic sequence (16 beams x 256) with random scores.
+    fn dataset(dir: &std::path::Path, q: usize) -> (PathBuf, PathBuf) {
+        let (root, scores) = (dir.join("data"), dir.join("scores"));
+        let street = synthetic::Street::new(3, 20.0);
+        let seq = root.join("sequences/00");
+        let mut poses = Vec::new();
+        for i in 0..4 {
+            let scan = synthetic::scan(&street, i, 16, 256, 5);
+            write_scan(&seq.join(format!("velodyne/{i:06}.bin")), &scan).unwrap();
+            let sc = synthetic::scores(scan.len(), q, i as u64);
+            write_scores(
+                &scores.join(format!("sequences/00/scores/{i:06}.npy")),
+                &sc,
+                ScoreDtype::F32,
+            )
+            .unwrap();
+            poses.push(synthetic::pose(i));
+        }
+        // Tr = identity: the camera poses are the Velodyne poses.
+        write_poses(&seq.join("poses.txt"), &poses).unwrap();
+        let p = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        write_calib(
+            &seq.join("calib.txt"),
+            &Calib::new(synthetic::pose(0), [p; 4]),
+        )
+        .unwrap();
+        (root, scores)
+    }
+
+    fn args(
+        root: &std::path::Path,
+        scores: &std::path::Path,
+        frame: u32,
+        out: PathBuf,
+        prev: usize,
+    ) -> Args {
+        Args {
+            dataset: root.to_path_buf(),
+            scores: scores.to_path_buf(),
+            sequence: "00".into(),
+            frame,
+            out,
+            prev,
+            config: ConfigArg { config: None },
+            json: false,
+        }
+    }
+
+    #[test]
+    fn writes_the_feature_matrix() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (root, scores) = dataset(tmp.path(), 20);
+        let ds = Dataset::open(&root).unwrap();
+        let seq = ds.sequence("00").unwrap();
+        let poses = seq.poses().unwrap();
+        let sd = Dataset::open(&scores).unwrap();
+        for (frame, prev) in [(0, 2), (1, 2), (3, 2), (3, 3)] {
+            let out = tmp.path().join(format!("f{frame}_{prev}.npy"));
+            run(args(&root, &scores, frame, out.clone(), prev)).unwrap();
+            let m = read_scores(&out, None, None).unwrap();
+            let want = features_for_frame(&seq, &poses, Some(&sd), frame, prev, 20).unwrap();
+            assert_eq!((m.n, m.q), (want.n, prev * 25 + 21));
+            assert_eq!(m.data, want.data, "frame {frame}, K = {prev}");
+        }
+    }
+
+    #[test]
+    fn refuses_wrong_scores_naming_the_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (root, scores) = dataset(tmp.path(), 20);
+        let bad = scores.join("sequences/00/scores/000002.npy");
+        write_scores(&bad, &Scores::new(3, 20, vec![0.05; 60]), ScoreDtype::F32).unwrap();
+        let out = tmp.path().join("f.npy");
+        let e = run(args(&root, &scores, 3, out.clone(), 2)).unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains(&bad.display().to_string()) && msg.contains("3 rows"),
+            "{msg}"
+        );
+        assert!(!out.exists(), "nothing written on error");
+        // q of the scores differs from the label config's.
+        let (root, scores) = dataset(&tmp.path().join("q5"), 5);
+        let e = run(args(&root, &scores, 1, out, 2)).unwrap_err();
+        assert!(format!("{e:#}").contains("20 train ids"), "{e:#}");
+    }
+}
