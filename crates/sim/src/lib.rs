@@ -278,6 +278,7 @@ pub struct SequenceSim {
     scene: scene::Scene,
     bvh: Bvh,
     dirs: Vec<glam::Vec3>,
+    ego_t: Vec<f32>,
     build_seconds: f64,
 }
 
@@ -291,6 +292,7 @@ impl SequenceSim {
         let scene = scene::Scene::generate(seed, cfg.frames);
         let bvh = scene.mesh.bvh();
         let dirs = sensor::ray_directions(cfg, seed);
+        let ego_t = sensor::ego_ranges(&dirs);
         Ok(SequenceSim {
             id: id.to_string(),
             cfg: cfg.clone(),
@@ -298,6 +300,7 @@ impl SequenceSim {
             scene,
             bvh,
             dirs,
+            ego_t,
             build_seconds: start.elapsed().as_secs_f64(),
         })
     }
@@ -334,6 +337,7 @@ impl SequenceSim {
             scene: &self.scene,
             bvh: &self.bvh,
             dirs: &self.dirs,
+            ego_t: &self.ego_t,
         };
         let returns = caster.scan(frame);
         let mut out = SimFrame {

@@ -84,7 +84,7 @@ struct Active<'a> {
 
 /// The box the ego vehicle occupies in the Velodyne frame: returns from it
 /// are removed (and it hides what is behind it).
-fn ego_boxes() -> [Aabb; 2] {
+pub(crate) fn ego_boxes() -> [Aabb; 2] {
     let h = crate::scene::SENSOR_HEIGHT;
     [
         Aabb::new(
@@ -105,6 +105,21 @@ pub(crate) struct Caster<'a> {
     pub scene: &'a Scene,
     pub bvh: &'a Bvh,
     pub dirs: &'a [Vec3],
+    /// Per ray: the range at which it hits the ego vehicle (`f32::MAX`: never).
+    pub ego_t: &'a [f32],
+}
+
+/// Where each ray hits the ego vehicle (fixed in the Velodyne frame).
+pub(crate) fn ego_ranges(dirs: &[Vec3]) -> Vec<f32> {
+    let ego = ego_boxes();
+    dirs.iter()
+        .map(|d| {
+            let ray = Ray::new(Vec3::ZERO, *d);
+            ego.iter()
+                .filter_map(|b| b.cast_local_ray(&ray, f32::MAX, true))
+                .fold(f32::MAX, f32::min)
+        })
+        .collect()
 }
 
 impl Caster<'_> {
@@ -141,21 +156,14 @@ impl Caster<'_> {
         }
         let movers_bvh =
             (!boxes.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &boxes));
-        let ego = ego_boxes();
         let frame_key = mix(self.seed ^ (frame as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
 
         let cast = |i: usize| -> Option<Return> {
             let dl = self.dirs[i];
             let dw = rot * dl;
             let ray = Ray::new(origin, dw);
-            let mut best = max_range;
-            let local_ray = Ray::new(Vec3::ZERO, dl);
-            for b in &ego {
-                if let Some(t) = b.cast_local_ray(&local_ray, best, true) {
-                    best = t;
-                }
-            }
-            let ego_t = best;
+            let ego_t = self.ego_t[i];
+            let mut best = ego_t.min(max_range);
             let tris = &self.scene.mesh.tris;
             let mut hit: Option<(Vec3, u32)> = None;
             if let Some((k, t)) = self.bvh.cast_ray(&ray, best, |leaf, b| {
