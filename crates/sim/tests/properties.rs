@@ -111,6 +111,7 @@ fn default_two_sequence_set() {
     let mut instance_class: HashMap<(String, u32), u32> = HashMap::new();
     let (mut with_pose, mut without_pose) = (Vec::new(), Vec::new());
     let mut pairs = 0;
+    let (mut parked_nn, mut moving_nn) = (Vec::new(), Vec::new());
     let mut per_class: BTreeMap<u32, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
 
     for id in &ids {
@@ -128,6 +129,7 @@ fn default_two_sequence_set() {
         assert!((times[1] - times[0] - 0.1).abs() < 1e-9);
 
         let mut upright_pts: Vec<Vec<(DVec3, u32)>> = Vec::new();
+        let mut car_pts: Vec<(Vec<DVec3>, Vec<DVec3>)> = Vec::new();
         for &f in &seq.frames {
             let scan = seq.read_scan(f).unwrap();
             let labels = seq.read_labels(f, scan.len()).unwrap();
@@ -140,6 +142,8 @@ fn default_two_sequence_set() {
             let mut road_z = Vec::new();
             let mut walk_z = Vec::new();
             let mut up = Vec::new();
+            let mut cars = (Vec::new(), Vec::new());
+            let mut car_z = Vec::new();
             for (i, &l) in labels.iter().enumerate() {
                 let raw = l & 0xFFFF;
                 let inst = l >> 16;
@@ -167,8 +171,17 @@ fn default_two_sequence_set() {
                         walk_z.push(p[2] as f64);
                     }
                 }
+                let q = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                 if upright(raw) {
-                    up.push((DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64), raw));
+                    up.push((q, raw));
+                }
+                match raw {
+                    10 => cars.0.push(q),
+                    252 => cars.1.push(q),
+                    _ => {}
+                }
+                if raw == 10 && horiz < 25.0 {
+                    car_z.push(q.z);
                 }
             }
             // labels agree with the geometry: the road is 1.73 m below the
@@ -182,7 +195,16 @@ fn default_two_sequence_set() {
                     "sidewalk {wz} vs road {rz}"
                 );
             }
+            // parked cars stand on the road and are less than 2 m tall
+            for z in car_z {
+                assert!(
+                    (-0.25..2.0).contains(&(z - rz)),
+                    "car point {:.2} m above the road",
+                    z - rz
+                );
+            }
             upright_pts.push(up);
+            car_pts.push(cars);
         }
 
         // alignment: scan k+1 moved into scan k with the poses
@@ -195,6 +217,20 @@ fn default_two_sequence_set() {
             pairs += 1;
             let pts: Vec<DVec3> = upright_pts[k].iter().map(|x| x.0).collect();
             let grid = Grid::new(&pts);
+            // moving cars do not line up with their previous position;
+            // parked cars do
+            for (which, dist) in [(0, &mut parked_nn), (1, &mut moving_nn)] {
+                let (a, b) = (&car_pts[k], &car_pts[k + 1]);
+                let (a, b) = if which == 0 {
+                    (&a.0, &b.0)
+                } else {
+                    (&a.1, &b.1)
+                };
+                if a.len() > 50 && b.len() > 50 {
+                    let grid = Grid::new(a);
+                    dist.extend(b.iter().map(|p| grid.nn(m.transform_point3(*p))));
+                }
+            }
             for (p, c) in &upright_pts[k + 1] {
                 let a = grid.nn(m.transform_point3(*p));
                 let b = grid.nn(*p);
@@ -229,6 +265,12 @@ fn default_two_sequence_set() {
             median(b)
         );
     }
+    let (pc, mc) = (median(&mut parked_nn), median(&mut moving_nn));
+    println!("cars after alignment: median NN {pc:.4} m parked, {mc:.4} m moving");
+    assert!(
+        mc > 2.0 * pc,
+        "moving cars line up like parked ones: {mc} vs {pc}"
+    );
     let a = median(&mut with_pose);
     let b = median(&mut without_pose);
     println!(
