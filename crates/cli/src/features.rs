@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use p2net_kitti::{Dataset, ScoreDtype, Scores, write_scores};
+use p2net_kitti::{Dataset, ScoreDtype, write_scores};
 use p2net_temporal::{DEFAULT_PREV, feature_column_names, step_for_frame};
 
 use crate::common::ConfigArg;
@@ -51,8 +51,7 @@ pub fn run(args: Args) -> Result<()> {
     let step = step_for_frame(&seq, &poses, Some(&scores), args.frame, args.prev, q)?;
     let features = step.features();
     let (n, cols) = (features.n, features.cols);
-    let matrix = Scores::new(n, cols, features.data);
-    write_scores(&args.out, &matrix, ScoreDtype::F32)?;
+    write_scores(&args.out, &features.into_matrix(), ScoreDtype::F32)?;
     let used: Vec<String> = step
         .correspondences
         .slots
@@ -96,7 +95,7 @@ pub fn run(args: Args) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use p2net_kitti::{Calib, read_scores, write_calib, write_poses, write_scan};
+    use p2net_kitti::{Calib, Scores, read_scores, write_calib, write_poses, write_scan};
     use p2net_temporal::{features_for_frame, synthetic};
 
     /// A small synthetic sequence (16 beams x 256) with random scores.

@@ -49,6 +49,12 @@ impl Features {
         (j - 1) * (self.q + 5)
     }
 
+    /// The matrix as a `Scores` value (n rows of `cols` values), e.g. to
+    /// write it with `p2net_kitti::write_scores`.
+    pub fn into_matrix(self) -> p2net_kitti::Scores {
+        p2net_kitti::Scores::new(self.n, self.cols, self.data)
+    }
+
     /// Offset of `r_t` in a row (`c_t` follows).
     pub fn own_block(&self) -> usize {
         self.k * (self.q + 5)

@@ -394,6 +394,25 @@ impl FeatureStream {
         Ok(features)
     }
 
+    /// As [`FeatureStream::push_labelled`], filling a reused matrix (no
+    /// allocation once it has a frame's size).
+    pub fn push_into(
+        &mut self,
+        label: impl Into<String>,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+        out: &mut Features,
+    ) -> Result<()> {
+        self.last = None;
+        let mut step = self.inner.push(label, world_from_velo, scan, scores)?;
+        let t0 = Instant::now();
+        step.features_into(out);
+        step.times.features = t0.elapsed();
+        self.last = Some(step);
+        Ok(())
+    }
+
     /// The last pushed frame with its correspondences and stage times.
     pub fn last_step(&self) -> Option<&StreamStep> {
         self.last.as_ref()
