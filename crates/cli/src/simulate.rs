@@ -24,7 +24,8 @@ pub struct Args {
     /// Seed: same seed, same bytes; each sequence gets its own scene
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
-    /// Laser beams (64: HDL-64E-like, +2.0 to -24.8 degrees)
+    /// Laser beams: 64 HDL-64E-like (+2.0 to -24.8 degrees), 32 HDL-32E-like
+    /// (+10.67 to -30.67), 16 VLP-16-like (+15 to -15); others: HDL-64E field of view
     #[arg(long, default_value_t = 64)]
     beams: usize,
     /// Firings per beam and revolution
@@ -73,10 +74,9 @@ pub fn run(args: Args) -> Result<()> {
     let cfg = SimConfig {
         frames: args.frames,
         seed: args.seed,
-        beams: args.beams,
         azimuth_steps: args.azimuth_steps,
         max_range: args.max_range,
-        ..SimConfig::default()
+        ..SimConfig::default().with_beams(args.beams)
     };
     cfg.validate()?;
     let total = (sequences.len() * cfg.frames) as u64;

@@ -36,6 +36,16 @@ use parry3d::partitioning::Bvh;
 
 pub use rng::sequence_seed;
 
+/// How the beams are spread over the vertical field of view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BeamLayout {
+    /// Like the HDL-64E: the upper half of the beams densely over the top
+    /// 38.5 % of the field of view, the lower half over the rest.
+    TwoBlock,
+    /// Evenly spaced (HDL-32E, VLP-16).
+    Uniform,
+}
+
 /// Sensor and scene settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
@@ -53,6 +63,8 @@ pub struct SimConfig {
     pub fov_up_deg: f32,
     /// Elevation of the bottom beam, degrees.
     pub fov_down_deg: f32,
+    /// Vertical spacing of the beams.
+    pub beam_layout: BeamLayout,
     /// Standard deviation of the range noise, metres.
     pub range_noise_m: f32,
     /// Probability that a return is lost, before the range- and
@@ -72,6 +84,7 @@ impl Default for SimConfig {
             max_range: 120.0,
             fov_up_deg: 2.0,
             fov_down_deg: -24.8,
+            beam_layout: BeamLayout::TwoBlock,
             range_noise_m: 0.015,
             dropout: 0.02,
         }
@@ -79,6 +92,26 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// A sensor with `beams` beams and the field of view of the Velodyne of
+    /// that size: 64 (HDL-64E: +2.0 to -24.8 degrees, two blocks), 32
+    /// (HDL-32E: +10.67 to -30.67, uniform), 16 (VLP-16: +15 to -15,
+    /// uniform); other counts keep the HDL-64E's field of view, uniform.
+    pub fn with_beams(self, beams: usize) -> SimConfig {
+        let (up, down, layout) = match beams {
+            64 => (2.0, -24.8, BeamLayout::TwoBlock),
+            32 => (10.67, -30.67, BeamLayout::Uniform),
+            16 => (15.0, -15.0, BeamLayout::Uniform),
+            _ => (2.0, -24.8, BeamLayout::Uniform),
+        };
+        SimConfig {
+            beams,
+            fov_up_deg: up,
+            fov_down_deg: down,
+            beam_layout: layout,
+            ..self
+        }
+    }
+
     /// Checks that every setting is in a range the simulator supports.
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |msg: String| Err(SimError::Config(msg));

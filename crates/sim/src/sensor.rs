@@ -9,19 +9,19 @@ use parry3d::query::{Ray, RayCast};
 use parry3d::shape::Triangle;
 use rayon::prelude::*;
 
-use crate::SimConfig;
 use crate::mesh::Surface;
 use crate::rng::{HashRng, mix};
 use crate::scene::{Mover, Scene};
+use crate::{BeamLayout, SimConfig};
 
-/// Beam elevations in degrees, top to bottom. With 8 beams or more they come
-/// in two blocks like the HDL-64E's: the upper half densely spaced over the
-/// top 38.5 % of the field of view, the lower half over the rest.
-pub(crate) fn beam_elevations(beams: usize, up: f32, down: f32) -> Vec<f32> {
+/// Beam elevations in degrees, top to bottom. `TwoBlock` with 8 beams or
+/// more is the HDL-64E's layout: the upper half densely spaced over the top
+/// 38.5 % of the field of view, the lower half over the rest.
+pub(crate) fn beam_elevations(beams: usize, up: f32, down: f32, layout: BeamLayout) -> Vec<f32> {
     if beams == 1 {
         return vec![up];
     }
-    if beams < 8 {
+    if beams < 8 || layout == BeamLayout::Uniform {
         return (0..beams)
             .map(|i| up + (down - up) * i as f32 / (beams - 1) as f32)
             .collect();
@@ -41,7 +41,7 @@ pub(crate) fn beam_elevations(beams: usize, up: f32, down: f32) -> Vec<f32> {
 /// sweeping the full circle. Every beam has a small fixed calibration
 /// offset in elevation and azimuth.
 pub(crate) fn ray_directions(cfg: &SimConfig, seed: u64) -> Vec<Vec3> {
-    let elev = beam_elevations(cfg.beams, cfg.fov_up_deg, cfg.fov_down_deg);
+    let elev = beam_elevations(cfg.beams, cfg.fov_up_deg, cfg.fov_down_deg, cfg.beam_layout);
     let mut dirs = Vec::with_capacity(cfg.beams * cfg.azimuth_steps);
     for (b, el) in elev.iter().enumerate() {
         let mut r = HashRng::new(seed, 0xBEA4, b as u64);
