@@ -299,7 +299,12 @@ fn same_seed_same_bytes_different_seed_different_scene() {
         files_under(dir.path())
     };
     let a = run(11);
-    let b = run(11);
+    // the thread count must not matter either
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    let b = pool.install(|| run(11));
     let c = run(12);
     assert_eq!(a.len(), 2 * (2 * 3 + 3));
     assert!(a == b, "same seed gave different bytes");
