@@ -15,6 +15,17 @@
 //! Missing previous frames (the start of a sequence) are replaced by the
 //! earliest frame that exists: frame 0 uses itself, its neighbours are its
 //! own points at distance 0.
+//!
+//! Speed: kiddo splits the axes in turn, which suits LiDAR badly (ground
+//! and walls are axis-aligned planes); trees and queries therefore live in
+//! coordinates turned by [`tree_rotation`], which made queries about 3.5x
+//! faster on 64 x 2048 frames (`examples/probe.rs`, `benches/nn.rs`). The
+//! tree of frame t is built while its queries run (`rayon::join`).
+//! Measured on `p2net simulate` output (64 x 2048, ~103k points, K = 2) on
+//! a 2-vCPU Xeon shared with other builds: ~65 ms CPU for align + nn and
+//! ~7 ms for the features per frame, all threads together (`p2net bench`
+//! reports CPU time beside wall time because wall time there mostly
+//! measures the other jobs).
 
 mod align;
 pub mod baselines;
