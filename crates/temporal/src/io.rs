@@ -2,7 +2,8 @@ use p2net_kitti::{Dataset, Scan, Scores, Sequence, read_scores};
 
 use crate::{Result, TemporalError};
 
-/// A scan that can be searched: at least one point, one remission per point.
+/// A scan that can be searched: at least one point, one remission per
+/// point, all values finite.
 pub fn validate_scan(what: &str, scan: &Scan) -> Result<()> {
     if scan.is_empty() {
         return Err(TemporalError::EmptyFrame {
@@ -16,6 +17,17 @@ pub fn validate_scan(what: &str, scan: &Scan) -> Result<()> {
                 "{} points but {} remission values",
                 scan.xyz.len(),
                 scan.remission.len()
+            ),
+        });
+    }
+    if let Some(i) = scan.xyz.iter().zip(&scan.remission).position(|(p, r)| {
+        !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && r.is_finite())
+    }) {
+        return Err(TemporalError::Scan {
+            what: what.to_string(),
+            msg: format!(
+                "point {i} has a non-finite value ({:?}, remission {})",
+                scan.xyz[i], scan.remission[i]
             ),
         });
     }

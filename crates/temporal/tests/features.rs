@@ -156,6 +156,12 @@ fn bad_input_is_an_error_not_a_panic() {
         .push(f[1].world_from_velo, &f[1].scan, &other_q)
         .unwrap_err();
     assert!(e.to_string().contains("4 classes"), "{e}");
+    let mut nan_xyz = f[0].scan.clone();
+    nan_xyz.xyz[3][1] = f32::NAN;
+    let e = stream
+        .push(f[0].world_from_velo, &nan_xyz, &f[0].scores)
+        .unwrap_err();
+    assert!(e.to_string().contains("point 3 has a non-finite"), "{e}");
     assert!(FeatureStream::try_new(0).is_err());
     let _ = r.random::<u8>();
 }
