@@ -1154,14 +1154,14 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
                     forced.remove(0)
                 } else {
                     let u = b.r(0.0, 1.0);
-                    if u < 0.12 {
-                        x += b.r(4.0, 10.0); // empty space
+                    if u < 0.22 {
+                        x += b.r(4.0, 12.0); // empty space
                         continue;
-                    } else if u < 0.78 {
+                    } else if u < 0.8 {
                         Thing::Car
-                    } else if u < 0.86 {
+                    } else if u < 0.87 {
                         Thing::Truck
-                    } else if u < 0.91 {
+                    } else if u < 0.92 {
                         Thing::Bus
                     } else {
                         Thing::Motorcycle
