@@ -6,9 +6,6 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use kiddo::SquaredEuclidean;
-use kiddo::kd_tree::KdTree;
-use kiddo::leaf_strategies::VecOfArenas;
-use kiddo::stem_strategies::Eytzinger;
 use p2net_temporal::{CorrespondenceStream, Features, FrameTree, synthetic, transform_points};
 
 fn frames() -> Vec<(glam::DMat4, p2net_kitti::Scan, p2net_kitti::Scores)> {
@@ -41,7 +38,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| tree.nearest_all_prepared(black_box(&queries)))
     });
     // kiddo on the unrotated coordinates, one thread, for comparison.
-    type Plain = KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, 16>, 3, 16>;
+    type Plain = kiddo::ImmutableKdTree<f32, 3>;
     let plain: Plain = Plain::new_from_slice(&prev.1.xyz).unwrap();
     let plain_q = transform_points(u_from_t, &cur.1.xyz);
     g.bench_function("query_1thread_unrotated", |b| {

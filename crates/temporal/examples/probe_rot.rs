@@ -52,6 +52,49 @@ fn main() {
             DMat4::from_euler(glam::EulerRot::XYZ, 0.6, 0.7, 0.8),
         ),
     ];
+    let rot111 = rots[1].1;
+    macro_rules! bucket {
+        ($b:literal) => {{
+            type TB = KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, $b>, 3, $b>;
+            let mut line = format!("rot111 B={:<3}    ", $b);
+            for back in [1, 2] {
+                let u = t - back;
+                let prev = seq.read_scan(u).unwrap();
+                let pts = transform_points(rot111, &prev.xyz);
+                let qs = transform_points(
+                    rot111 * poses.velo_t_from_velo_u(u as usize, t as usize),
+                    &cur.xyz,
+                );
+                let c0 = cpu_ns();
+                let tree = TB::new_from_slice(&pts).unwrap();
+                let c1 = cpu_ns();
+                let mut s = 0u64;
+                for q in &qs {
+                    s += tree
+                        .query(q)
+                        .nearest_one::<SquaredEuclidean<f32>>()
+                        .execute()
+                        .item as u64;
+                }
+                let c2 = cpu_ns();
+                line += &format!(
+                    "  t-{back}: build {:5.2} ms, {:4.0} ns/q [{}]",
+                    (c1 - c0) as f64 / 1e6,
+                    (c2 - c1) as f64 / qs.len() as f64,
+                    s % 1000
+                );
+            }
+            println!("{line}");
+        }};
+    }
+    bucket!(8);
+    bucket!(16);
+    bucket!(32);
+    bucket!(64);
+    bucket!(128);
+    if a.len() > 4 {
+        return;
+    }
     for (name, rot) in rots {
         let mut line = format!("{name:16}");
         for back in [1, 2] {

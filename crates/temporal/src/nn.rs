@@ -1,20 +1,24 @@
 use std::num::NonZeroUsize;
 
 use glam::{DMat4, DQuat, DVec3};
-use kiddo::SquaredEuclidean;
-use kiddo::kd_tree::KdTree;
-use kiddo::leaf_strategies::VecOfArenas;
-use kiddo::stem_strategies::Eytzinger;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use crate::align::{CHUNK, transform_points};
 use crate::{Result, TemporalError};
 
-/// Points per kd-tree leaf. kiddo's immutable construction keeps duplicate
-/// and collinear points in one (longer) leaf when they cannot be split, so
-/// any input builds; 16 measured best on 64-beam LiDAR frames (criterion
-/// bench `nn`, example `probe`).
-pub const LEAF_BUCKET: usize = 16;
+/// Points per kd-tree leaf: kiddo's `ImmutableKdTree` default (32).
+/// kiddo's immutable construction keeps duplicate and collinear points in
+/// one (longer) leaf when they cannot be split, so any input builds. On
+/// 64-beam frames 16 and 32 query about equally fast (32 a little faster
+/// for frame t-2, and builds faster); 8 and 64+ are slower
+/// (`examples/probe_rot.rs`).
+pub const LEAF_BUCKET: usize = 32;
+
+/// kiddo's `ImmutableKdTree<f32, 3>`: Eytzinger stems, arena leaves of
+/// [`LEAF_BUCKET`] points, `u32` items (point indices).
+type Tree = ImmutableKdTree<f32, 3>;
+const _: () = assert!(LEAF_BUCKET == 32, "ImmutableKdTree's bucket size");
 
 /// The rotation applied to a frame's points before they go into its tree,
 /// and to the queries. kiddo splits the axes in turn (x, y, z, x, ...);
@@ -28,8 +32,6 @@ pub const LEAF_BUCKET: usize = 16;
 pub fn tree_rotation() -> DMat4 {
     DMat4::from_quat(DQuat::from_rotation_arc(DVec3::Z, DVec3::ONE.normalize()))
 }
-
-type Tree = KdTree<f32, u32, Eytzinger, VecOfArenas<f32, u32, 3, LEAF_BUCKET>, 3, LEAF_BUCKET>;
 
 /// The exact nearest neighbour of every query point: `index[i]` into the
 /// searched cloud, `dist2[i]` its squared Euclidean distance (float32, as
@@ -59,8 +61,7 @@ impl Neighbours {
     }
 }
 
-/// An exact kd-tree (kiddo `ImmutableKdTree` layout: Eytzinger stems,
-/// arena leaves) over one frame's points, in that frame's own coordinates
+/// An exact kd-tree (kiddo `ImmutableKdTree`) over one frame's points, in that frame's own coordinates
 /// turned by [`tree_rotation`] ("tree coordinates").
 pub struct FrameTree {
     tree: Tree,
