@@ -1,6 +1,7 @@
 //! P²Net inference on a 120k-point frame (the paper's network, q = 20,
 //! K = 2, folded, fp32), beside the machine's burn matmul rate measured in
-//! the same run. `cargo bench -p p2net-models --bench inference`.
+//! the same run; the fused host path (default on the CPU) and the
+//! burn-tensor path (used on GPUs). `cargo bench -p p2net-models --bench inference`.
 
 use std::time::{Duration, Instant};
 
@@ -26,9 +27,11 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("p2net");
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(15));
-    for rows in [4096usize, 16384] {
-        let net = net.clone().with_batch_rows(rows);
-        group.bench_function(format!("infer_120k_batch{rows}"), |b| {
+    for (name, net) in [
+        ("host_path", net.clone()),
+        ("burn_path", net.clone().with_host_path(false)),
+    ] {
+        group.bench_function(format!("infer_120k_{name}"), |b| {
             b.iter(|| net.predict_proba(&features, N, cols).unwrap())
         });
         let t = Instant::now();
@@ -38,7 +41,7 @@ fn bench(c: &mut Criterion) {
         }
         let s = t.elapsed().as_secs_f64() / reps as f64;
         eprintln!(
-            "batch {rows}: {s:.3} s per 120k frame, {:.0} points/s, {:.1} GFLOP/s ({:.0}% of matmul {mm:.1})",
+            "{name}: {s:.3} s per 120k frame, {:.0} points/s, {:.1} GFLOP/s ({:.0}% of matmul {mm:.1})",
             N as f64 / s,
             gflop / s,
             100.0 * gflop / s / mm

@@ -48,6 +48,8 @@ pub struct FoldedNet {
     device: Device,
     tensors: Vec<(Tensor<2>, Tensor<1>)>,
     batch_rows: usize,
+    /// Run on the host with fused kernels (the device is burn flex).
+    host_path: bool,
 }
 
 impl FoldedNet {
@@ -55,6 +57,10 @@ impl FoldedNet {
     /// otherwise (measured on a 2-core AVX-512 machine; larger batches give
     /// the same speed and more memory).
     pub const DEFAULT_BATCH_ROWS: usize = 16384;
+
+    /// Rows per block of the host path: every layer of a block runs while
+    /// the block's activations stay in the core's L2 cache.
+    pub const HOST_BLOCK_ROWS: usize = 256;
 
     pub fn new(layers: Vec<FoldedLayer>, device: &Device) -> FoldedNet {
         let device = device.clone().inner();
@@ -71,10 +77,23 @@ impl FoldedNet {
             .collect();
         FoldedNet {
             host: layers,
+            host_path: device == Device::flex(),
             device,
             tensors,
             batch_rows: Self::DEFAULT_BATCH_ROWS,
         }
+    }
+
+    /// Whether inference runs on the fused host path (burn's device is the
+    /// flex CPU backend) rather than through burn tensors (e.g. CUDA).
+    pub fn uses_host_path(&self) -> bool {
+        self.host_path
+    }
+
+    /// Forces the burn-tensor path (for comparisons and tests).
+    pub fn with_host_path(mut self, on: bool) -> FoldedNet {
+        self.host_path = on && self.device == Device::flex();
+        self
     }
 
     pub fn with_batch_rows(mut self, rows: usize) -> FoldedNet {
@@ -152,6 +171,9 @@ impl FoldedNet {
 
     fn run(&self, features: &[f32], n: usize, cols: usize, probs: bool) -> Result<Vec<f32>> {
         self.check(features, n, cols)?;
+        if self.host_path {
+            return Ok(self.run_host(features, n, probs));
+        }
         let q = self.num_classes();
         let mut out = Vec::with_capacity(n * q);
         let mut start = 0;
@@ -177,6 +199,86 @@ impl FoldedNet {
             start += rows;
         }
         Ok(out)
+    }
+
+    /// The host path: row blocks of [`FoldedNet::HOST_BLOCK_ROWS`] spread
+    /// over the rayon threads; per block and layer one single-threaded gemm
+    /// into a buffer pre-filled with the bias, then ReLU in place.
+    fn run_host(&self, features: &[f32], n: usize, probs: bool) -> Vec<f32> {
+        use rayon::prelude::*;
+        let q = self.num_classes();
+        let cols = self.input_dim();
+        let block = Self::HOST_BLOCK_ROWS;
+        let widest = self.host.iter().map(|l| l.d_out).max().unwrap_or(1);
+        let mut out = vec![0.0f32; n * q];
+        out.par_chunks_mut(block * q)
+            .zip(features.par_chunks(block * cols))
+            .for_each_init(
+                || (vec![0.0f32; block * widest], vec![0.0f32; block * widest]),
+                |(a, b), (out, x)| {
+                    let rows = x.len() / cols;
+                    self.block_forward(x, rows, a, b, out);
+                    if probs {
+                        for row in out.chunks_exact_mut(q) {
+                            softmax_row(row);
+                        }
+                    }
+                },
+            );
+        out
+    }
+
+    fn block_forward(&self, x: &[f32], rows: usize, a: &mut [f32], b: &mut [f32], out: &mut [f32]) {
+        let last = self.host.len() - 1;
+        for (i, l) in self.host.iter().enumerate() {
+            // Layer i reads x (i = 0) or the buffer layer i-1 wrote, and
+            // writes the other buffer (or `out` for the last layer).
+            let (input, scratch): (&[f32], &mut [f32]) = match (i == 0, i % 2 == 1) {
+                (true, _) => (x, &mut *a),
+                (false, true) => (&*a, &mut *b),
+                (false, false) => (&*b, &mut *a),
+            };
+            let dst: &mut [f32] = if i == last {
+                &mut *out
+            } else {
+                &mut scratch[..rows * l.d_out]
+            };
+            for row in dst.chunks_exact_mut(l.d_out) {
+                row.copy_from_slice(&l.bias);
+            }
+            debug_assert!(input.len() >= rows * l.d_in);
+            // SAFETY: dst is rows x d_out, input at least rows x d_in,
+            // weight d_in x d_out, all row-major and in bounds; dst and
+            // input are different buffers.
+            unsafe {
+                gemm::gemm(
+                    rows,
+                    l.d_out,
+                    l.d_in,
+                    dst.as_mut_ptr(),
+                    1,
+                    l.d_out as isize,
+                    true,
+                    input.as_ptr(),
+                    1,
+                    l.d_in as isize,
+                    l.weight.as_ptr(),
+                    1,
+                    l.d_out as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            if i < last {
+                for v in dst.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+        }
     }
 
     /// Reference forward pass on the host in f64 (slow; for tests).
@@ -218,4 +320,17 @@ pub fn measure_matmul_gflops(device: &Device, m: usize, k: usize, n: usize, reps
         }
     }
     flops / best / 1e9
+}
+
+fn softmax_row(row: &mut [f32]) {
+    let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    let mut s = 0.0f32;
+    for v in row.iter_mut() {
+        *v = (*v - m).exp();
+        s += *v;
+    }
+    let inv = 1.0 / s;
+    for v in row.iter_mut() {
+        *v *= inv;
+    }
 }

@@ -70,6 +70,13 @@ fn folded_matches_unfolded() {
     let reference = folded.predict_logits_reference(&feats[..50 * 71], 50);
     let dr = max_abs_diff(&logits[..50 * 20], &reference);
     assert!(dr <= 1e-5 * scale, "reference differs by {dr}");
+    // The burn-tensor path (used on GPUs) agrees with the fused host path.
+    assert!(folded.uses_host_path());
+    let burn_path = folded.clone().with_host_path(false);
+    let burn_probs = burn_path.predict_proba(&feats, n, 71).unwrap();
+    let db = max_abs_diff(&probs, &burn_probs);
+    println!("host path vs burn path: max |prob diff| {db:e}");
+    assert!(db <= 1e-5, "host and burn paths differ by {db}");
     for row in probs.chunks(20) {
         let s: f32 = row.iter().sum();
         assert!((s - 1.0).abs() < 1e-5);
