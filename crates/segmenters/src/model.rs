@@ -98,6 +98,7 @@ pub struct Prepared {
 
 /// A network of either architecture.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)]
 pub enum Net {
     PointNet(PointNet),
     PointNet2(PointNet2),

@@ -9,6 +9,7 @@
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
+use burn::tensor::module::batch_norm_train;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -23,16 +24,25 @@ pub const IN_CHANNELS: usize = 4;
 /// sqrt(d_in)` (burn's and PyTorch's default) from `rng`, so that a seed
 /// gives the same network whatever burn's global RNG did before.
 pub fn seeded_linear(d_in: usize, d_out: usize, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
-    let k = 1.0 / (d_in as f32).sqrt();
+    seeded_linear_with(d_in, d_out, 1.0 / (d_in as f32).sqrt(), true, rng, device)
+}
+
+/// A Linear layer drawn from `U(-k, k)`, with or without a bias.
+pub fn seeded_linear_with(
+    d_in: usize,
+    d_out: usize,
+    k: f32,
+    bias: bool,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Linear {
     let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.random_range(-k..k)).collect();
     let b: Vec<f32> = (0..d_out).map(|_| rng.random_range(-k..k)).collect();
     let mut linear = LinearConfig::new(d_in, d_out).init(device);
     linear.weight =
         Param::from_tensor(Tensor::from_data(TensorData::new(w, [d_in, d_out]), device));
-    linear.bias = Some(Param::from_tensor(Tensor::from_data(
-        TensorData::new(b, [d_out]),
-        device,
-    )));
+    linear.bias =
+        bias.then(|| Param::from_tensor(Tensor::from_data(TensorData::new(b, [d_out]), device)));
     linear
 }
 
@@ -64,6 +74,22 @@ impl Mlp {
         }
         x
     }
+
+    /// Like [`Mlp::forward`], but every BatchNorm normalises with the
+    /// statistics of this batch (the frame) in training and at inference
+    /// alike; the running statistics are not used.
+    pub fn forward_frame_stats(&self, x: Tensor<2>) -> Tensor<2> {
+        let mut x = x;
+        for (l, n) in self.layers.iter().zip(&self.norms) {
+            x = relu(frame_norm(n, l.forward(x)));
+        }
+        x
+    }
+}
+
+/// BatchNorm with the statistics of the batch itself, on any device.
+pub fn frame_norm(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
+    batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon).output
 }
 
 fn scale(widths: &[usize], f: f64) -> Vec<usize> {
@@ -114,8 +140,8 @@ impl PointNetConfig {
         if self.q < 2 {
             return Err(format!("q = {} classes; need at least 2", self.q));
         }
-        if self.local.is_empty() || self.global.is_empty() {
-            return Err("PointNet needs at least one local and one global layer".into());
+        if self.local.is_empty() || self.global.is_empty() || self.head.is_empty() {
+            return Err("PointNet needs at least one local, global and head layer".into());
         }
         if [&self.local, &self.global, &self.head]
             .iter()
@@ -126,14 +152,15 @@ impl PointNetConfig {
         Ok(())
     }
 
-    /// Multiply-adds per point of a forward pass.
+    /// Multiply-adds per point of a forward pass (the global feature's
+    /// share of the first head layer is once per frame and left out).
     pub fn macs_per_point(&self) -> u64 {
         let mut w = vec![IN_CHANNELS];
         w.extend(&self.local);
         let local_out = *w.last().unwrap();
         let mut g = vec![local_out];
         g.extend(&self.global);
-        let mut h = vec![local_out + self.global.last().unwrap()];
+        let mut h = vec![local_out];
         h.extend(&self.head);
         h.push(self.q);
         [w, g, h]
@@ -143,10 +170,33 @@ impl PointNetConfig {
     }
 }
 
+/// The first head layer is split in two: `head_local` on the point's local
+/// feature, normalised by `head_norm`, plus `head_global` on the frame's
+/// global feature, added after the normalisation (`relu(bn(W_l f) + W_g g)`
+/// instead of `relu(bn(W [f, g]))`). With one frame per batch the global
+/// feature is the same for every point of the batch, so a BatchNorm over
+/// `W [f, g]` would subtract its contribution away in training (batch
+/// statistics) and add a frame-dependent offset at inference (running
+/// statistics); the split keeps it a per-frame bias in both. It also saves
+/// the `n x 1024` repeat and its multiply-adds.
+///
+/// Normalisation: training sees one frame per step, so BatchNorm's batch is
+/// the points of one frame, and everything downstream of the global feature
+/// carries a per-frame offset that batch statistics remove but running
+/// statistics (an average over frames) do not: with running statistics at
+/// inference the network measured 5-10 % point accuracy where the same
+/// weights gave 60-80 % with the frame's statistics. So PointNet normalises
+/// with the frame's own statistics in training and at inference (inference
+/// runs on a random subset of tens of thousands of points, plenty for the
+/// statistics); the running statistics are kept in the module but unused. `head` holds the remaining
+/// head layers (`head[0]` wide input, e.g. 512 -> 256 -> 128).
 #[derive(Module, Debug)]
 pub struct PointNet {
     pub local: Mlp,
     pub global: Mlp,
+    pub head_local: Linear,
+    pub head_global: Linear,
+    pub head_norm: BatchNorm,
     pub head: Mlp,
     pub out: Linear,
 }
@@ -158,27 +208,33 @@ impl PointNet {
         let local_out = *w.last().unwrap();
         let mut g = vec![local_out];
         g.extend(&c.global);
-        let mut h = vec![local_out + c.global.last().unwrap()];
-        h.extend(&c.head);
-        let head_out = *h.last().unwrap();
+        let global_out = *c.global.last().unwrap();
+        let h0 = c.head[0];
+        // U(-k, k) with k = 1 / sqrt(fan-in of the whole first head layer),
+        // as for one Linear over the concatenation.
+        let k = 1.0 / ((local_out + global_out) as f32).sqrt();
+        let head_local = seeded_linear_with(local_out, h0, k, true, rng, device);
+        let head_global = seeded_linear_with(global_out, h0, k, false, rng, device);
+        let head_out = *c.head.last().unwrap();
         PointNet {
             local: Mlp::new(&w, rng, device),
             global: Mlp::new(&g, rng, device),
-            head: Mlp::new(&h, rng, device),
+            head_local,
+            head_global,
+            head_norm: BatchNormConfig::new(h0).init(device),
+            head: Mlp::new(&c.head, rng, device),
             out: seeded_linear(head_out, c.q, rng, device),
         }
     }
 
-    /// Logits `[n, q]` of the points `[n, 4]` of one frame.
+    /// Logits `[n, q]` of the points `[n, 4]` of one frame. Every
+    /// BatchNorm uses the frame's own statistics (see [`PointNet`]).
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let [n, _] = x.dims();
-        let local = self.local.forward(x);
-        let global = self
-            .global
-            .forward(local.clone())
-            .max_dim(0)
-            .repeat_dim(0, n);
-        let h = self.head.forward(Tensor::cat(vec![local, global], 1));
+        let local = self.local.forward_frame_stats(x);
+        let global = self.global.forward_frame_stats(local.clone()).max_dim(0);
+        let h = frame_norm(&self.head_norm, self.head_local.forward(local))
+            + self.head_global.forward(global);
+        let h = self.head.forward_frame_stats(relu(h));
         self.out.forward(h)
     }
 }

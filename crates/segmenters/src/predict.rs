@@ -126,6 +126,23 @@ impl Segmenter {
         }
     }
 
+    /// A freshly initialised (untrained) network of shape `arch`, for
+    /// timing: the cost of a forward pass does not depend on the weights.
+    pub fn untrained(arch: &crate::ArchConfig, device: &Device) -> Segmenter {
+        let plain = device.clone().inner();
+        let run = SegRunConfig {
+            p2net_version: crate::P2NET_VERSION.to_string(),
+            net: arch.clone(),
+            train: crate::TrainSettings::paper(arch.name()),
+            label_config_fingerprint: String::new(),
+            train_sequences: Vec::new(),
+            val_sequences: Vec::new(),
+            dataset: Default::default(),
+        };
+        let net = arch.init(&plain, 0);
+        Segmenter::from_net(run, net, &plain)
+    }
+
     pub fn with_points(mut self, points: usize) -> Segmenter {
         self.points = points.max(1);
         self
