@@ -1108,6 +1108,9 @@ fn side_objects(b: &mut Builder, road: &Road, side: &Side, lane_w: f32, kerb_h: 
 
     for (zi, zone) in side.zones.iter().enumerate() {
         let (zs0, zs1) = (zone.s0, zone.s1.min(len - 1.0));
+        if zs1 - zs0 < 2.0 {
+            continue;
+        }
         let near_ego = zs1 > s_ego - 10.0 && zone.s0 < s_ego + 10.0 && sg < 0.0;
 
         // parked vehicles
