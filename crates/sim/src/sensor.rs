@@ -80,6 +80,7 @@ impl BvhLeafCost for MoverHit {
 struct Active<'a> {
     mover: &'a Mover,
     local_from_world: Affine3A,
+    world_from_local: Affine3A,
 }
 
 /// The box the ego vehicle occupies in the Velodyne frame: returns from it
@@ -152,6 +153,7 @@ impl Caster<'_> {
             active.push(Active {
                 mover: m,
                 local_from_world: world_from_local.inverse(),
+                world_from_local,
             });
         }
         let movers_bvh =
@@ -162,8 +164,9 @@ impl Caster<'_> {
             let dl = self.dirs[i];
             let dw = rot * dl;
             let ray = Ray::new(origin, dw);
-            let ego_t = self.ego_t[i];
-            let mut best = ego_t.min(max_range);
+            // Rays are searched only up to the ego vehicle: a ray that hits
+            // it finds nothing and gives no return (ego points removed).
+            let mut best = self.ego_t[i].min(max_range);
             let tris = &self.scene.mesh.tris;
             let mut hit: Option<(Vec3, u32)> = None;
             if let Some((k, t)) = self.bvh.cast_ray(&ray, best, |leaf, b| {
@@ -195,13 +198,10 @@ impl Caster<'_> {
                 best = h.t;
                 let a = &active[k as usize];
                 let n_local = normal(&a.mover.mesh.tris[h.tri as usize]);
-                let n = a.local_from_world.inverse().transform_vector3(n_local);
+                let n = a.world_from_local.transform_vector3(n_local);
                 hit = Some((n, a.mover.mesh.surf[h.tri as usize]));
             }
             let (n, surf) = hit?;
-            if best >= ego_t && ego_t < max_range {
-                return None; // the ego vehicle itself: removed
-            }
             let surface: &Surface = &self.scene.surfaces[surf as usize];
             self.respond(frame_key, i as u64, dl, best, n.dot(dw).abs(), surface)
         };
