@@ -47,6 +47,15 @@ impl HashRng {
         let u2 = self.uniform();
         (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
     }
+
+    /// Approximately standard normal, cheap (no transcendental functions):
+    /// the sum of four uniforms (Irwin-Hall), scaled to unit variance;
+    /// tails end at 3.46 sigma.
+    pub(crate) fn normal_fast(&mut self) -> f32 {
+        let h = self.next_u64();
+        let sum: u32 = (0..4).map(|k| ((h >> (16 * k)) & 0xFFFF) as u32).sum();
+        (sum as f32 * (1.0 / 65536.0) - 2.0) * 3f32.sqrt()
+    }
 }
 
 /// A deterministic value in [-1, 1] for a lattice vertex.

@@ -229,9 +229,9 @@ impl Caster<'_> {
         }
         let mut rng = HashRng::new(frame_key, ray, 0x5A5A);
         let rel = t / self.cfg.max_range;
-        let base = surface.remission * (1.0 + 0.12 * rng.normal());
-        let remission =
-            (base * (0.3 + 0.7 * cos) * (1.0 - 0.35 * rel) + 0.015 * rng.normal()).clamp(0.0, 1.0);
+        let base = surface.remission * (1.0 + 0.12 * rng.normal_fast());
+        let remission = (base * (0.3 + 0.7 * cos) * (1.0 - 0.35 * rel) + 0.015 * rng.normal_fast())
+            .clamp(0.0, 1.0);
         let grazing = (1.0 - cos).powi(8);
         let p_drop = self.cfg.dropout
             + surface.extra_dropout
@@ -241,8 +241,10 @@ impl Caster<'_> {
         if rng.uniform() < p_drop {
             return None;
         }
-        let r = (t + self.cfg.range_noise_m * rng.normal() + surface.depth_scatter * rng.uniform())
-            .max(0.5);
+        let r = (t
+            + self.cfg.range_noise_m * rng.normal_fast()
+            + surface.depth_scatter * rng.uniform())
+        .max(0.5);
         let p = dir * r;
         Some(Return {
             xyz: [p.x, p.y, p.z],
