@@ -315,7 +315,9 @@ pub fn run(args: Args) -> Result<()> {
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     let report = with_gt.then(|| conf.report(&ignore));
-    let method = format!("{:?}", args.method).to_lowercase();
+    let method = clap::ValueEnum::to_possible_value(&args.method)
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_default();
     if args.json {
         let v = serde_json::json!({
             "method": method,

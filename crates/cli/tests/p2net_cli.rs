@@ -91,6 +91,7 @@ fn refine_miou(d: &Path, s: &Path, run: &Path, out: &Path, method: &str) -> f64 
         method,
         "--json",
     ])));
+    println!("refine {method}: {v}");
     v["miou"].as_f64().unwrap()
 }
 
@@ -169,9 +170,12 @@ fn train_resume_refine_end_to_end() {
 
     let none = refine_miou(&d, &s, &run, &tmp.path().join("none"), "none");
     let vote = refine_miou(&d, &s, &run, &tmp.path().join("vote"), "temporal-vote");
+    let knn = refine_miou(&d, &s, &run, &tmp.path().join("knn"), "knn-vote");
     let out = tmp.path().join("p2net");
     let refined = refine_miou(&d, &s, &run, &out, "p2net");
-    println!("sequence 03 mIoU: segmenter {none:.4}, temporal-vote {vote:.4}, P²Net {refined:.4}");
+    println!(
+        "sequence 03 mIoU: segmenter {none:.4}, knn-vote {knn:.4}, temporal-vote {vote:.4}, P²Net {refined:.4}"
+    );
     assert!(refined > none + 0.03, "P²Net {refined} vs segmenter {none}");
 
     // The official metric accepts the written predictions and agrees.
@@ -201,4 +205,32 @@ fn train_resume_refine_end_to_end() {
         tmp.path().join("x").to_str().unwrap(),
     ]));
     assert!(err.contains("--model"), "{err}");
+    // A model trained under another label config is refused before any work.
+    let yaml = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/semantic-kitti.yaml"),
+    )
+    .unwrap()
+    .replace("10: \"car\"", "10: \"automobile\"");
+    let other = tmp.path().join("other.yaml");
+    std::fs::write(&other, yaml).unwrap();
+    let err = run_err(p2net().args([
+        "refine",
+        "--dataset",
+        d.to_str().unwrap(),
+        "--scores",
+        s.to_str().unwrap(),
+        "--model",
+        run.to_str().unwrap(),
+        "--sequences",
+        "03",
+        "--out",
+        tmp.path().join("y").to_str().unwrap(),
+        "--config",
+        other.to_str().unwrap(),
+    ]));
+    assert!(
+        err.contains("fingerprint") && err.contains("config.json"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("y").exists());
 }
