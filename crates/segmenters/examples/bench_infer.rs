@@ -69,8 +69,21 @@ fn main() {
                 let t1 = t.elapsed().as_secs_f64();
                 let g = net.global.forward(local.clone());
                 let _ = g.clone().into_data();
+                let t2a = t.elapsed().as_secs_f64();
+                let ta = Instant::now();
+                let a1 = g.clone().swap_dims(0, 1).max_dim(1);
+                let _ = a1.into_data();
+                let tb = ta.elapsed().as_secs_f64();
+                let a2 = p2net_segmenters::nets::max_rows(g.clone());
+                let _ = a2.into_data();
+                let tc = ta.elapsed().as_secs_f64() - tb;
+                println!(
+                    "  max via transpose {:.1} ms, via pairwise tree {:.1} ms",
+                    1e3 * tb,
+                    1e3 * tc
+                );
                 let t2 = t.elapsed().as_secs_f64();
-                let gm = g.max_dim(0);
+                let gm = p2net_segmenters::nets::max_rows(g);
                 let _ = gm.clone().into_data();
                 let t3 = t.elapsed().as_secs_f64();
                 let hl = net.head_norm.forward(net.head_local.forward(local))
@@ -85,7 +98,7 @@ fn main() {
                 println!(
                     "  local {:.1} global {:.1} max {:.1} head0 {:.1} head {:.1} ms",
                     1e3 * t1,
-                    1e3 * (t2 - t1),
+                    1e3 * (t2a - t1),
                     1e3 * (t3 - t2),
                     1e3 * (t4 - t3),
                     1e3 * (t5 - t4)

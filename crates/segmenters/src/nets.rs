@@ -87,6 +87,29 @@ impl Mlp {
     }
 }
 
+/// The maximum over the rows of `[n, c]` as `[1, c]`, by halving: the
+/// element-wise maximum of the two halves until one row is left (burn's
+/// `max_dim(0)` walks the columns with a stride and is two orders of
+/// magnitude slower on the CPU for `n = 50,000`, `c = 1024`).
+pub fn max_rows(x: Tensor<2>) -> Tensor<2> {
+    let mut x = x;
+    loop {
+        let [n, c] = x.dims();
+        if n <= 1 {
+            return x;
+        }
+        let half = n / 2;
+        let a = x.clone().slice([0..half, 0..c]);
+        let b = x.clone().slice([half..2 * half, 0..c]);
+        let m = a.max_pair(b);
+        x = if n % 2 == 1 {
+            Tensor::cat(vec![m, x.slice([2 * half..n, 0..c])], 0)
+        } else {
+            m
+        };
+    }
+}
+
 /// BatchNorm with the statistics of the batch itself, on any device.
 pub fn frame_norm(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
     batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon).output
@@ -231,7 +254,7 @@ impl PointNet {
     /// BatchNorm uses the frame's own statistics (see [`PointNet`]).
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let local = self.local.forward_frame_stats(x);
-        let global = self.global.forward_frame_stats(local.clone()).max_dim(0);
+        let global = max_rows(self.global.forward_frame_stats(local.clone()));
         let h = frame_norm(&self.head_norm, self.head_local.forward(local))
             + self.head_global.forward(global);
         let h = self.head.forward_frame_stats(relu(h));
@@ -518,5 +541,25 @@ impl PointNet2 {
             cur = mlp.forward(Tensor::cat(vec![interp, feats[level].clone()], 1));
         }
         self.out.forward(self.head.forward(cur))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn max_rows_equals_max_dim() {
+        let device = Device::flex();
+        for n in [1usize, 2, 3, 7, 64, 1001] {
+            let c = 5;
+            let v: Vec<f32> = (0..n * c)
+                .map(|i| ((i * 7919) % 1013) as f32 - 500.0)
+                .collect();
+            let x = Tensor::<2>::from_data(TensorData::new(v, [n, c]), &device);
+            let a = max_rows(x.clone()).into_data();
+            let b = x.max_dim(0).into_data();
+            assert_eq!(a, b, "n = {n}");
+        }
     }
 }
