@@ -6,12 +6,10 @@ pub type Result<T, E = KittiError> = std::result::Result<T, E>;
 /// file so that the message alone tells the user what to fix.
 #[derive(Debug, thiserror::Error)]
 pub enum KittiError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The OS error is part of the message and deliberately not a
+    // `#[source]`: error chains would otherwise print it twice.
+    #[error("{path}: {err}")]
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{path}: size {len} bytes is not a multiple of 16 (4 float32 per point)")]
     ScanSize { path: PathBuf, len: u64 },
     #[error("{path}: size {len} bytes is not a multiple of 4 (one uint32 per point)")]
@@ -56,7 +54,7 @@ impl KittiError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         KittiError::Io {
             path: path.into(),
-            source,
+            err: source,
         }
     }
 }
