@@ -87,6 +87,9 @@ pub struct Args {
 pub(crate) enum Work {
     Scores(Scores),
     Features(Features),
+    /// A frame only pushed through the stream (its tree is needed by the
+    /// next frames), not refined.
+    Skip,
 }
 
 pub(crate) struct FrameWork {
@@ -98,9 +101,16 @@ pub(crate) struct FrameWork {
 #[derive(Clone, Copy)]
 pub(crate) enum Producer {
     None,
-    TemporalVote { k: usize, max_dist: f32 },
+    TemporalVote {
+        k: usize,
+        max_dist: f32,
+    },
     KnnVote,
-    Features { k: usize },
+    /// P²Net features of every `stride`-th frame (1: all).
+    Features {
+        k: usize,
+        stride: usize,
+    },
 }
 
 /// Streams `seq` in frame order on a producer thread (bounded, 2 frames
@@ -117,7 +127,7 @@ pub(crate) fn stream_sequence(
         let (tx, rx) = mpsc::sync_channel::<Result<FrameWork>>(2);
         scope.spawn(move || {
             let k = match producer {
-                Producer::TemporalVote { k, .. } | Producer::Features { k } => k,
+                Producer::TemporalVote { k, .. } | Producer::Features { k, .. } => k,
                 _ => 1,
             };
             let mut stream = match CorrespondenceStream::new(k) {
@@ -127,7 +137,7 @@ pub(crate) fn stream_sequence(
                     return;
                 }
             };
-            for &frame in &seq.frames {
+            for (pos, &frame) in seq.frames.iter().enumerate() {
                 let item = (|| -> Result<FrameWork> {
                     let (scan, sc) = load_frame(seq, Some(scores), frame, q)?;
                     let work = match producer {
@@ -146,6 +156,9 @@ pub(crate) fn stream_sequence(
                                 }
                                 Producer::KnnVote => {
                                     Work::Scores(knn_vote(&step.current, &KnnVote::default()))
+                                }
+                                Producer::Features { stride, .. } if pos % stride.max(1) != 0 => {
+                                    Work::Skip
                                 }
                                 _ => Work::Features(step.features()),
                             }
@@ -175,6 +188,7 @@ pub(crate) fn refined_scores(work: Work, net: Option<&FoldedNet>, q: usize) -> R
             let probs = net.predict_proba(&f.data, f.n, f.cols)?;
             Scores::new(f.n, q, probs)
         }
+        Work::Skip => bail!("internal: a skipped frame has no scores"),
     })
 }
 
@@ -256,7 +270,10 @@ pub fn run(args: Args) -> Result<()> {
         _ => None,
     };
     let producer = match (&net, args.method) {
-        (Some((rc, _)), _) => Producer::Features { k: rc.net.k },
+        (Some((rc, _)), _) => Producer::Features {
+            k: rc.net.k,
+            stride: 1,
+        },
         (None, Method::TemporalVote) => Producer::TemporalVote {
             k: args.prev,
             max_dist: args.max_dist,

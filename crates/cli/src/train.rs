@@ -13,7 +13,7 @@ use p2net_models::{
 use p2net_temporal::{DEFAULT_PREV, features_for_frame};
 
 use crate::common::{ConfigArg, progress};
-use crate::refine::{Producer, ground_truth, preflight, refined_scores, stream_sequence};
+use crate::refine::{Producer, Work, ground_truth, preflight, refined_scores, stream_sequence};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -62,6 +62,10 @@ pub struct Args {
     /// Continue the interrupted run in --out from its last finished epoch
     #[arg(long)]
     pub resume: bool,
+    /// Validate on every S-th frame of the validation sequences (all frames
+    /// still pass through the nearest-neighbour stream); 1 = every frame
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    pub val_stride: usize,
     /// Training frames built ahead of the network
     #[arg(long, value_name = "N", default_value_t = 2)]
     pub prefetch: usize,
@@ -150,6 +154,7 @@ pub fn run(args: Args) -> Result<()> {
             "scores": args.scores.display().to_string(),
             "label_config": args.config.config.as_ref().map(|p| p.display().to_string()),
             "device": args.device,
+            "val_stride": args.val_stride,
         }),
     };
     let source = KittiFrames {
@@ -176,8 +181,14 @@ pub fn run(args: Args) -> Result<()> {
                 poses,
                 &scores,
                 q,
-                Producer::Features { k: args.prev },
+                Producer::Features {
+                    k: args.prev,
+                    stride: args.val_stride,
+                },
                 |fw| {
+                    if matches!(fw.work, Work::Skip) {
+                        return Ok(());
+                    }
                     let refined = refined_scores(fw.work, Some(net), q)?;
                     let pred: Vec<u32> = refined
                         .argmax_among(&classes)
