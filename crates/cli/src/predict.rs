@@ -88,14 +88,19 @@ pub fn run(args: Args) -> Result<()> {
             .confusion
             .as_ref()
             .map(|c| c.report(&labels.learning_ignore).miou);
-        bar.println(format!(
+        let line = format!(
             "sequence {id}: {} frames, {} points, {ms:.1} ms/frame (network {:.1} ms){}",
             r.frames,
             r.points,
             1000.0 * r.timing.network / r.frames.max(1) as f64,
             miou.map(|m| format!(", mIoU {:.2} %", 100.0 * m))
                 .unwrap_or_default()
-        ));
+        );
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
         results.push((r, miou, ms));
     }
     bar.finish_and_clear();

@@ -156,8 +156,8 @@ pub fn run(args: Args) -> Result<()> {
                 if r.best { "  (best)" } else { "" }
             );
             match &bar {
-                Some(b) => b.println(line),
-                None => eprintln!("{line}"),
+                Some(b) if !b.is_hidden() => b.println(line),
+                _ => eprintln!("{line}"),
             }
         }
     };
