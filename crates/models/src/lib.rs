@@ -6,12 +6,28 @@
 //!   `F = K * (q + 5) + q + 1`.
 //! - [`FoldedNet`]: the eval form, BatchNorm folded into the preceding
 //!   Linear; takes a plain row-major `n x F` `&[f32]`, gives softmax
-//!   probabilities (`n x q`) in large batches without autodiff.
+//!   probabilities (`n x q`) without autodiff. On the CPU (burn flex) it
+//!   runs a fused host path: 256-row blocks spread over the rayon threads,
+//!   each block taken through all layers while it stays in L2, one
+//!   single-threaded gemm per layer into a buffer pre-filled with the bias,
+//!   ReLU in place (the same gemm kernels burn flex uses, without its
+//!   separate bias and ReLU passes over memory). On other devices (CUDA) it
+//!   runs burn tensors in batches of [`FoldedNet::batch_rows`] points.
 //! - [`train()`]: Adam, cross-entropy ignoring train id 0, one frame per step,
 //!   per-epoch learning-rate decay, a validation callback after each epoch,
 //!   `metrics.csv`, `config.json`, safetensors weights for the last and best
 //!   epoch, resumable. Frames come from a [`FrameSource`] that is run on a
 //!   producer thread, so feature building overlaps with the network step.
+//!
+//! A run directory holds `config.json` ([`RunConfig`]), `metrics.csv`
+//! (`epoch,loss,lr,val_miou,seconds`), `last.safetensors`,
+//! `best.safetensors`, and `state/` for resume: `model.bpk` (burnpack, keeps
+//! burn's parameter ids), `optim.bpk` (Adam moments and step counts) and
+//! `progress.json` (written last: the commit point of an epoch). Every file
+//! is written via a temporary file and a rename. Frame order and point
+//! samples are derived from (seed, epoch, step) and the initial weights from
+//! the seed alone, so a resumed run is bit-identical to an uninterrupted one
+//! on the CPU (tested).
 //! - [`load_model`]: a trained run directory back as a [`FoldedNet`], with the
 //!   label-config / q checks.
 //!
