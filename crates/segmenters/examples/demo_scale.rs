@@ -11,8 +11,8 @@ use std::time::Instant;
 use p2net_kitti::{Dataset, LabelConfig, ScoreDtype};
 use p2net_metrics::ConfusionMatrix;
 use p2net_segmenters::{
-    ArchConfig, Device, PointNet2Config, PointNetConfig, Segmenter, TrainEvent, TrainOptions,
-    TrainSettings, Which, predict_sequence, train,
+    ArchConfig, Device, Segmenter, TrainEvent, TrainOptions, TrainSettings, Which,
+    predict_sequence, train,
 };
 
 fn main() {
@@ -78,13 +78,8 @@ fn main() {
     );
 
     let archs = [
-        ArchConfig::PointNet(PointNetConfig::paper(q).scaled(0.25)),
-        ArchConfig::PointNet2(
-            PointNet2Config::paper(q)
-                .with_levels(3)
-                .scaled(0.5)
-                .with_npoint_scale(0.25),
-        ),
+        ArchConfig::pointnet_small(q),
+        ArchConfig::pointnet2_small(q),
     ];
     let only = std::env::var("ARCH").ok();
     for arch in archs {

@@ -42,6 +42,36 @@ impl ArchConfig {
         }
     }
 
+    /// The original PointNet segmentation network.
+    pub fn pointnet(q: usize) -> ArchConfig {
+        ArchConfig::PointNet(PointNetConfig::paper(q))
+    }
+
+    /// The PointNet++ SSG network of [`PointNet2Config::paper`].
+    pub fn pointnet2(q: usize) -> ArchConfig {
+        ArchConfig::PointNet2(PointNet2Config::paper(q))
+    }
+
+    /// A PointNet for CPU budgets: every width a quarter of the original
+    /// (`p2net train-base --width 0.25`). With 8,192 points per step an
+    /// epoch of 60 simulated frames takes about 10 s on 2 cores.
+    pub fn pointnet_small(q: usize) -> ArchConfig {
+        ArchConfig::PointNet(PointNetConfig::paper(q).scaled(0.25))
+    }
+
+    /// A PointNet++ for CPU budgets: the 3 finest levels, half the widths, a
+    /// quarter of the centroids (`--levels 3 --width 0.5 --npoint-scale
+    /// 0.25`). With 8,192 points per step an epoch of 60 simulated frames
+    /// takes about 13 s on 2 cores.
+    pub fn pointnet2_small(q: usize) -> ArchConfig {
+        ArchConfig::PointNet2(
+            PointNet2Config::paper(q)
+                .with_levels(3)
+                .scaled(0.5)
+                .with_npoint_scale(0.25),
+        )
+    }
+
     pub fn q(&self) -> usize {
         match self {
             ArchConfig::PointNet(c) => c.q,
