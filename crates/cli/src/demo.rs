@@ -38,6 +38,15 @@ pub struct Args {
     /// Epochs of P²Net [default: 5, quick 4, paper 43]
     #[arg(long, value_name = "N")]
     p2net_epochs: Option<usize>,
+    /// Laser beams of the simulated sensor [default: 32, paper 64]
+    #[arg(long, value_name = "N")]
+    beams: Option<usize>,
+    /// Azimuth steps of the simulated sensor [default: 1024, paper 2048]
+    #[arg(long, value_name = "N")]
+    azimuth_steps: Option<usize>,
+    /// Frames of the 64-beam timing sequence [default: 6, quick 4]
+    #[arg(long, value_name = "N")]
+    bench_frames: Option<usize>,
     /// cpu or cuda (a build with --features cuda)
     #[arg(long, default_value = "cpu")]
     device: String,
@@ -87,8 +96,8 @@ impl Settings {
             val: "08".into(),
             test: "04,05".into(),
             frames: a.frames.unwrap_or(frames),
-            beams: if a.paper { 64 } else { 32 },
-            azimuth_steps: if a.paper { 2048 } else { 1024 },
+            beams: a.beams.unwrap_or(if a.paper { 64 } else { 32 }),
+            azimuth_steps: a.azimuth_steps.unwrap_or(if a.paper { 2048 } else { 1024 }),
             segmenters,
             base_points: if a.paper { 50_000 } else { 8192 },
             base_epochs: a.base_epochs.unwrap_or(base_epochs),
@@ -100,7 +109,7 @@ impl Settings {
             p2net_lr: 0.01,
             prev: 2,
             bench_sequence: "21".into(),
-            bench_frames: if a.quick { 4 } else { 6 },
+            bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
             device: a.device.clone(),
         }
     }
@@ -506,6 +515,7 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     let report = Report {
+        config: &config,
         settings: st,
         rows: &rows,
         timing: &timing,
@@ -513,7 +523,7 @@ pub fn run(args: Args) -> Result<()> {
         figures: &figures,
         steps: &demo.step_seconds,
     };
-    atomic_write_bytes(&demo.path("report.md"), report.markdown(&config).as_bytes())?;
+    atomic_write_bytes(&demo.path("report.md"), report.markdown().as_bytes())?;
     atomic_write_bytes(
         &demo.path("report.json"),
         serde_json::to_string_pretty(&report.json())?.as_bytes(),
@@ -529,6 +539,7 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 struct Report<'a> {
+    config: &'a LabelConfig,
     settings: &'a Settings,
     rows: &'a [ResultRow],
     timing: &'a [(String, f64)],
@@ -552,11 +563,13 @@ impl Report<'_> {
     }
 
     fn results_table(&self) -> String {
+        // Class order as in the label config (JSON objects come back sorted).
         let names: Vec<String> = self
-            .rows
-            .first()
-            .map(|r| r.iou.keys().cloned().collect())
-            .unwrap_or_default();
+            .config
+            .scored_classes()
+            .into_iter()
+            .map(|c| self.config.class_name(c))
+            .collect();
         let mut t = String::from("| segmenter | method | mIoU | acc |");
         for n in &names {
             t.push_str(&format!(" {n} |"));
@@ -581,7 +594,7 @@ impl Report<'_> {
         t
     }
 
-    fn markdown(&self, _config: &LabelConfig) -> String {
+    fn markdown(&self) -> String {
         let st = self.settings;
         let machine = &self.bench["machine"];
         let mut md = String::from("# p2net demo report\n\n");
