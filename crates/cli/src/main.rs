@@ -3,17 +3,17 @@
 
 mod bench;
 mod common;
+mod demo;
 mod eval;
+mod export;
 mod features;
 mod info;
-mod refine;
-mod train_base;
 mod predict;
+mod refine;
 mod render;
-mod export;
-mod demo;
 mod simulate;
 mod train;
+mod train_base;
 
 use clap::{Parser, Subcommand};
 
