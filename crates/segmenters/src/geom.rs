@@ -26,64 +26,76 @@ fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 /// Farthest point sampling: `min(m, n)` indices into `points`, the first
 /// `start`, each next one the point farthest (squared distance to the
 /// nearest chosen point; ties to the lowest index) from those chosen so far.
-/// The distance update and the arg-max run in parallel chunks for large
-/// clouds; the result is identical to [`farthest_point_sampling_naive`].
+/// Coordinates are kept as separate x, y, z arrays so that the distance
+/// update and the maximum vectorise; large clouds are split into chunks
+/// that run in parallel. The result is identical to
+/// [`farthest_point_sampling_naive`] (same float32 arithmetic).
 pub fn farthest_point_sampling(points: &[[f32; 3]], m: usize, start: usize) -> Vec<u32> {
+    const FPS_CHUNK: usize = 16_384;
     let n = points.len();
     let m = m.min(n);
     if m == 0 {
         return Vec::new();
     }
     assert!(start < n, "FPS start index {start} outside 0..{n}");
+    let xs: Vec<f32> = points.iter().map(|p| p[0]).collect();
+    let ys: Vec<f32> = points.iter().map(|p| p[1]).collect();
+    let zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
     let mut out = Vec::with_capacity(m);
     let mut mind = vec![f32::INFINITY; n];
     let mut cur = start;
     out.push(cur as u32);
-    // Better of two (distance, index) candidates: larger distance, then
-    // lower index.
-    let better = |a: (f32, usize), b: (f32, usize)| -> (f32, usize) {
-        if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
-            b
-        } else {
-            a
+    // Updates `md` with the distances to `c` and returns their maximum
+    // (lane-wise maxima over blocks of 16, so the loop vectorises without
+    // reassociating anything: the values are exactly those of the naive
+    // loop).
+    fn update(md: &mut [f32], xs: &[f32], ys: &[f32], zs: &[f32], c: [f32; 3]) -> f32 {
+        const L: usize = 16;
+        let mut lanes = [f32::NEG_INFINITY; L];
+        let blocks = md.len() / L;
+        for b in 0..blocks {
+            let r = b * L..(b + 1) * L;
+            let (d, x, y, z) = (&mut md[r.clone()], &xs[r.clone()], &ys[r.clone()], &zs[r]);
+            for k in 0..L {
+                let dx = x[k] - c[0];
+                let dy = y[k] - c[1];
+                let dz = z[k] - c[2];
+                let nd = dx * dx + dy * dy + dz * dz;
+                let v = if nd < d[k] { nd } else { d[k] };
+                d[k] = v;
+                lanes[k] = if v > lanes[k] { v } else { lanes[k] };
+            }
         }
-    };
-    let parallel = n >= 2 * CHUNK && rayon::current_num_threads() > 1;
+        let mut best = lanes.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        for j in blocks * L..md.len() {
+            let dx = xs[j] - c[0];
+            let dy = ys[j] - c[1];
+            let dz = zs[j] - c[2];
+            let nd = dx * dx + dy * dy + dz * dz;
+            let v = if nd < md[j] { nd } else { md[j] };
+            md[j] = v;
+            best = if v > best { v } else { best };
+        }
+        best
+    }
+    let parallel = n >= 2 * FPS_CHUNK && rayon::current_num_threads() > 1;
     while out.len() < m {
         let c = points[cur];
         let best = if parallel {
-            mind.par_chunks_mut(CHUNK)
-                .zip(points.par_chunks(CHUNK))
-                .enumerate()
-                .map(|(ci, (md, ps))| {
-                    let base = ci * CHUNK;
-                    let mut best = (f32::NEG_INFINITY, usize::MAX);
-                    for (j, (d, p)) in md.iter_mut().zip(ps).enumerate() {
-                        let nd = dist2(p, &c);
-                        if nd < *d {
-                            *d = nd;
-                        }
-                        if *d > best.0 {
-                            best = (*d, base + j);
-                        }
-                    }
-                    best
-                })
-                .reduce(|| (f32::NEG_INFINITY, usize::MAX), better)
+            mind.par_chunks_mut(FPS_CHUNK)
+                .zip(xs.par_chunks(FPS_CHUNK))
+                .zip(ys.par_chunks(FPS_CHUNK))
+                .zip(zs.par_chunks(FPS_CHUNK))
+                .map(|(((md, x), y), z)| update(md, x, y, z, c))
+                .reduce(|| f32::NEG_INFINITY, f32::max)
         } else {
-            let mut best = (f32::NEG_INFINITY, usize::MAX);
-            for (j, (d, p)) in mind.iter_mut().zip(points).enumerate() {
-                let nd = dist2(p, &c);
-                if nd < *d {
-                    *d = nd;
-                }
-                if *d > best.0 {
-                    best = (*d, j);
-                }
-            }
-            best
+            update(&mut mind, &xs, &ys, &zs, c)
         };
-        cur = best.1;
+        // The lowest index holding the maximum.
+        cur = mind
+            .iter()
+            .position(|&d| d == best)
+            .expect("the maximum is in the array");
         out.push(cur as u32);
     }
     out
@@ -375,6 +387,15 @@ mod tests {
         let mut all = farthest_point_sampling(&small[..10], 50, 0);
         all.sort_unstable();
         assert_eq!(all, (0..10).collect::<Vec<u32>>());
+    }
+
+    #[test]
+    fn fps_parallel_path_matches_naive() {
+        let pts = cloud(70_000, 11);
+        assert_eq!(
+            farthest_point_sampling(&pts, 24, 3),
+            farthest_point_sampling_naive(&pts, 24, 3)
+        );
     }
 
     #[test]
