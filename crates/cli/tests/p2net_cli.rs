@@ -233,4 +233,46 @@ fn train_resume_refine_end_to_end() {
         "{err}"
     );
     assert!(!tmp.path().join("y").exists());
+
+    let refine_err = |out: &str| {
+        run_err(p2net().args([
+            "refine",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--scores",
+            s.to_str().unwrap(),
+            "--model",
+            run.to_str().unwrap(),
+            "--sequences",
+            "03",
+            "--out",
+            tmp.path().join(out).to_str().unwrap(),
+        ]))
+    };
+    // Scores of another q, named by file, before any work.
+    let first = s.join("sequences/03/scores/000000.npy");
+    let n = Dataset::open(&d)
+        .unwrap()
+        .sequence("03")
+        .unwrap()
+        .read_scan(0)
+        .unwrap()
+        .len();
+    write_scores(
+        &first,
+        &Scores::new(n, 5, vec![0.2; n * 5]),
+        ScoreDtype::F32,
+    )
+    .unwrap();
+    let err = refine_err("z");
+    assert!(
+        err.contains("000000.npy") && err.contains("classes"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("z").exists());
+    // A sequence without poses.
+    std::fs::remove_file(d.join("sequences/03/poses.txt")).unwrap();
+    let err = refine_err("w");
+    assert!(err.contains("poses"), "{err}");
+    assert!(!tmp.path().join("w").exists());
 }
