@@ -216,7 +216,7 @@ pub fn run(args: Args) -> Result<()> {
         TrainEvent::Validating { epoch } => bar.set_message(format!("ep {epoch} val")),
         TrainEvent::Epoch(r) => {
             bar.set_position(((r.epoch + 1) * frames) as u64);
-            bar.println(format!(
+            let line = format!(
                 "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s{}",
                 r.epoch,
                 r.loss,
@@ -224,7 +224,13 @@ pub fn run(args: Args) -> Result<()> {
                 100.0 * r.val_miou,
                 r.seconds,
                 if r.best { "  (best)" } else { "" }
-            ));
+            );
+            // indicatif drops println when the bar is hidden (not a terminal).
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
         }
     };
     let summary = train(

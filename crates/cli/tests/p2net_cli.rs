@@ -177,6 +177,7 @@ fn train_resume_refine_end_to_end() {
         "sequence 03 mIoU: segmenter {none:.4}, knn-vote {knn:.4}, temporal-vote {vote:.4}, P²Net {refined:.4}"
     );
     assert!(refined > none + 0.03, "P²Net {refined} vs segmenter {none}");
+    assert!(refined > vote, "P²Net {refined} vs temporal-vote {vote}");
 
     // The official metric accepts the written predictions and agrees.
     let e = json(&run_ok(p2net().args([
