@@ -9,7 +9,6 @@
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::module::batch_norm_train;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -110,9 +109,20 @@ pub fn max_rows(x: Tensor<2>) -> Tensor<2> {
     }
 }
 
-/// BatchNorm with the statistics of the batch itself, on any device.
+/// BatchNorm with the statistics of the batch itself (biased variance, as
+/// BatchNorm normalises), on any device. The column means are taken as
+/// `ones[1, n] x [n, c]` products: burn's reductions over dimension 0 walk
+/// the columns with a stride and were measured several times slower on the
+/// CPU than the whole rest of the layer.
 pub fn frame_norm(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
-    batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon).output
+    let [n, c] = x.dims();
+    let ones = Tensor::<2>::ones([1, n], &x.device());
+    let inv_n = 1.0 / n as f64;
+    let mean = ones.clone().matmul(x.clone()).mul_scalar(inv_n);
+    let xc = x - mean;
+    let var = ones.matmul(xc.clone() * xc.clone()).mul_scalar(inv_n);
+    let scale = bn.gamma.val().reshape([1, c]) / (var.add_scalar(bn.epsilon)).sqrt();
+    xc * scale + bn.beta.val().reshape([1, c])
 }
 
 fn scale(widths: &[usize], f: f64) -> Vec<usize> {
@@ -547,6 +557,36 @@ impl PointNet2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frame_norm_matches_batch_norm_train() {
+        let device = Device::flex();
+        let (n, c) = (777usize, 6usize);
+        let v: Vec<f32> = (0..n * c)
+            .map(|i| ((i * 7919) % 1013) as f32 * 0.01 + (i % c) as f32)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(v, [n, c]), &device);
+        let mut bn = BatchNormConfig::new(c).init(&device);
+        bn.gamma = Param::from_tensor(Tensor::from_data(
+            TensorData::new(vec![0.5f32, 1.0, 2.0, -1.0, 0.1, 3.0], [c]),
+            &device,
+        ));
+        let a: Vec<f32> = frame_norm(&bn, x.clone())
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
+        let b: Vec<f32> =
+            burn::tensor::module::batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon)
+                .output
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec()
+                .unwrap();
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q).abs() < 1e-3, "{p} vs {q}");
+        }
+    }
 
     #[test]
     fn max_rows_equals_max_dim() {
