@@ -7,8 +7,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use p2net_kitti::Dataset;
-use p2net_temporal::DEFAULT_PREV;
+use p2net_kitti::LabelConfig;
+use p2net_models::{FoldedNet, load_model};
+use p2net_segmenters::Segmenter;
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
+use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
 
 use crate::common::{ConfigArg, progress};
 
@@ -34,15 +37,93 @@ pub struct Args {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub config: ConfigArg,
+    /// Also time P²Net on each frame's features (a `p2net train` run directory)
+    #[arg(long, value_name = "RUN")]
+    pub model: Option<PathBuf>,
+    /// Also time a base segmenter on each scan (a `p2net train-base` run
+    /// directory); may be given more than once
+    #[arg(long, value_name = "RUN")]
+    pub segmenter: Vec<PathBuf>,
+    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
 }
 
-/// Stages that run after the features of each frame. Empty for now; the
-/// network stage goes here when it exists.
+type StageError = Box<dyn std::error::Error + Send + Sync>;
+
+/// The P²Net network on the frame's features (inference form, folded BN).
+struct P2netStage(FoldedNet);
+
+impl Stage for P2netStage {
+    fn name(&self) -> &str {
+        "p2net"
+    }
+    fn run(&mut self, _step: &StreamStep, features: &Features) -> Result<(), StageError> {
+        self.0
+            .predict_proba(&features.data, features.n, features.cols)?;
+        Ok(())
+    }
+}
+
+/// A base segmenter on the frame's scan: scores for every point.
+struct SegmenterStage {
+    name: String,
+    segmenter: Segmenter,
+    frame: u64,
+}
+
+impl Stage for SegmenterStage {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn run(&mut self, step: &StreamStep, _features: &Features) -> Result<(), StageError> {
+        self.frame += 1;
+        self.segmenter.infer_frame(&step.current.scan, self.frame)?;
+        Ok(())
+    }
+}
+
+/// Stages timed after the features of each frame: the networks asked for.
 fn extra_stages() -> Vec<Box<dyn Stage>> {
     Vec::new()
+}
+
+fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage>>> {
+    let mut stages = extra_stages();
+    for run in &args.segmenter {
+        let device = p2net_segmenters::device_from_name(&args.device)?;
+        let segmenter = Segmenter::load(run, p2net_segmenters::Which::Best, config, &device)
+            .with_context(|| format!("--segmenter {}", run.display()))?;
+        let name = segmenter.arch().to_string();
+        stages.push(Box::new(SegmenterStage {
+            name,
+            segmenter,
+            frame: 0,
+        }));
+    }
+    if let Some(run) = &args.model {
+        let device = p2net_models::device_from_name(&args.device)?;
+        let (run_config, net) = load_model(
+            run,
+            p2net_models::Which::Best,
+            config.num_classes(),
+            &config.fingerprint(),
+            &device,
+        )
+        .with_context(|| format!("--model {}", run.display()))?;
+        anyhow::ensure!(
+            run_config.net.k == args.prev,
+            "--model {} uses K = {} previous frames, but --prev is {}",
+            run.display(),
+            run_config.net.k,
+            args.prev
+        );
+        stages.push(Box::new(P2netStage(net)));
+    }
+    Ok(stages)
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -74,7 +155,7 @@ pub fn run(args: Args) -> Result<()> {
         .min(seq.frames.len());
     anyhow::ensure!(count > 0, "--frames 0: nothing to time");
     let bar = progress(count as u64, "bench");
-    let mut extra = extra_stages();
+    let mut extra = network_stages(&args, &config)?;
     let opts = BenchOptions {
         q,
         k: args.prev,

@@ -227,9 +227,9 @@ pub fn run(args: Args) -> Result<()> {
         exe: std::env::current_exe().context("locating the p2net binary")?,
         out: out.clone(),
         step: 0,
-        // simulate x2, per segmenter: train, predict, bench-predict, train p2net,
-        // 3 refines, 3 evals, bench-refine; then the bench.
-        steps: 2 + segs.len() * 11 + 1,
+        // simulate x2; per segmenter: train, predict, predict the timing
+        // sequence, train P²Net, 3 refines, 3 evals; then the bench.
+        steps: 2 + segs.len() * 10 + 1,
         step_seconds: Vec::new(),
     };
     let st = &settings;
@@ -277,7 +277,6 @@ pub fn run(args: Args) -> Result<()> {
     )?;
 
     let mut rows: Vec<ResultRow> = Vec::new();
-    let mut timing: Vec<(String, f64)> = Vec::new();
     for seg in &segs {
         let run_dir = demo.path(&format!("runs/{seg}"));
         let mut train_args = vec![
@@ -339,9 +338,9 @@ pub fn run(args: Args) -> Result<()> {
             ],
         )?;
         let bench_scores = demo.path(&format!("bench-scores/{seg}"));
-        let predicted = demo.run(
+        demo.run(
             &format!("bench-predict-{seg}"),
-            &format!("{seg}: time per 64-beam frame"),
+            &format!("{seg}: scores of the 64-beam timing sequence"),
             &[
                 s("predict"),
                 s("--model"),
@@ -354,14 +353,8 @@ pub fn run(args: Args) -> Result<()> {
                 d(&bench_scores),
                 s("--device"),
                 st.device.clone(),
-                s("--json"),
             ],
         )?;
-        let v = json(&predicted, "predict")?;
-        if let Some(ms) = v["sequences"][0]["ms_per_frame"].as_f64() {
-            timing.push((seg.clone(), ms));
-        }
-
         let p2net_run = demo.path(&format!("runs/p2net-{seg}"));
         let mut p2_args = vec![
             s("train"),
@@ -445,38 +438,10 @@ pub fn run(args: Args) -> Result<()> {
                 iou: v["iou"].as_object().cloned().unwrap_or_default(),
             });
         }
-        let refined_bench = demo.run(
-            &format!("bench-refine-{seg}"),
-            &format!("P²Net on {seg} scores: time per 64-beam frame"),
-            &[
-                s("refine"),
-                s("--dataset"),
-                d(&bench_data),
-                s("--scores"),
-                d(&bench_scores),
-                s("--sequences"),
-                st.bench_sequence.clone(),
-                s("--out"),
-                d(&demo.path(&format!("bench-refined/{seg}"))),
-                s("--method"),
-                s("p2net"),
-                s("--model"),
-                d(&p2net_run),
-                s("--device"),
-                st.device.clone(),
-                s("--json"),
-            ],
-        )?;
-        let v = json(&refined_bench, "refine")?;
-        if let (Some(net), Some(frames)) = (v["network_seconds"].as_f64(), v["frames"].as_f64())
-            && frames > 0.0
-        {
-            timing.push((format!("p2net (on {seg} scores)"), 1000.0 * net / frames));
-        }
     }
     let bench = demo.run(
         "bench",
-        "time load, alignment, nearest neighbours and features per 64-beam frame",
+        "time every stage per 64-beam frame",
         &[
             s("bench"),
             s("--dataset"),
@@ -485,8 +450,18 @@ pub fn run(args: Args) -> Result<()> {
             st.bench_sequence.clone(),
             s("--scores"),
             d(&demo.path(&format!("bench-scores/{}", segs[0]))),
+            s("--model"),
+            d(&demo.path(&format!("runs/p2net-{}", segs[0]))),
+            s("--device"),
+            st.device.clone(),
             s("--json"),
-        ],
+        ]
+        .into_iter()
+        .chain(
+            segs.iter()
+                .flat_map(|seg| [s("--segmenter"), d(&demo.path(&format!("runs/{seg}")))]),
+        )
+        .collect::<Vec<_>>(),
     )?;
     let bench = json(&bench, "bench")?;
 
@@ -518,7 +493,6 @@ pub fn run(args: Args) -> Result<()> {
         config: &config,
         settings: st,
         rows: &rows,
-        timing: &timing,
         bench: &bench,
         figures: &figures,
         steps: &demo.step_seconds,
@@ -542,24 +516,22 @@ struct Report<'a> {
     config: &'a LabelConfig,
     settings: &'a Settings,
     rows: &'a [ResultRow],
-    timing: &'a [(String, f64)],
     bench: &'a serde_json::Value,
     figures: &'a [String],
     steps: &'a [(String, f64)],
 }
 
 impl Report<'_> {
+    /// Bench stages in pipeline order (JSON objects come back sorted).
     fn timing_ms(&self) -> Vec<(String, f64)> {
-        let mut out = Vec::new();
-        if let Some(stages) = self.bench["stages_ms"].as_object() {
-            for k in ["load", "align", "nn", "features"] {
-                if let Some(v) = stages.get(k).and_then(|v| v.as_f64()) {
-                    out.push((k.to_string(), v));
-                }
-            }
-        }
-        out.extend(self.timing.iter().cloned());
-        out
+        let stages = &self.bench["stages_ms"];
+        ["load", "align", "nn", "features"]
+            .iter()
+            .map(|k| k.to_string())
+            .chain(self.settings.segmenters.iter().cloned())
+            .chain(["p2net".to_string(), "total".to_string()])
+            .filter_map(|k| stages[&k].as_f64().map(|v| (k, v)))
+            .collect()
     }
 
     fn results_table(&self) -> String {

@@ -54,12 +54,7 @@ fn tiny_demo_writes_the_report_and_resumes() {
     }
     let timing = report["timing_ms_per_frame"].as_object().unwrap();
     for k in [
-        "load",
-        "align",
-        "nn",
-        "features",
-        "pointnet",
-        "p2net (on pointnet scores)",
+        "load", "align", "nn", "features", "pointnet", "p2net", "total",
     ] {
         assert!(timing[k].as_f64().unwrap() > 0.0, "{k}: {timing:?}");
     }
