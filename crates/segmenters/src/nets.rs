@@ -66,10 +66,19 @@ impl Mlp {
         Mlp { layers, norms }
     }
 
+    /// Linear, BatchNorm, ReLU per layer. BatchNorm as burn's: batch
+    /// statistics (and an update of the running ones) on an autodiff
+    /// device, the running statistics otherwise; the batch statistics are
+    /// computed by [`frame_stats`].
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let mut x = x;
         for (l, n) in self.layers.iter().zip(&self.norms) {
-            x = relu(n.forward(l.forward(x)));
+            let h = l.forward(x);
+            x = relu(if h.device().is_autodiff() {
+                norm_train(n, h)
+            } else {
+                n.forward(h)
+            });
         }
         x
     }
@@ -109,20 +118,55 @@ pub fn max_rows(x: Tensor<2>) -> Tensor<2> {
     }
 }
 
-/// BatchNorm with the statistics of the batch itself (biased variance, as
-/// BatchNorm normalises), on any device. The column means are taken as
+/// Column means and biased variances `[1, c]` of `[n, c]`, taken as
 /// `ones[1, n] x [n, c]` products: burn's reductions over dimension 0 walk
 /// the columns with a stride and were measured several times slower on the
-/// CPU than the whole rest of the layer.
-pub fn frame_norm(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
-    let [n, c] = x.dims();
+/// CPU than the whole rest of the layer. Returns the centred input too.
+pub fn frame_stats(x: Tensor<2>) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+    let [n, _] = x.dims();
     let ones = Tensor::<2>::ones([1, n], &x.device());
     let inv_n = 1.0 / n as f64;
     let mean = ones.clone().matmul(x.clone()).mul_scalar(inv_n);
-    let xc = x - mean;
+    let xc = x - mean.clone();
     let var = ones.matmul(xc.clone() * xc.clone()).mul_scalar(inv_n);
-    let scale = bn.gamma.val().reshape([1, c]) / (var.add_scalar(bn.epsilon)).sqrt();
+    (xc, mean, var)
+}
+
+fn normalise(bn: &BatchNorm, xc: Tensor<2>, var: Tensor<2>) -> Tensor<2> {
+    let [_, c] = xc.dims();
+    let scale = bn.gamma.val().reshape([1, c]) / var.add_scalar(bn.epsilon).sqrt();
     xc * scale + bn.beta.val().reshape([1, c])
+}
+
+/// BatchNorm with the statistics of the batch itself (biased variance, as
+/// BatchNorm normalises), on any device; running statistics untouched.
+pub fn frame_norm(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
+    let (xc, _, var) = frame_stats(x);
+    normalise(bn, xc, var)
+}
+
+/// BatchNorm in training: batch statistics, and the running statistics
+/// updated with burn's rule (`running * (1 - momentum) + batch * momentum`).
+fn norm_train(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
+    let [_, c] = x.dims();
+    let device = x.device();
+    let (xc, mean, var) = frame_stats(x);
+    let m = bn.momentum;
+    let rm = bn
+        .running_mean
+        .value_sync()
+        .to_device(&device)
+        .mul_scalar(1.0 - m)
+        .add(mean.detach().reshape([c]).mul_scalar(m));
+    let rv = bn
+        .running_var
+        .value_sync()
+        .to_device(&device)
+        .mul_scalar(1.0 - m)
+        .add(var.clone().detach().reshape([c]).mul_scalar(m));
+    bn.running_mean.update(rm.detach());
+    bn.running_var.update(rv.detach());
+    normalise(bn, xc, var)
 }
 
 fn scale(widths: &[usize], f: f64) -> Vec<usize> {
@@ -583,6 +627,47 @@ mod tests {
                 .convert::<f32>()
                 .try_into_vec()
                 .unwrap();
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q).abs() < 1e-3, "{p} vs {q}");
+        }
+    }
+
+    #[test]
+    fn training_forward_updates_running_stats_like_burn() {
+        let device = Device::flex();
+        let ad = device.clone().autodiff();
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        let mlp = Mlp::new(&[3, 4], &mut rng, &ad);
+        let v: Vec<f32> = (0..300).map(|i| (i % 17) as f32 * 0.3 - 1.0).collect();
+        let x = Tensor::<2>::from_data(TensorData::new(v, [100, 3]), &ad);
+        let ours = mlp.forward(x.clone());
+        let rm: Vec<f32> = mlp.norms[0]
+            .running_mean
+            .value_sync()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
+        // burn's own BatchNorm on a copy with the initial running stats.
+        let reference = Mlp::new(
+            &[3, 4],
+            &mut <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
+            &ad,
+        );
+        let theirs = relu(reference.norms[0].forward(reference.layers[0].forward(x)));
+        let rm_ref: Vec<f32> = reference.norms[0]
+            .running_mean
+            .value_sync()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
+        assert!(rm.iter().any(|v| v.abs() > 1e-4));
+        for (a, b) in rm.iter().zip(&rm_ref) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        let a: Vec<f32> = ours.into_data().convert::<f32>().try_into_vec().unwrap();
+        let b: Vec<f32> = theirs.into_data().convert::<f32>().try_into_vec().unwrap();
         for (p, q) in a.iter().zip(&b) {
             assert!((p - q).abs() < 1e-3, "{p} vs {q}");
         }

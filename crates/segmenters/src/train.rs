@@ -381,10 +381,13 @@ pub fn train(
                 frames: val_frames.len(),
             });
             let tv = Instant::now();
+            // `valid()` also syncs the BatchNorm running statistics, which
+            // the weight files below read.
+            let valid = net.valid();
             let val_miou = if val_frames.is_empty() {
                 f64::NAN
             } else {
-                let seg = Segmenter::from_net(config.clone(), net.valid(), &plain);
+                let seg = Segmenter::from_net(config.clone(), valid, &plain);
                 validate(&seg, &ds, &opts.labels, &val_frames)?
             };
             let val_seconds = tv.elapsed().as_secs_f64();
