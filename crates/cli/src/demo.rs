@@ -35,7 +35,7 @@ pub struct Args {
     /// Epochs of each base segmenter [default: 4, quick 3, paper 47]
     #[arg(long, value_name = "N")]
     base_epochs: Option<usize>,
-    /// Epochs of P²Net [default: 5, quick 4, paper 43]
+    /// Epochs of P²Net [default: 4, quick 4, paper 43]
     #[arg(long, value_name = "N")]
     p2net_epochs: Option<usize>,
     /// Laser beams of the simulated sensor [default: 32, paper 64]
@@ -71,6 +71,8 @@ struct Settings {
     p2net_points: usize,
     p2net_epochs: usize,
     p2net_lr: f64,
+    /// Validate on every n-th frame of the validation sequence.
+    val_stride: usize,
     prev: usize,
     bench_sequence: String,
     bench_frames: usize,
@@ -84,7 +86,7 @@ impl Settings {
         } else if a.quick {
             (12, 3, 4)
         } else {
-            (20, 4, 5)
+            (20, 4, 4)
         };
         let mut segmenters = vec!["pointnet".to_string()];
         if !a.quick {
@@ -107,6 +109,7 @@ impl Settings {
             p2net_points: if a.paper { 75_000 } else { 8192 },
             p2net_epochs: a.p2net_epochs.unwrap_or(p2net_epochs),
             p2net_lr: 0.01,
+            val_stride: if a.paper { 1 } else { 2 },
             prev: 2,
             bench_sequence: "21".into(),
             bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
@@ -295,6 +298,8 @@ pub fn run(args: Args) -> Result<()> {
             s(st.base_points),
             s("--epochs"),
             s(st.base_epochs),
+            s("--val-stride"),
+            s(st.val_stride),
             s("--seed"),
             s(st.seed),
             s("--width"),
@@ -376,6 +381,8 @@ pub fn run(args: Args) -> Result<()> {
             s(st.p2net_epochs),
             s("--lr"),
             s(st.p2net_lr),
+            s("--val-stride"),
+            s(st.val_stride),
             s("--seed"),
             s(st.seed),
             s("--device"),
