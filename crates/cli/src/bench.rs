@@ -289,6 +289,9 @@ mod tests {
             prev: 2,
             threads: None,
             config: ConfigArg { config: None },
+            model: None,
+            segmenter: Vec::new(),
+            device: "cpu".into(),
             json: true,
         };
         run(args).unwrap();
