@@ -13,7 +13,7 @@ use p2net_segmenters::Segmenter;
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
 use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, one_sequence, progress};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -137,13 +137,7 @@ pub fn run(args: Args) -> Result<()> {
     let config = args.config.load()?;
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
-    let ids = p2net_kitti::parse_sequence_list(&args.sequence)?;
-    anyhow::ensure!(
-        ids.len() == 1,
-        "--sequence takes one sequence, got {}",
-        args.sequence
-    );
-    let seq = ds.sequence(&ids[0])?;
+    let seq = one_sequence(&ds, &args.sequence)?;
     let poses = seq.poses()?;
     let scores = match &args.scores {
         Some(p) => Some(Dataset::open(p).context("--scores")?),

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
-use p2net_kitti::LabelConfig;
+use p2net_kitti::{Dataset, LabelConfig, Sequence};
 
 /// The label config given with `--config`, or the official SemanticKITTI one
 /// built into the binary.
@@ -40,4 +40,11 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
     );
     bar.set_message(what.to_string());
     bar
+}
+
+/// The single sequence named by `--sequence` (a list with one entry).
+pub fn one_sequence(ds: &Dataset, spec: &str) -> Result<Sequence> {
+    let ids = p2net_kitti::parse_sequence_list(spec)?;
+    anyhow::ensure!(ids.len() == 1, "--sequence takes one sequence, got {spec}");
+    Ok(ds.sequence(&ids[0])?)
 }

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, ScoreDtype, write_scores};
 use p2net_temporal::{DEFAULT_PREV, feature_column_names, step_for_frame};
 
-use crate::common::ConfigArg;
+use crate::common::{ConfigArg, one_sequence};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -39,13 +39,7 @@ pub fn run(args: Args) -> Result<()> {
     let config = args.config.load()?;
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
-    let seq_id = p2net_kitti::parse_sequence_list(&args.sequence)?;
-    anyhow::ensure!(
-        seq_id.len() == 1,
-        "--sequence takes one sequence, got {}",
-        args.sequence
-    );
-    let seq = ds.sequence(&seq_id[0])?;
+    let seq = one_sequence(&ds, &args.sequence)?;
     let poses = seq.poses()?;
     let scores = Dataset::open(&args.scores).context("--scores")?;
     let step = step_for_frame(&seq, &poses, Some(&scores), args.frame, args.prev, q)?;

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use p2net_kitti::{Dataset, LabelConfig, Scan, Sequence, read_labels};
+use p2net_kitti::{Dataset, LabelConfig, Sequence, read_labels};
 use p2net_viz::{BevView, FrameFigure, LabelledCloud};
 
 use crate::common::ConfigArg;
@@ -34,21 +34,6 @@ pub struct Args {
     pixels: u32,
     #[command(flatten)]
     config: ConfigArg,
-}
-
-/// A scan moved into the Velodyne coordinates of frame `t` (f64 maths).
-pub fn scan_in_frame(scan: &Scan, velo_t_from_velo_u: glam::DMat4) -> Vec<[f32; 3]> {
-    scan.xyz
-        .iter()
-        .map(|p| {
-            let q = velo_t_from_velo_u.transform_point3(glam::DVec3::new(
-                p[0] as f64,
-                p[1] as f64,
-                p[2] as f64,
-            ));
-            [q.x as f32, q.y as f32, q.z as f32]
-        })
-        .collect()
 }
 
 fn prediction_path(root: &Path, seq: &str, frame: u32) -> PathBuf {
@@ -101,7 +86,10 @@ pub fn load_figure_data(
             };
             let prev = seq.read_scan(u)?;
             let labels = read_labels(&prediction_path(p, &seq.id, u), Some(prev.len()))?;
-            let xyz = scan_in_frame(&prev, poses.velo_t_from_velo_u(frame as usize, u as usize));
+            let xyz = p2net_temporal::transform_points(
+                poses.velo_t_from_velo_u(frame as usize, u as usize),
+                &prev.xyz,
+            );
             previous.push((format!("prediction t-{back}"), xyz, labels));
         }
     }
