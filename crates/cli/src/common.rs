@@ -29,6 +29,27 @@ impl ConfigArg {
     }
 }
 
+/// `--shard I/N`: this job's part of `--sequences` (job arrays: SLURM,
+/// Kubernetes jobs).
+#[derive(clap::Args, Debug, Clone)]
+pub struct ShardArg {
+    /// Take only shard I of N of the sequences (0 <= I < N): those at
+    /// positions I, I+N, I+2N, ... of --sequences
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<p2net_kitti::Shard>,
+}
+
+impl ShardArg {
+    /// The sequences of `spec` this job works on (all without `--shard`).
+    pub fn sequences(&self, spec: &str) -> Result<Vec<String>> {
+        let ids = p2net_kitti::parse_sequence_list(spec)?;
+        Ok(match &self.shard {
+            Some(s) => s.select(&ids),
+            None => ids,
+        })
+    }
+}
+
 /// A progress bar on stderr; indicatif draws nothing when stderr is not a
 /// terminal, so logs and pipes stay clean.
 pub fn progress(len: u64, what: &str) -> ProgressBar {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, ScoreDtype};
 use p2net_segmenters::{Segmenter, Which, device_from_name, predict_sequence};
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, ShardArg, progress};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dtype {
@@ -49,6 +49,8 @@ pub struct Args {
     #[arg(long, default_value = "cpu")]
     pub device: String,
     #[command(flatten)]
+    pub shard: ShardArg,
+    #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary at the end
     #[arg(long)]
@@ -58,7 +60,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let labels = args.config.load()?;
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
-    let ids = p2net_kitti::parse_sequence_list(&args.sequences)?;
+    let ids = args.shard.sequences(&args.sequences)?;
     let device = device_from_name(&args.device)?;
     let which = match args.weights {
         Weights::Best => Which::Best,

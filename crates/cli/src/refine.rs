@@ -1,25 +1,24 @@
 //! `p2net refine`: refine the scores of whole sequences (P²Net or a
 //! baseline) and write SemanticKITTI predictions.
 //!
-//! Each sequence is streamed in frame order (kd-trees built once per frame
-//! and reused while the frame is among the K previous ones). A producer
+//! A loop over the online [`Refiner`] ([`refine_sequence`]: a producer
 //! thread reads frames and builds correspondences / features for the next
-//! frames while the network runs on the current one.
+//! frames while the network runs on the current one).
 
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use p2net_kitti::{
-    Dataset, LabelConfig, ScoreDtype, Scores, Sequence, SequencePoses, frame_file_name,
-    semantic_id, write_labels, write_scores,
+    Dataset, LabelConfig, ScoreDtype, Sequence, SequencePoses, frame_file_name, semantic_id,
+    write_labels, write_scores,
 };
 use p2net_metrics::ConfusionMatrix;
-use p2net_models::{FoldedNet, Which, device_from_name, load_model};
-use p2net_temporal::{CorrespondenceStream, DEFAULT_PREV, Features, KnnVote, knn_vote, load_frame};
+use p2net_models::{FoldedNet, Which};
+use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
+use p2net_temporal::{DEFAULT_PREV, load_frame};
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, ShardArg, progress};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
@@ -31,6 +30,17 @@ pub enum Method {
     KnnVote,
     /// The trained P²Net (--model)
     P2net,
+}
+
+impl From<Method> for p2net_refiner::Method {
+    fn from(m: Method) -> Self {
+        match m {
+            Method::None => p2net_refiner::Method::None,
+            Method::TemporalVote => p2net_refiner::Method::TemporalVote,
+            Method::KnnVote => p2net_refiner::Method::KnnVote,
+            Method::P2net => p2net_refiner::Method::P2net,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -77,119 +87,12 @@ pub struct Args {
     #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS)]
     pub batch: usize,
     #[command(flatten)]
+    pub shard: ShardArg,
+    #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary
     #[arg(long)]
     pub json: bool,
-}
-
-/// What the producer hands over for one frame.
-pub(crate) enum Work {
-    Scores(Scores),
-    Features(Features),
-    /// A frame only pushed through the stream (its tree is needed by the
-    /// next frames), not refined.
-    Skip,
-}
-
-pub(crate) struct FrameWork {
-    pub frame: u32,
-    pub work: Work,
-}
-
-/// The refiner of a sequence, in a form the producer thread can run.
-#[derive(Clone, Copy)]
-pub(crate) enum Producer {
-    None,
-    TemporalVote {
-        k: usize,
-        max_dist: f32,
-    },
-    KnnVote,
-    /// P²Net features of every `stride`-th frame (1: all).
-    Features {
-        k: usize,
-        stride: usize,
-    },
-}
-
-/// Streams `seq` in frame order on a producer thread (bounded, 2 frames
-/// ahead) and calls `consume` for each frame on this thread.
-pub(crate) fn stream_sequence(
-    seq: &Sequence,
-    poses: &SequencePoses,
-    scores: &Dataset,
-    q: usize,
-    producer: Producer,
-    mut consume: impl FnMut(FrameWork) -> Result<()>,
-) -> Result<()> {
-    std::thread::scope(|scope| -> Result<()> {
-        let (tx, rx) = mpsc::sync_channel::<Result<FrameWork>>(2);
-        scope.spawn(move || {
-            let k = match producer {
-                Producer::TemporalVote { k, .. } | Producer::Features { k, .. } => k,
-                _ => 1,
-            };
-            let mut stream = match CorrespondenceStream::new(k) {
-                Ok(s) => s,
-                Err(e) => {
-                    let _ = tx.send(Err(e.into()));
-                    return;
-                }
-            };
-            for (pos, &frame) in seq.frames.iter().enumerate() {
-                let item = (|| -> Result<FrameWork> {
-                    let (scan, sc) = load_frame(seq, Some(scores), frame, q)?;
-                    let work = match producer {
-                        Producer::None => Work::Scores(sc),
-                        _ => {
-                            let label = format!("sequence {} frame {frame}", seq.id);
-                            let step = stream.push(
-                                label,
-                                poses.world_from_velo(frame as usize),
-                                scan,
-                                sc,
-                            )?;
-                            match producer {
-                                Producer::TemporalVote { max_dist, .. } => {
-                                    Work::Scores(step.temporal_vote(max_dist))
-                                }
-                                Producer::KnnVote => {
-                                    Work::Scores(knn_vote(&step.current, &KnnVote::default()))
-                                }
-                                Producer::Features { stride, .. } if pos % stride.max(1) != 0 => {
-                                    Work::Skip
-                                }
-                                _ => Work::Features(step.features()),
-                            }
-                        }
-                    };
-                    Ok(FrameWork { frame, work })
-                })();
-                let failed = item.is_err();
-                if tx.send(item).is_err() || failed {
-                    return;
-                }
-            }
-        });
-        for item in rx {
-            consume(item?)?;
-        }
-        Ok(())
-    })
-}
-
-/// Refined scores of one frame.
-pub(crate) fn refined_scores(work: Work, net: Option<&FoldedNet>, q: usize) -> Result<Scores> {
-    Ok(match work {
-        Work::Scores(s) => s,
-        Work::Features(f) => {
-            let net = net.context("features without a network")?;
-            let probs = net.predict_proba(&f.data, f.n, f.cols)?;
-            Scores::new(f.n, q, probs)
-        }
-        Work::Skip => bail!("internal: a skipped frame has no scores"),
-    })
 }
 
 /// Ground-truth train ids of a frame.
@@ -250,44 +153,33 @@ pub fn run(args: Args) -> Result<()> {
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
     let scores_ds = Dataset::open(&args.scores).context("--scores")?;
-    let ids = p2net_kitti::parse_sequence_list(&args.sequences)?;
+    let ids = args.shard.sequences(&args.sequences)?;
 
     // The model first: a wrong one is refused before any work.
-    let net = match args.method {
-        Method::P2net => {
-            let run = args
-                .model
-                .as_deref()
-                .context("--method p2net needs --model RUN (a `p2net train` run directory)")?;
-            let device = device_from_name(&args.device)?;
-            let which = match args.weights {
-                WhichArg::Best => Which::Best,
-                WhichArg::Last => Which::Last,
-            };
-            let (run_config, net) = load_model(run, which, q, &config.fingerprint(), &device)?;
-            Some((run_config, net.with_batch_rows(args.batch)))
-        }
-        _ => None,
-    };
-    let producer = match (&net, args.method) {
-        (Some((rc, _)), _) => Producer::Features {
-            k: rc.net.k,
-            stride: 1,
+    if args.method == Method::P2net && args.model.is_none() {
+        bail!("--method p2net needs --model RUN (a `p2net train` run directory)");
+    }
+    let options = RefinerOptions {
+        method: args.method.into(),
+        device: args.device.clone(),
+        weights: match args.weights {
+            WhichArg::Best => Which::Best,
+            WhichArg::Last => Which::Last,
         },
-        (None, Method::TemporalVote) => Producer::TemporalVote {
-            k: args.prev,
-            max_dist: args.max_dist,
-        },
-        (None, Method::KnnVote) => Producer::KnnVote,
-        _ => Producer::None,
+        prev: args.prev,
+        max_dist: args.max_dist,
+        batch: args.batch,
+        config: config.clone(),
+        ..RefinerOptions::default()
     };
+    let mut refiner = Refiner::load(args.model.as_deref(), options)?;
+    let uses_net = args.method == Method::P2net;
     let mut seqs = Vec::new();
     for id in &ids {
         seqs.push(preflight(&ds, &scores_ds, id, q, false)?);
     }
     let total: usize = seqs.iter().map(|(s, _)| s.frames.len()).sum();
     let bar = progress(total as u64, "refine");
-    let classes = config.scored_classes();
     let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
     let map = config.raw_to_train();
     let mut conf = ConfusionMatrix::new(q);
@@ -298,33 +190,26 @@ pub fn run(args: Args) -> Result<()> {
     for (seq, poses) in &seqs {
         let labelled = seq.has_labels();
         with_gt &= labelled;
-        stream_sequence(seq, poses, &scores_ds, q, producer, |fw| {
-            let t = Instant::now();
-            let is_net = matches!(fw.work, Work::Features(_));
-            let refined = refined_scores(fw.work, net.as_ref().map(|(_, n)| n), q)?;
-            if is_net {
-                net_seconds += t.elapsed().as_secs_f64();
-            }
-            let pred = refined.argmax_among(&classes);
-            let raw: Vec<u32> = pred.iter().map(|&c| config.train_to_raw(c)).collect();
+        refine_sequence(&mut refiner, seq, poses, &scores_ds, 1, |sf| -> Result<()> {
+            let refined = sf.refined.context("internal: a frame was not refined")?;
             write_labels(
-                &out_path(&args.out, &seq.id, "predictions", fw.frame, "label"),
-                &raw,
+                &out_path(&args.out, &seq.id, "predictions", sf.frame, "label"),
+                &refined.labels,
             )?;
             if args.write_scores {
                 write_scores(
-                    &out_path(&args.out, &seq.id, "scores", fw.frame, "npy"),
-                    &refined,
+                    &out_path(&args.out, &seq.id, "scores", sf.frame, "npy"),
+                    &refined.probs,
                     ScoreDtype::F32,
                 )?;
             }
             if labelled {
-                let gt = ground_truth(seq, fw.frame, refined.n, &map)?;
-                let pred32: Vec<u32> = pred.iter().map(|&c| c as u32).collect();
-                conf.add_all(&pred32, &gt);
+                let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
+                conf.add_all(&refined.train_ids, &gt);
             }
             frames += 1;
-            points += refined.n;
+            points += refined.probs.n;
+            net_seconds += refined.network_seconds;
             bar.inc(1);
             Ok(())
         })?;
@@ -354,7 +239,7 @@ pub fn run(args: Args) -> Result<()> {
             ids.join(","),
             args.out.display()
         );
-        if net.is_some() && frames > 0 {
+        if uses_net && frames > 0 {
             println!(
                 "  network: {:.3} s per frame, {:.0} points/s",
                 net_seconds / frames as f64,

@@ -10,10 +10,11 @@ use p2net_models::{
     FoldedNet, FrameSource, NetConfig, PointSampler, RunConfig, SourceError, TrainEvent,
     TrainFrame, TrainSettings, device_from_name, train,
 };
+use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
 use p2net_temporal::{DEFAULT_PREV, features_for_frame};
 
 use crate::common::{ConfigArg, progress};
-use crate::refine::{Producer, Work, ground_truth, preflight, refined_scores, stream_sequence};
+use crate::refine::{ground_truth, preflight};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -166,7 +167,6 @@ pub fn run(args: Args) -> Result<()> {
         map: config.raw_to_train(),
     };
     let frames = source.num_frames();
-    let classes = config.scored_classes();
     let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
     let map = config.raw_to_train();
 
@@ -175,28 +175,25 @@ pub fn run(args: Args) -> Result<()> {
             return Ok(f64::NAN);
         }
         let mut conf = ConfusionMatrix::new(q);
+        let options = RefinerOptions {
+            config: config.clone(),
+            ..RefinerOptions::default()
+        };
+        let mut refiner = Refiner::with_network(net.clone(), args.prev, options)
+            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
         for (seq, poses) in &val {
-            stream_sequence(
+            refine_sequence(
+                &mut refiner,
                 seq,
                 poses,
                 &scores,
-                q,
-                Producer::Features {
-                    k: args.prev,
-                    stride: args.val_stride,
-                },
-                |fw| {
-                    if matches!(fw.work, Work::Skip) {
+                args.val_stride,
+                |sf| -> Result<()> {
+                    let Some(refined) = sf.refined else {
                         return Ok(());
-                    }
-                    let refined = refined_scores(fw.work, Some(net), q)?;
-                    let pred: Vec<u32> = refined
-                        .argmax_among(&classes)
-                        .iter()
-                        .map(|&c| c as u32)
-                        .collect();
-                    let gt = ground_truth(seq, fw.frame, refined.n, &map)?;
-                    conf.add_all(&pred, &gt);
+                    };
+                    let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
+                    conf.add_all(&refined.train_ids, &gt);
                     Ok(())
                 },
             )

@@ -7,8 +7,13 @@ use std::path::Path;
 use std::process::Command;
 
 use p2net_kitti::{Dataset, LabelConfig, ScoreDtype, Scores, semantic_id, write_scores};
+use p2net_refiner::{Method, Refiner, RefinerOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+// The online example, run here against the CLI's files.
+#[path = "../../refiner/examples/online.rs"]
+mod online;
 
 fn p2net() -> Command {
     Command::new(env!("CARGO_BIN_EXE_p2net"))
@@ -178,6 +183,53 @@ fn train_resume_refine_end_to_end() {
     );
     assert!(refined > none + 0.03, "P²Net {refined} vs segmenter {none}");
     assert!(refined > vote, "P²Net {refined} vs temporal-vote {vote}");
+
+    // The online Refiner fed one frame at a time gives `p2net refine`'s
+    // labels bit for bit, for every method.
+    for (method, dir) in [
+        (Method::None, "none"),
+        (Method::TemporalVote, "vote"),
+        (Method::KnnVote, "knn"),
+        (Method::P2net, "p2net"),
+    ] {
+        let options = RefinerOptions {
+            method,
+            ..RefinerOptions::default()
+        };
+        let mut r = Refiner::load(Some(&run), options).unwrap();
+        let (frames, points) =
+            online::check_sequence(&mut r, &d, &s, &tmp.path().join(dir), "03").unwrap();
+        assert_eq!(frames, 8, "{method}");
+        println!("{method}: online labels equal the CLI's on {points} points");
+    }
+
+    // --shard I/N: shard 1 of 2 of 01,02,03 is 02 alone.
+    let sharded = tmp.path().join("sharded");
+    run_ok(p2net().args([
+        "refine",
+        "--dataset",
+        d.to_str().unwrap(),
+        "--scores",
+        s.to_str().unwrap(),
+        "--sequences",
+        "01-03",
+        "--shard",
+        "1/2",
+        "--method",
+        "none",
+        "--out",
+        sharded.to_str().unwrap(),
+    ]));
+    let written: Vec<String> = std::fs::read_dir(sharded.join("sequences"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(written, ["02"]);
+    let err = run_err(p2net().args([
+        "refine", "--dataset", "x", "--scores", "y", "--sequences", "01", "--shard", "2/2",
+        "--out", "z",
+    ]));
+    assert!(err.contains("--shard") && err.contains("I/N"), "{err}");
 
     // The official metric accepts the written predictions and agrees.
     let e = json(&run_ok(p2net().args([

@@ -26,4 +26,4 @@ pub use poses::{
 };
 pub use scan::{Scan, read_scan, write_scan};
 pub use scores::{ScoreDtype, Scores, read_scores, write_scores};
-pub use seqlist::{format_sequence_id, parse_sequence_list};
+pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};

@@ -46,9 +46,64 @@ pub fn parse_sequence_list(spec: &str) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// One of N shards of a sequence list, for job arrays (`--shard I/N`,
+/// 0 <= I < N): shard I takes the sequences at positions I, I + N, I + 2N,
+/// ... of the list, so N shards together take every sequence exactly once.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// The sequences of `ids` this shard takes, in list order.
+    pub fn select(&self, ids: &[String]) -> Vec<String> {
+        ids.iter()
+            .skip(self.index)
+            .step_by(self.count)
+            .cloned()
+            .collect()
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+
+    /// `I/N` with 0 <= I < N.
+    fn from_str(s: &str) -> std::result::Result<Shard, String> {
+        let bad = || format!("{s:?} is not a shard I/N (0 <= I < N, e.g. 0/4)");
+        let (i, n) = s.trim().split_once('/').ok_or_else(bad)?;
+        let index: usize = i.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_partition_the_list() {
+        let ids = parse_sequence_list("00-10").unwrap();
+        for n in 1..=13 {
+            let mut all: Vec<String> = (0..n)
+                .flat_map(|i| Shard { index: i, count: n }.select(&ids))
+                .collect();
+            all.sort();
+            assert_eq!(all, ids, "{n} shards");
+        }
+        let s: Shard = "1/3".parse().unwrap();
+        assert_eq!(s.select(&ids), ["01", "04", "07", "10"]);
+        assert_eq!("2/20".parse::<Shard>().unwrap().select(&ids), ["02"]);
+        assert!("12/20".parse::<Shard>().unwrap().select(&ids).is_empty());
+        for bad in ["", "1", "3/3", "0/0", "-1/2", "a/2", "1/b", "1/2/3"] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad:?} accepted");
+        }
+    }
 
     #[test]
     fn ranges_and_lists() {

@@ -70,6 +70,20 @@ pub fn evaluate_frame_files(
 ) -> Result<u64, EvalError> {
     let gt = read_labels(gt_path, None)?;
     let pred = read_labels(pred_path, None)?;
+    add_raw_labels(conf, lut, &gt, &pred, gt_path, pred_path)
+}
+
+/// Adds one frame of raw labels (ground truth and prediction, instance
+/// bits allowed) to `conf`, as the official evaluator does. The paths name
+/// the two sources in errors. Returns the number of points.
+pub fn add_raw_labels(
+    conf: &mut ConfusionMatrix,
+    lut: &RawToTrain,
+    gt: &[u32],
+    pred: &[u32],
+    gt_path: &Path,
+    pred_path: &Path,
+) -> Result<u64, EvalError> {
     if pred.len() != gt.len() {
         return Err(EvalError::CountMismatch {
             path: pred_path.to_path_buf(),
@@ -77,8 +91,8 @@ pub fn evaluate_frame_files(
             gt: gt.len(),
         });
     }
-    let gt = to_train_ids(lut, &gt, gt_path)?;
-    let pred = to_train_ids(lut, &pred, pred_path)?;
+    let gt = to_train_ids(lut, gt, gt_path)?;
+    let pred = to_train_ids(lut, pred, pred_path)?;
     conf.add_all(&pred, &gt);
     Ok(gt.len() as u64)
 }

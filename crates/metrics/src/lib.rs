@@ -9,7 +9,7 @@
 
 mod eval;
 
-pub use eval::{EvalError, EvalSummary, evaluate_dataset, evaluate_frame_files};
+pub use eval::{EvalError, EvalSummary, add_raw_labels, evaluate_dataset, evaluate_frame_files};
 
 use serde::Serialize;
 

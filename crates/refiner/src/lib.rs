@@ -1,0 +1,592 @@
+//! p2net-refiner: refine a LiDAR segmenter's class scores online, one frame
+//! at a time, with P²Net or one of the baselines. This is the code path of
+//! `p2net refine` (which loops over a [`Refiner`] with
+//! [`refine_sequence`]) and of the Python package.
+//!
+//! Frames arrive in time order; the [`Refiner`] keeps the K previous
+//! frames (their kd-trees and scores) itself. A frame is the scan (points
+//! and remission in the LiDAR's own coordinates), the segmenter's class
+//! probabilities (`N x q`, train-id order) and the pose `world_from_velo`
+//! (use [`world_from_velo_kitti`] for a KITTI camera-frame pose plus
+//! `Tr`). Bad input is a [`RefinerError`] naming the frame and what is
+//! wrong, found before anything changes: the refiner stays usable.
+//!
+//! ```no_run
+//! use p2net_kitti::{Scan, Scores};
+//! use p2net_refiner::{InputFrame, Method, Refiner, RefinerOptions};
+//!
+//! # fn segmenter(scan: &Scan) -> Scores { unimplemented!() }
+//! # fn next_scan() -> Option<(Scan, glam::DMat4)> { None }
+//! let options = RefinerOptions { method: Method::P2net, ..RefinerOptions::default() };
+//! let mut refiner = Refiner::load(Some("runs/p2net".as_ref()), options)?;
+//! while let Some((scan, world_from_velo)) = next_scan() {
+//!     let scores = segmenter(&scan);
+//!     let refined = refiner.push(InputFrame::new(scan, scores, world_from_velo))?;
+//!     println!("{} points, first label {}", refined.labels.len(), refined.labels[0]);
+//! }
+//! refiner.reset(); // the next sequence
+//! # Ok::<(), p2net_refiner::RefinerError>(())
+//! ```
+
+mod sequence;
+
+use std::path::Path;
+use std::sync::Arc;
+
+use glam::DMat4;
+use p2net_kitti::{LabelConfig, Scan, Scores};
+use p2net_models::{FoldedNet, ModelError, RunConfig, Which, device_from_name, load_model};
+use p2net_temporal::{
+    CorrespondenceStream, DEFAULT_PREV, Features, Frame, KnnVote, TemporalError, knn_vote,
+};
+
+pub use sequence::{SequenceFrame, refine_sequence};
+
+/// How the scores are refined; the same choice as `p2net refine --method`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The segmenter's own scores, unchanged.
+    None,
+    /// Scores averaged with the nearest neighbours' in the previous frames.
+    TemporalVote,
+    /// Single-frame 3D kNN vote (RangeNet++-style post-processing).
+    KnnVote,
+    /// The trained P²Net.
+    P2net,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [
+        Method::None,
+        Method::TemporalVote,
+        Method::KnnVote,
+        Method::P2net,
+    ];
+
+    /// The name on the command line (`temporal-vote`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::None => "none",
+            Method::TemporalVote => "temporal-vote",
+            Method::KnnVote => "knn-vote",
+            Method::P2net => "p2net",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = RefinerError;
+
+    fn from_str(s: &str) -> Result<Method> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| RefinerError::Option {
+                what: "method".into(),
+                msg: format!(
+                    "unknown method {s:?} (expected one of none, temporal-vote, knn-vote, p2net)"
+                ),
+            })
+    }
+}
+
+/// Everything a [`Refiner`] is configured with (the `p2net refine` flags).
+#[derive(Clone, Debug)]
+pub struct RefinerOptions {
+    pub method: Method,
+    /// `cpu` (burn flex) or `cuda` (needs the `cuda` feature).
+    pub device: String,
+    /// Which weights of the run directory (P²Net).
+    pub weights: Which,
+    /// Previous frames for temporal-vote (P²Net uses its model's K).
+    pub prev: usize,
+    /// temporal-vote: neighbours farther than this (metres) are left out.
+    pub max_dist: f32,
+    /// Points per network batch (devices other than the CPU).
+    pub batch: usize,
+    /// knn-vote's neighbours, cut-off and vote.
+    pub knn: KnnVote,
+    /// The label configuration: q, the scored classes and the raw ids the
+    /// labels are written as.
+    pub config: LabelConfig,
+}
+
+impl Default for RefinerOptions {
+    fn default() -> RefinerOptions {
+        RefinerOptions {
+            method: Method::P2net,
+            device: "cpu".into(),
+            weights: Which::Best,
+            prev: DEFAULT_PREV,
+            max_dist: 0.5,
+            batch: FoldedNet::DEFAULT_BATCH_ROWS,
+            knn: KnnVote::default(),
+            config: LabelConfig::semantic_kitti(),
+        }
+    }
+}
+
+/// What can go wrong. Errors about a frame name it (its label).
+#[derive(Debug, thiserror::Error)]
+pub enum RefinerError {
+    #[error("method {0} needs a model: the run directory of `p2net train`")]
+    NeedsModel(Method),
+    #[error("{what}: {msg}")]
+    Option { what: String, msg: String },
+    #[error("{what}: the frame has no points; refining needs at least one")]
+    EmptyFrame { what: String },
+    #[error("{what}: {got} classes per point, but the label config has {expected} train ids")]
+    WrongClasses {
+        what: String,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{what}: {msg}")]
+    Shape { what: String, msg: String },
+    #[error("{what}: {msg}")]
+    NonFinite { what: String, msg: String },
+    #[error("{what}: world_from_velo is not a rigid transform: {msg}")]
+    NotRigid { what: String, msg: String },
+    #[error(transparent)]
+    Temporal(#[from] TemporalError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Kitti(#[from] p2net_kitti::KittiError),
+}
+
+impl RefinerError {
+    /// Whether the error is about reading or writing a file (the Python
+    /// package raises `OSError` for these, `ValueError` for the rest).
+    pub fn is_io(&self) -> bool {
+        matches!(
+            self,
+            RefinerError::Kitti(p2net_kitti::KittiError::Io { .. })
+                | RefinerError::Temporal(TemporalError::Kitti(p2net_kitti::KittiError::Io { .. }))
+                | RefinerError::Model(ModelError::Io { .. })
+        ) || matches!(self, RefinerError::Model(ModelError::File { msg, .. })
+            if msg.contains("not found"))
+    }
+}
+
+pub type Result<T, E = RefinerError> = std::result::Result<T, E>;
+
+/// `world_from_velo` of a KITTI pose: `Tr^-1 * P * Tr` (FORMATS.md §6),
+/// with `P` = `world_cam_from_cam` (a line of `poses.txt`) and `Tr` =
+/// `cam_from_velo` (`calib.txt`).
+pub fn world_from_velo_kitti(world_cam_from_cam: DMat4, cam_from_velo: DMat4) -> DMat4 {
+    p2net_kitti::SequencePoses::new(cam_from_velo, &[world_cam_from_cam]).world_from_velo(0)
+}
+
+/// Largest deviation from a rotation that a pose may have: poses.txt holds
+/// about 9 significant digits, so a real rotation is orthonormal to ~1e-8.
+const RIGID_TOLERANCE: f64 = 1e-4;
+
+/// Refuses a pose with non-finite entries, a last row other than
+/// `[0 0 0 1]`, or a 3x3 part that is not a rotation.
+pub fn check_rigid(what: &str, pose: &DMat4) -> Result<()> {
+    let err = |msg: String| RefinerError::NotRigid {
+        what: what.to_string(),
+        msg,
+    };
+    let cols = pose.to_cols_array_2d();
+    if cols.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(err("it has a non-finite entry".into()));
+    }
+    let last_row = [cols[0][3], cols[1][3], cols[2][3], cols[3][3]];
+    if last_row
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .any(|(a, b)| (a - b).abs() > RIGID_TOLERANCE)
+    {
+        return Err(err(format!("last row is {last_row:?}, not [0, 0, 0, 1]")));
+    }
+    let r = glam::DMat3::from_mat4(*pose);
+    let gram = r.transpose() * r;
+    let dev = (gram - glam::DMat3::IDENTITY)
+        .to_cols_array()
+        .iter()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
+    if dev > RIGID_TOLERANCE {
+        return Err(err(format!(
+            "R^T R differs from the identity by {dev:.3e} (scaled or sheared)"
+        )));
+    }
+    if r.determinant() < 0.0 {
+        return Err(err("the rotation part is a reflection (det < 0)".into()));
+    }
+    Ok(())
+}
+
+/// One frame as it arrives.
+#[derive(Clone, Debug)]
+pub struct InputFrame {
+    /// Points and remission in the LiDAR's own coordinates.
+    pub scan: Scan,
+    /// The segmenter's class probabilities, `N x q`, train-id order.
+    pub scores: Scores,
+    /// The LiDAR's pose in its world (the first scan's Velodyne frame for
+    /// SemanticKITTI).
+    pub world_from_velo: DMat4,
+    /// Names the frame in errors; `None`: "frame N of the stream".
+    pub label: Option<String>,
+}
+
+impl InputFrame {
+    pub fn new(scan: Scan, scores: Scores, world_from_velo: DMat4) -> InputFrame {
+        InputFrame {
+            scan,
+            scores,
+            world_from_velo,
+            label: None,
+        }
+    }
+
+    pub fn with_label(mut self, label: impl Into<String>) -> InputFrame {
+        self.label = Some(label.into());
+        self
+    }
+}
+
+/// The refinement of one frame.
+#[derive(Clone, Debug)]
+pub struct Refined {
+    /// Refined class probabilities, `N x q`.
+    pub probs: Scores,
+    /// Per point, the argmax over the scored classes (train ids).
+    pub train_ids: Vec<u32>,
+    /// The same as raw SemanticKITTI ids (`learning_map_inv`), as written
+    /// to `predictions/NNNNNN.label`.
+    pub labels: Vec<u32>,
+    /// Seconds the network took (0 for none and the baselines).
+    pub network_seconds: f64,
+}
+
+/// A frame after the history stage, before the network: what
+/// [`Scorer::finish`] turns into a [`Refined`].
+#[derive(Debug)]
+pub enum Prepared {
+    /// Final scores (none and the baselines).
+    Scores(Scores),
+    /// The P²Net input.
+    Features(Features),
+}
+
+/// The stateless second half of a [`Refiner`]: the network (P²Net) and the
+/// labels. Cheap to clone and shareable between threads, so that the
+/// network can run on one frame while the next is prepared.
+#[derive(Clone, Debug)]
+pub struct Scorer {
+    net: Option<Arc<FoldedNet>>,
+    classes: Vec<usize>,
+    train_to_raw: Vec<u32>,
+    q: usize,
+}
+
+impl Scorer {
+    /// The one place where refined probabilities come from the network.
+    pub fn probabilities(&self, prepared: Prepared) -> Result<Scores> {
+        match prepared {
+            Prepared::Scores(s) => Ok(s),
+            Prepared::Features(f) => {
+                let net = self.net.as_ref().ok_or_else(|| RefinerError::Option {
+                    what: "scorer".into(),
+                    msg: "P²Net features but no network loaded".into(),
+                })?;
+                let probs = net.predict_proba(&f.data, f.n, f.cols)?;
+                Ok(Scores::new(f.n, self.q, probs))
+            }
+        }
+    }
+
+    /// Probabilities and labels of a prepared frame.
+    pub fn finish(&self, prepared: Prepared) -> Result<Refined> {
+        let t0 = std::time::Instant::now();
+        let on_net = matches!(prepared, Prepared::Features(_));
+        let probs = self.probabilities(prepared)?;
+        let network_seconds = if on_net {
+            t0.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        let train_ids: Vec<u32> = probs
+            .argmax_among(&self.classes)
+            .into_iter()
+            .map(|c| c as u32)
+            .collect();
+        let labels = train_ids
+            .iter()
+            .map(|&c| self.train_to_raw[c as usize])
+            .collect();
+        Ok(Refined {
+            probs,
+            train_ids,
+            labels,
+            network_seconds,
+        })
+    }
+}
+
+/// The online refiner: push the frames of a sequence in time order, get
+/// each frame's refined probabilities and labels; [`Refiner::reset`] before
+/// the next sequence.
+#[derive(Debug)]
+pub struct Refiner {
+    method: Method,
+    options: RefinerOptions,
+    q: usize,
+    /// Previous frames considered (P²Net: the model's K).
+    k: usize,
+    /// The K previous frames (temporal-vote, P²Net).
+    stream: Option<CorrespondenceStream>,
+    scorer: Scorer,
+    run_config: Option<RunConfig>,
+    pushed: usize,
+}
+
+impl Refiner {
+    /// A refiner for `options.method`. P²Net loads its network from
+    /// `run_dir` (a `p2net train` run directory, checked against the label
+    /// config); the baselines need none.
+    pub fn load(run_dir: Option<&Path>, options: RefinerOptions) -> Result<Refiner> {
+        let net = match (options.method, run_dir) {
+            (Method::P2net, None) => return Err(RefinerError::NeedsModel(Method::P2net)),
+            (Method::P2net, Some(dir)) => Some(load_network(dir, &options)?),
+            _ => None,
+        };
+        Refiner::build(options, net)
+    }
+
+    /// A P²Net refiner around a network in memory (e.g. during training);
+    /// `k` previous frames.
+    pub fn with_network(net: FoldedNet, k: usize, options: RefinerOptions) -> Result<Refiner> {
+        let batch = options.batch;
+        let mut refiner = Refiner::build(
+            RefinerOptions {
+                method: Method::P2net,
+                ..options
+            },
+            None,
+        )?;
+        refiner.k = k;
+        refiner.scorer.net = Some(Arc::new(net.with_batch_rows(batch)));
+        refiner.reset();
+        Ok(refiner)
+    }
+
+    fn build(options: RefinerOptions, net: Option<(RunConfig, FoldedNet)>) -> Result<Refiner> {
+        let q = options.config.num_classes();
+        let k = match (&net, options.method) {
+            (Some((rc, _)), _) => rc.net.k,
+            (None, Method::TemporalVote) => options.prev,
+            _ => 0,
+        };
+        if options.method == Method::TemporalVote && k == 0 {
+            return Err(RefinerError::Option {
+                what: "prev".into(),
+                msg: "temporal-vote needs at least 1 previous frame".into(),
+            });
+        }
+        if !(options.max_dist >= 0.0) {
+            return Err(RefinerError::Option {
+                what: "max_dist".into(),
+                msg: format!("{} is not a distance in metres (>= 0)", options.max_dist),
+            });
+        }
+        let (run_config, net) = match net {
+            Some((rc, n)) => (Some(rc), Some(Arc::new(n.with_batch_rows(options.batch)))),
+            None => (None, None),
+        };
+        let scorer = Scorer {
+            net,
+            classes: options.config.scored_classes(),
+            train_to_raw: (0..q).map(|c| options.config.train_to_raw(c)).collect(),
+            q,
+        };
+        let mut refiner = Refiner {
+            method: options.method,
+            options,
+            q,
+            k,
+            stream: None,
+            scorer,
+            run_config,
+            pushed: 0,
+        };
+        refiner.reset();
+        Ok(refiner)
+    }
+
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
+    /// Classes per point (the label config's train ids).
+    pub fn num_classes(&self) -> usize {
+        self.q
+    }
+
+    /// Previous frames used (0 for none and knn-vote).
+    pub fn prev_frames(&self) -> usize {
+        self.k
+    }
+
+    pub fn options(&self) -> &RefinerOptions {
+        &self.options
+    }
+
+    /// The run's config (P²Net loaded from a run directory).
+    pub fn run_config(&self) -> Option<&RunConfig> {
+        self.run_config.as_ref()
+    }
+
+    /// Frames pushed since the last reset.
+    pub fn pushed(&self) -> usize {
+        self.pushed
+    }
+
+    /// The network half, to run on another thread (see [`Scorer`]).
+    pub fn scorer(&self) -> Scorer {
+        self.scorer.clone()
+    }
+
+    /// Forgets the previous frames: the next push starts a new sequence.
+    pub fn reset(&mut self) {
+        self.stream = (self.k > 0).then(|| CorrespondenceStream::new(self.k).expect("k >= 1"));
+        self.pushed = 0;
+    }
+
+    /// Refines the next frame.
+    pub fn push(&mut self, frame: InputFrame) -> Result<Refined> {
+        let prepared = self.prepare(frame)?;
+        self.scorer.finish(prepared)
+    }
+
+    /// The first half of [`Refiner::push`]: checks the frame, adds it to
+    /// the history and builds what the [`Scorer`] needs.
+    pub fn prepare(&mut self, frame: InputFrame) -> Result<Prepared> {
+        Ok(self.advance(frame, true)?.expect("refined"))
+    }
+
+    /// Adds a frame to the history without refining it (a frame that later
+    /// frames look back to, e.g. when only every n-th frame is scored).
+    pub fn observe(&mut self, frame: InputFrame) -> Result<()> {
+        self.advance(frame, false).map(|_| ())
+    }
+
+    fn advance(&mut self, frame: InputFrame, refine: bool) -> Result<Option<Prepared>> {
+        let what = frame
+            .label
+            .clone()
+            .unwrap_or_else(|| format!("frame {} of the stream", self.pushed));
+        self.check(&what, &frame)?;
+        let InputFrame {
+            scan,
+            scores,
+            world_from_velo,
+            ..
+        } = frame;
+        let prepared = match (self.method, self.stream.as_mut()) {
+            (Method::None, _) => Prepared::Scores(scores),
+            (Method::KnnVote, _) => {
+                if refine {
+                    let f = Frame::new(what, world_from_velo, scan, scores)?;
+                    Prepared::Scores(knn_vote(&f, &self.options.knn))
+                } else {
+                    Prepared::Scores(Scores::new(0, self.q, Vec::new()))
+                }
+            }
+            (Method::TemporalVote, Some(stream)) => {
+                let step = stream.push(what, world_from_velo, scan, scores)?;
+                Prepared::Scores(step.temporal_vote(self.options.max_dist))
+            }
+            (Method::P2net, Some(stream)) => {
+                let step = stream.push(what, world_from_velo, scan, scores)?;
+                if refine {
+                    Prepared::Features(step.features())
+                } else {
+                    Prepared::Scores(Scores::new(0, self.q, Vec::new()))
+                }
+            }
+            (m, None) => unreachable!("{m} always has a history"),
+        };
+        self.pushed += 1;
+        Ok(refine.then_some(prepared))
+    }
+
+    /// Everything the history stage could refuse, checked before it changes.
+    fn check(&self, what: &str, frame: &InputFrame) -> Result<()> {
+        let (scan, scores) = (&frame.scan, &frame.scores);
+        let err_shape = |msg: String| RefinerError::Shape {
+            what: what.to_string(),
+            msg,
+        };
+        if scan.is_empty() {
+            return Err(RefinerError::EmptyFrame { what: what.into() });
+        }
+        if scan.remission.len() != scan.xyz.len() {
+            return Err(err_shape(format!(
+                "{} points but {} remission values",
+                scan.xyz.len(),
+                scan.remission.len()
+            )));
+        }
+        if scores.q != self.q {
+            return Err(RefinerError::WrongClasses {
+                what: what.into(),
+                got: scores.q,
+                expected: self.q,
+            });
+        }
+        if scores.n != scan.len() || scores.data.len() != scores.n * scores.q {
+            return Err(err_shape(format!(
+                "{} score rows ({} values), but the scan has {} points",
+                scores.n,
+                scores.data.len(),
+                scan.len()
+            )));
+        }
+        if let Some(i) = scan.xyz.iter().zip(&scan.remission).position(|(p, r)| {
+            !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && r.is_finite())
+        }) {
+            return Err(RefinerError::NonFinite {
+                what: what.into(),
+                msg: format!(
+                    "point {i} has a non-finite value ({:?}, remission {})",
+                    scan.xyz[i], scan.remission[i]
+                ),
+            });
+        }
+        if let Some(k) = scores.data.iter().position(|v| !v.is_finite()) {
+            return Err(RefinerError::NonFinite {
+                what: what.into(),
+                msg: format!(
+                    "non-finite score {} at point {}, class {}",
+                    scores.data[k],
+                    k / scores.q,
+                    k % scores.q
+                ),
+            });
+        }
+        check_rigid(what, &frame.world_from_velo)
+    }
+}
+
+/// The one place where a trained P²Net is loaded for refinement.
+fn load_network(run_dir: &Path, options: &RefinerOptions) -> Result<(RunConfig, FoldedNet)> {
+    let device = device_from_name(&options.device)?;
+    let q = options.config.num_classes();
+    Ok(load_model(
+        run_dir,
+        options.weights,
+        q,
+        &options.config.fingerprint(),
+        &device,
+    )?)
+}

@@ -1,0 +1,68 @@
+//! A SemanticKITTI sequence on disk streamed through a [`Refiner`].
+
+use std::sync::mpsc;
+
+use p2net_kitti::{Dataset, Sequence, SequencePoses};
+use p2net_temporal::load_frame;
+
+use crate::{InputFrame, Prepared, Refined, Refiner, Result};
+
+/// One frame of [`refine_sequence`].
+#[derive(Debug)]
+pub struct SequenceFrame {
+    /// The frame number (`NNNNNN`).
+    pub frame: u32,
+    /// `None` for a frame only observed (not every `stride`-th).
+    pub refined: Option<Refined>,
+}
+
+/// Refines every `stride`-th frame of `seq` (1: all) with the scores under
+/// `scores` (`SCORES/sequences/XX/scores/NNNNNN.npy`) and hands each frame
+/// to `consume`, in frame order. The refiner is reset first. A producer
+/// thread reads the files and runs the history stage (nearest neighbours,
+/// features) up to two frames ahead while this thread runs the network.
+pub fn refine_sequence<E: From<crate::RefinerError>>(
+    refiner: &mut Refiner,
+    seq: &Sequence,
+    poses: &SequencePoses,
+    scores: &Dataset,
+    stride: usize,
+    mut consume: impl FnMut(SequenceFrame) -> Result<(), E>,
+) -> Result<(), E> {
+    refiner.reset();
+    let scorer = refiner.scorer();
+    let q = refiner.num_classes();
+    let stride = stride.max(1);
+    std::thread::scope(|scope| -> Result<(), E> {
+        let (tx, rx) = mpsc::sync_channel::<Result<(u32, Option<Prepared>)>>(2);
+        scope.spawn(move || {
+            for (pos, &frame) in seq.frames.iter().enumerate() {
+                let item = (|| -> Result<(u32, Option<Prepared>)> {
+                    let (scan, sc) = load_frame(seq, Some(scores), frame, q)?;
+                    let input = InputFrame {
+                        scan,
+                        scores: sc,
+                        world_from_velo: poses.world_from_velo(frame as usize),
+                        label: Some(format!("sequence {} frame {frame}", seq.id)),
+                    };
+                    if pos % stride == 0 {
+                        Ok((frame, Some(refiner.prepare(input)?)))
+                    } else {
+                        refiner.observe(input)?;
+                        Ok((frame, None))
+                    }
+                })();
+                let failed = item.is_err();
+                if tx.send(item).is_err() || failed {
+                    return;
+                }
+            }
+        });
+        for item in rx {
+            let (frame, prepared) = item?;
+            let refined = prepared.map(|p| scorer.finish(p)).transpose()?;
+            consume(SequenceFrame { frame, refined })?;
+        }
+        Ok(())
+    })
+}
