@@ -1,0 +1,123 @@
+"""Type stubs of p2net (the Rust extension p2net._p2net)."""
+
+from os import PathLike
+from typing import Any, Dict, Literal, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_Path = Union[str, PathLike]
+_Floats = Union[npt.NDArray[np.float32], npt.NDArray[np.float64]]
+_Ints = npt.NDArray[np.integer]
+Method = Literal["none", "temporal-vote", "knn-vote", "p2net"]
+
+__version__: str
+METHODS: Tuple[str, ...]
+
+class Refiner:
+    """The online refiner: push the frames of a sequence in time order.
+
+    ``Refiner(run_dir, method="p2net")`` loads the network of a ``p2net
+    train`` run directory (checked against the label config); the baselines
+    ``none``, ``temporal-vote`` and ``knn-vote`` need no run directory. The
+    refiner keeps the K previous frames itself; call :meth:`reset` before
+    the next sequence. The same options as ``p2net refine``.
+
+    Raises ``OSError`` when the run directory cannot be read, ``ValueError``
+    for a bad option or a run made for another label config.
+    """
+
+    def __init__(
+        self,
+        run_dir: Optional[_Path] = None,
+        method: Method = "p2net",
+        device: str = "cpu",
+        weights: Literal["best", "last"] = "best",
+        prev: int = 2,
+        max_dist: float = 0.5,
+        config: Optional[_Path] = None,
+    ) -> None: ...
+    def push(
+        self,
+        points: _Floats,
+        probs: _Floats,
+        pose: _Floats,
+        tr: Optional[_Floats] = None,
+    ) -> Tuple[npt.NDArray[np.uint32], npt.NDArray[np.float32]]:
+        """Refines the next frame; returns ``(labels, probs)``.
+
+        - ``points``: ``(N, 4)`` x, y, z, remission in the LiDAR's own
+          coordinates (``(N, 3)``: remission 0), float32 or float64;
+        - ``probs``: ``(N, q)`` the segmenter's class probabilities in
+          train-id order, float32 or float64;
+        - ``pose``: ``(4, 4)`` or ``(3, 4)`` ``world_from_velo``, the LiDAR's
+          pose in its world; with ``tr`` (KITTI ``calib.txt`` Tr,
+          cam_from_velo) ``pose`` is the camera pose of ``poses.txt``
+          instead and ``world_from_velo = inv(tr) @ pose @ tr``.
+
+        ``labels`` are raw SemanticKITTI ids (uint32, as written to
+        ``predictions/NNNNNN.label``), ``probs`` the refined ``(N, q)``
+        float32 probabilities. Raises ``ValueError`` for a frame without
+        points, wrong q, non-finite values or a pose that is not rigid; the
+        refiner is unchanged then and takes the next frame.
+        """
+    def reset(self) -> None:
+        """Forgets the previous frames: the next push starts a new sequence."""
+    @property
+    def method(self) -> str: ...
+    @property
+    def num_classes(self) -> int:
+        """q: the label config's train ids."""
+    @property
+    def prev_frames(self) -> int:
+        """Previous frames used (0 for none and knn-vote)."""
+    @property
+    def pushed(self) -> int:
+        """Frames pushed since the last reset."""
+
+def read_scan(path: _Path) -> npt.NDArray[np.float32]:
+    """A ``velodyne/NNNNNN.bin``: ``(N, 4)`` float32 x, y, z, remission."""
+
+def write_scan(path: _Path, points: _Floats) -> None:
+    """Writes ``(N, 4)`` points as a ``.bin`` (atomically)."""
+
+def read_labels(path: _Path, points: Optional[int] = None) -> npt.NDArray[np.uint32]:
+    """A ``.label`` file: ``(N,)`` uint32 (raw id in the low 16 bits);
+    with ``points``, any other count is an error."""
+
+def write_labels(path: _Path, labels: _Ints) -> None:
+    """Writes raw label ids as a ``.label`` file (atomically)."""
+
+def read_scores(
+    path: _Path, points: Optional[int] = None, num_classes: Optional[int] = None
+) -> npt.NDArray[np.float32]:
+    """A scores ``.npy`` (float32 or float16, ``N x q``) as float32, checked
+    (shape, finite values)."""
+
+def write_scores(
+    path: _Path, probs: _Floats, dtype: Literal["float32", "float16"] = "float32"
+) -> None:
+    """Writes ``(N, q)`` probabilities as ``.npy`` (atomically)."""
+
+def read_poses(path: _Path, calib: Optional[_Path] = None) -> npt.NDArray[np.float64]:
+    """``poses.txt`` as ``(M, 4, 4)`` float64. With ``calib`` (the
+    sequence's ``calib.txt``): ``world_from_velo`` of every scan
+    (``inv(Tr) @ P @ Tr``, ready for :meth:`Refiner.push`); without: the
+    camera poses as in the file."""
+
+def read_calib(path: _Path) -> npt.NDArray[np.float64]:
+    """``Tr`` (cam_from_velo) of a ``calib.txt``, ``(4, 4)`` float64."""
+
+def evaluate(
+    gt_labels: Union[_Ints, Sequence[_Ints]],
+    pred_labels: Union[_Ints, Sequence[_Ints]],
+    config: Optional[_Path] = None,
+) -> Dict[str, Any]:
+    """The official SemanticKITTI metric (the code of ``p2net eval``).
+
+    Ground truth and predictions are raw label ids, one array or a list of
+    arrays (one per frame, paired by position, equal lengths). Returns
+    ``{"miou", "acc", "iou": {name: IoU}, "frames", "points", "confusion"}``
+    with fractions in 0..1; ``confusion[pred, gt]`` in train ids. ``config``:
+    a semantic-kitti.yaml-format label config (default: the official one).
+    """
