@@ -190,29 +190,36 @@ pub fn run(args: Args) -> Result<()> {
     for (seq, poses) in &seqs {
         let labelled = seq.has_labels();
         with_gt &= labelled;
-        refine_sequence(&mut refiner, seq, poses, &scores_ds, 1, |sf| -> Result<()> {
-            let refined = sf.refined.context("internal: a frame was not refined")?;
-            write_labels(
-                &out_path(&args.out, &seq.id, "predictions", sf.frame, "label"),
-                &refined.labels,
-            )?;
-            if args.write_scores {
-                write_scores(
-                    &out_path(&args.out, &seq.id, "scores", sf.frame, "npy"),
-                    &refined.probs,
-                    ScoreDtype::F32,
+        refine_sequence(
+            &mut refiner,
+            seq,
+            poses,
+            &scores_ds,
+            1,
+            |sf| -> Result<()> {
+                let refined = sf.refined.context("internal: a frame was not refined")?;
+                write_labels(
+                    &out_path(&args.out, &seq.id, "predictions", sf.frame, "label"),
+                    &refined.labels,
                 )?;
-            }
-            if labelled {
-                let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
-                conf.add_all(&refined.train_ids, &gt);
-            }
-            frames += 1;
-            points += refined.probs.n;
-            net_seconds += refined.network_seconds;
-            bar.inc(1);
-            Ok(())
-        })?;
+                if args.write_scores {
+                    write_scores(
+                        &out_path(&args.out, &seq.id, "scores", sf.frame, "npy"),
+                        &refined.probs,
+                        ScoreDtype::F32,
+                    )?;
+                }
+                if labelled {
+                    let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
+                    conf.add_all(&refined.train_ids, &gt);
+                }
+                frames += 1;
+                points += refined.probs.n;
+                net_seconds += refined.network_seconds;
+                bar.inc(1);
+                Ok(())
+            },
+        )?;
     }
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();

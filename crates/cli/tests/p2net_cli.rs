@@ -226,8 +226,17 @@ fn train_resume_refine_end_to_end() {
         .collect();
     assert_eq!(written, ["02"]);
     let err = run_err(p2net().args([
-        "refine", "--dataset", "x", "--scores", "y", "--sequences", "01", "--shard", "2/2",
-        "--out", "z",
+        "refine",
+        "--dataset",
+        "x",
+        "--scores",
+        "y",
+        "--sequences",
+        "01",
+        "--shard",
+        "2/2",
+        "--out",
+        "z",
     ]));
     assert!(err.contains("--shard") && err.contains("I/N"), "{err}");
 

@@ -12,8 +12,10 @@ use std::sync::Mutex;
 
 use glam::DMat4;
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
-use p2net_kitti::{KittiError, LabelConfig, ScoreDtype, Scan, Scores};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods,
+};
+use p2net_kitti::{KittiError, LabelConfig, Scan, ScoreDtype, Scores};
 use p2net_metrics::{ConfusionMatrix, EvalError, add_raw_labels};
 use p2net_refiner::{InputFrame, Method, RefinerError, RefinerOptions, world_from_velo_kitti};
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -512,7 +514,9 @@ fn evaluate<'py>(
         .collect();
     out.set_item(
         "confusion",
-        Array2::from_shape_vec((q, q), m).expect("q x q").into_pyarray(py),
+        Array2::from_shape_vec((q, q), m)
+            .expect("q x q")
+            .into_pyarray(py),
     )?;
     Ok(out)
 }

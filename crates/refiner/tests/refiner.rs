@@ -104,7 +104,11 @@ fn temporal_vote_by_hand_and_the_pose_convention() {
         .push(InputFrame::new(scan0, s0, DMat4::IDENTITY))
         .unwrap();
     let w = wrong
-        .push(InputFrame::new(scan1, s1.clone(), world_from_velo1.inverse()))
+        .push(InputFrame::new(
+            scan1,
+            s1.clone(),
+            world_from_velo1.inverse(),
+        ))
         .unwrap();
     assert_eq!(w.probs, s1);
 }
@@ -194,7 +198,14 @@ fn bad_frames(good: &InputFrame) -> Vec<(&'static str, InputFrame)> {
 fn expect_kind(name: &str, e: &RefinerError) {
     let ok = match name {
         "empty" => matches!(e, RefinerError::EmptyFrame { .. }),
-        "wrong q" => matches!(e, RefinerError::WrongClasses { got: 19, expected: 20, .. }),
+        "wrong q" => matches!(
+            e,
+            RefinerError::WrongClasses {
+                got: 19,
+                expected: 20,
+                ..
+            }
+        ),
         "rows" => matches!(e, RefinerError::Shape { .. }),
         "nan point" | "inf remission" | "nan score" => matches!(e, RefinerError::NonFinite { .. }),
         _ => matches!(e, RefinerError::NotRigid { .. }),
@@ -314,7 +325,12 @@ fn real_kitti_poses_are_rigid_and_frames_refine() {
                 .push(InputFrame::new(scan, s, poses.world_from_velo(f as usize)))
                 .unwrap();
             assert_eq!(out.labels.len(), n);
-            assert!(out.probs.data.iter().all(|v| (v - 1.0 / Q as f32).abs() < 1e-6));
+            assert!(
+                out.probs
+                    .data
+                    .iter()
+                    .all(|v| (v - 1.0 / Q as f32).abs() < 1e-6)
+            );
         }
     }
 }
