@@ -3,17 +3,20 @@
 //! stages (the P²Net network, ...) join by passing a
 //! `p2net_temporal::bench::Stage` in `extra_stages` below.
 
+use std::cell::RefCell;
 use std::path::PathBuf;
+use std::rc::Rc;
 
 use anyhow::{Context, Result};
 use p2net_kitti::Dataset;
 use p2net_kitti::LabelConfig;
-use p2net_models::{FoldedNet, load_model};
+use p2net_models::{InferenceNet, InferenceOptions, load_inference};
 use p2net_segmenters::Segmenter;
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
 use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
 
 use crate::common::{ConfigArg, one_sequence, progress};
+use crate::refine::FastArgs;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -47,6 +50,9 @@ pub struct Args {
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// With --model: the fast setting timed beside the fp32 reference
+    #[command(flatten)]
+    pub fast: FastArgs,
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
@@ -54,16 +60,48 @@ pub struct Args {
 
 type StageError = Box<dyn std::error::Error + Send + Sync>;
 
-/// The P²Net network on the frame's features (inference form, folded BN).
-struct P2netStage(FoldedNet);
+/// What the P²Net stages saw, for the agreement of the fast setting with
+/// the fp32 reference on the same frames.
+#[derive(Default)]
+struct Agreement {
+    /// The reference labels of the current frame.
+    reference: Vec<usize>,
+    points: u64,
+    same: u64,
+    skipped: u64,
+}
+
+/// The P²Net network on the frame's features, then the labels (argmax over
+/// the scored classes): the reference (fp32, every point) or a fast setting.
+struct P2netStage {
+    name: &'static str,
+    net: InferenceNet,
+    classes: Vec<usize>,
+    reference: bool,
+    seen: Rc<RefCell<Agreement>>,
+}
 
 impl Stage for P2netStage {
     fn name(&self) -> &str {
-        "p2net"
+        self.name
     }
     fn run(&mut self, _step: &StreamStep, features: &Features) -> Result<(), StageError> {
-        self.0
-            .predict_proba(&features.data, features.n, features.cols)?;
+        let q = self.net.num_classes();
+        let r = self.net.refine(&features.data, features.n, features.cols)?;
+        let labels = p2net_kitti::Scores::new(features.n, q, r.probs).argmax_among(&self.classes);
+        let mut seen = self.seen.borrow_mut();
+        if self.reference {
+            seen.reference = labels;
+        } else {
+            seen.points += labels.len() as u64;
+            seen.skipped += r.skipped as u64;
+            let same = labels
+                .iter()
+                .zip(&seen.reference)
+                .filter(|(a, b)| a == b)
+                .count();
+            seen.same += same as u64;
+        }
         Ok(())
     }
 }
@@ -91,7 +129,11 @@ fn extra_stages() -> Vec<Box<dyn Stage>> {
     Vec::new()
 }
 
-fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage>>> {
+fn network_stages(
+    args: &Args,
+    config: &LabelConfig,
+    seen: &Rc<RefCell<Agreement>>,
+) -> Result<Vec<Box<dyn Stage>>> {
     let mut stages = extra_stages();
     for run in &args.segmenter {
         let device = p2net_segmenters::device_from_name(&args.device)?;
@@ -106,14 +148,18 @@ fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage
     }
     if let Some(run) = &args.model {
         let device = p2net_models::device_from_name(&args.device)?;
-        let (run_config, net) = load_model(
-            run,
-            p2net_models::Which::Best,
-            config.num_classes(),
-            &config.fingerprint(),
-            &device,
-        )
-        .with_context(|| format!("--model {}", run.display()))?;
+        let load = |options: &InferenceOptions| {
+            load_inference(
+                run,
+                p2net_models::Which::Best,
+                config.num_classes(),
+                &config.fingerprint(),
+                &device,
+                options,
+            )
+            .with_context(|| format!("--model {}", run.display()))
+        };
+        let (run_config, reference) = load(&InferenceOptions::default())?;
         anyhow::ensure!(
             run_config.net.k == args.prev,
             "--model {} uses K = {} previous frames, but --prev is {}",
@@ -121,9 +167,78 @@ fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage
             run_config.net.k,
             args.prev
         );
-        stages.push(Box::new(P2netStage(net)));
+        let classes = config.scored_classes();
+        stages.push(Box::new(P2netStage {
+            name: "p2net",
+            net: reference,
+            classes: classes.clone(),
+            reference: true,
+            seen: seen.clone(),
+        }));
+        let options = args.fast.options();
+        if options != InferenceOptions::default() {
+            let (_, fast) = load(&options)?;
+            for note in fast.notes() {
+                eprintln!("note: {note}");
+            }
+            stages.push(Box::new(P2netStage {
+                name: "p2net_fast",
+                net: fast,
+                classes,
+                reference: false,
+                seen: seen.clone(),
+            }));
+        }
     }
     Ok(stages)
+}
+
+/// The fast setting of a bench run and how it compares with fp32.
+struct FastReport {
+    precision: String,
+    skip: Option<p2net_models::SkipRule>,
+    agreement: f64,
+    skipped_fraction: f64,
+}
+
+/// The fast setting's description, from a stage list built by
+/// [`network_stages`] (loaded again: cheap, and keeps the stages opaque).
+fn fast_report(args: &Args, config: &LabelConfig, seen: &Agreement) -> Result<Option<FastReport>> {
+    let (Some(run), options) = (&args.model, args.fast.options()) else {
+        return Ok(None);
+    };
+    if options == InferenceOptions::default() {
+        return Ok(None);
+    }
+    let device = p2net_models::device_from_name(&args.device)?;
+    let (_, net) = load_inference(
+        run,
+        p2net_models::Which::Best,
+        config.num_classes(),
+        &config.fingerprint(),
+        &device,
+        &options,
+    )?;
+    let points = seen.points.max(1) as f64;
+    Ok(Some(FastReport {
+        precision: net.precision_name(),
+        skip: net.skip_rule(),
+        agreement: seen.same as f64 / points,
+        skipped_fraction: seen.skipped as f64 / points,
+    }))
+}
+
+/// Median over frames of align + nn + features + the named network stage:
+/// everything from a loaded frame to its labels.
+fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
+    let at = |name: &str| r.stages.iter().position(|s| s == name);
+    let (a, n, f, p) = (at("align")?, at("nn")?, at("features")?, at(network)?);
+    let per_frame: Vec<f64> = r
+        .per_frame
+        .iter()
+        .map(|t| t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p])
+        .collect();
+    Some(p2net_temporal::bench::median(&per_frame))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -149,7 +264,8 @@ pub fn run(args: Args) -> Result<()> {
         .min(seq.frames.len());
     anyhow::ensure!(count > 0, "--frames 0: nothing to time");
     let bar = progress(count as u64, "bench");
-    let mut extra = network_stages(&args, &config)?;
+    let seen = Rc::new(RefCell::new(Agreement::default()));
+    let mut extra = network_stages(&args, &config, &seen)?;
     let opts = BenchOptions {
         q,
         k: args.prev,
@@ -159,6 +275,8 @@ pub fn run(args: Args) -> Result<()> {
         bar.inc(1)
     })?;
     bar.finish_and_clear();
+    drop(extra);
+    let fast = fast_report(&args, &config, &seen.borrow())?;
     let m = machine();
     let scores_desc = match &args.scores {
         Some(p) => p.display().to_string(),
@@ -167,21 +285,58 @@ pub fn run(args: Args) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&to_json(&report, &m, &seq.id, args.prev, &scores_desc))?
+            serde_json::to_string_pretty(&to_json(
+                &report,
+                &m,
+                &seq.id,
+                args.prev,
+                &scores_desc,
+                fast.as_ref()
+            ))?
         );
     } else {
-        print_table(&report, &m, &seq.id, args.prev, &scores_desc);
+        print_table(&report, &m, &seq.id, args.prev, &scores_desc, fast.as_ref());
     }
     Ok(())
 }
 
-fn to_json(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) -> serde_json::Value {
-    let stages: serde_json::Map<String, serde_json::Value> = r
+fn to_json(
+    r: &BenchReport,
+    m: &Machine,
+    seq: &str,
+    k: usize,
+    scores: &str,
+    fast: Option<&FastReport>,
+) -> serde_json::Value {
+    let mut stages: serde_json::Map<String, serde_json::Value> = r
         .stages
         .iter()
         .zip(&r.median_ms)
         .map(|(s, v)| (s.clone(), serde_json::json!(v)))
         .collect();
+    let fp32_total = refine_total(r, "p2net");
+    let fast_total = refine_total(r, "p2net_fast");
+    if let Some(t) = fast_total.or(fp32_total) {
+        stages.insert("refine_total".into(), serde_json::json!(t));
+    }
+    if let Some(t) = fp32_total {
+        stages.insert("refine_total_fp32".into(), serde_json::json!(t));
+    }
+    let fast = fast.map(|f| {
+        let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        serde_json::json!({
+            "precision": f.precision,
+            "skip_rule": f.skip,
+            "agreement": f.agreement,
+            "skipped_fraction": f.skipped_fraction,
+            "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_fast")),
+            "refine_total_speedup": ratio(fp32_total, fast_total),
+            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; speedups: fp32 time / fast time, same run",
+        })
+    });
     serde_json::json!({
         "sequence": seq,
         "frames": r.frames,
@@ -189,6 +344,7 @@ fn to_json(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) -> s
         "prev": k,
         "scores": scores,
         "stages_ms": stages,
+        "fast": fast,
         "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
         "cpu_ms": r.cpu_ms.map(|c| serde_json::json!({
             "load": c[0], "align_nn": c[1], "features": c[2],
@@ -203,7 +359,14 @@ fn to_json(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) -> s
     })
 }
 
-fn print_table(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) {
+fn print_table(
+    r: &BenchReport,
+    m: &Machine,
+    seq: &str,
+    k: usize,
+    scores: &str,
+    fast: Option<&FastReport>,
+) {
     println!(
         "sequence {seq}: {} frames, {:.0} points per frame on average, K = {k}",
         r.frames, r.points_mean
@@ -213,6 +376,27 @@ fn print_table(r: &BenchReport, m: &Machine, seq: &str, k: usize, scores: &str) 
     println!("{:<10} {:>12}", "stage", "median ms");
     for (s, v) in r.stages.iter().zip(&r.median_ms) {
         println!("{s:<10} {v:>12.2}");
+    }
+    if let Some(t) = refine_total(r, "p2net") {
+        println!(
+            "{:<10} {t:>12.2}  (align + nn + features + p2net + argmax, fp32)",
+            "refine"
+        );
+    }
+    if let (Some(t), Some(f)) = (refine_total(r, "p2net_fast"), fast) {
+        let fp32 = refine_total(r, "p2net").unwrap_or(f64::NAN);
+        println!(
+            "{:<10} {t:>12.2}  (the same with p2net_fast: {}, skip {}; {:.2}x faster than fp32 in this run)",
+            "refine",
+            f.precision,
+            f.skip.map_or("off".to_string(), |s| s.describe()),
+            fp32 / t
+        );
+        println!(
+            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped",
+            100.0 * f.agreement,
+            100.0 * f.skipped_fraction
+        );
     }
     println!(
         "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",
@@ -268,7 +452,7 @@ mod tests {
         let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
-        let v = to_json(&r, &machine(), "00", 2, "uniform");
+        let v = to_json(&r, &machine(), "00", 2, "uniform", None);
         for k in ["load", "align", "nn", "features", "total"] {
             assert!(v["stages_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
         }
@@ -286,6 +470,10 @@ mod tests {
             model: None,
             segmenter: Vec::new(),
             device: "cpu".into(),
+            fast: FastArgs {
+                precision: p2net_models::Precision::Fp32,
+                skip: p2net_models::SkipMode::Off,
+            },
             json: true,
         };
         run(args).unwrap();

@@ -2,6 +2,7 @@
 //! is done in the library crates.
 
 mod bench;
+mod calibrate;
 mod common;
 mod demo;
 mod eval;
@@ -40,6 +41,8 @@ enum Command {
     Train(train::Args),
     /// Refine the scores of sequences and write predictions
     Refine(refine::Args),
+    /// Measure what fast inference needs (int8 ranges, the skip rule) on validation sequences
+    Calibrate(calibrate::Args),
     /// Train a PointNet or PointNet++ base segmenter
     TrainBase(train_base::Args),
     /// Write per-point class scores of a trained base segmenter
@@ -62,6 +65,7 @@ fn main() {
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
         Command::Refine(a) => refine::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::TrainBase(a) => train_base::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Render(a) => render::run(a),

@@ -16,7 +16,9 @@ use p2net_kitti::{
     semantic_id, write_labels, write_scores,
 };
 use p2net_metrics::ConfusionMatrix;
-use p2net_models::{FoldedNet, Which, device_from_name, load_model};
+use p2net_models::{
+    InferenceNet, InferenceOptions, Precision, SkipMode, Which, device_from_name, load_inference,
+};
 use p2net_temporal::{CorrespondenceStream, DEFAULT_PREV, Features, KnnVote, knn_vote, load_frame};
 
 use crate::common::{ConfigArg, progress};
@@ -37,6 +39,38 @@ pub enum Method {
 pub enum WhichArg {
     Best,
     Last,
+}
+
+impl From<WhichArg> for Which {
+    fn from(w: WhichArg) -> Which {
+        match w {
+            WhichArg::Best => Which::Best,
+            WhichArg::Last => Which::Last,
+        }
+    }
+}
+
+/// `--precision` and `--skip`, shared by `refine` and `bench`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct FastArgs {
+    /// P²Net network precision: fp32 (the reference), bf16, int8 (needs `p2net
+    /// calibrate`), or auto (the fastest this CPU has AMX for that the run is
+    /// calibrated for; fp32 without AMX)
+    #[arg(long, value_name = "P", default_value = "fp32")]
+    pub precision: Precision,
+    /// auto: points the run's calibrated rule calls settled keep the
+    /// segmenter's scores and skip the network; off: every point runs
+    #[arg(long, value_name = "MODE", default_value = "off")]
+    pub skip: SkipMode,
+}
+
+impl FastArgs {
+    pub fn options(&self) -> InferenceOptions {
+        InferenceOptions {
+            precision: self.precision,
+            skip: self.skip,
+        }
+    }
 }
 
 #[derive(clap::Args)]
@@ -73,9 +107,11 @@ pub struct Args {
     /// temporal-vote: neighbours farther than this (metres) are left out
     #[arg(long, value_name = "M", default_value_t = 0.5)]
     pub max_dist: f32,
-    /// Points per network batch
-    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS)]
+    /// Points per network batch (burn-tensor path, e.g. CUDA)
+    #[arg(long, value_name = "N", default_value_t = p2net_models::FoldedNet::DEFAULT_BATCH_ROWS)]
     pub batch: usize,
+    #[command(flatten)]
+    pub fast: FastArgs,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary
@@ -179,14 +215,19 @@ pub(crate) fn stream_sequence(
     })
 }
 
-/// Refined scores of one frame.
-pub(crate) fn refined_scores(work: Work, net: Option<&FoldedNet>, q: usize) -> Result<Scores> {
+/// Refined scores of one frame, and how many of its points the skip rule
+/// left to their own scores.
+pub(crate) fn refined_scores(
+    work: Work,
+    net: Option<&InferenceNet>,
+    q: usize,
+) -> Result<(Scores, usize)> {
     Ok(match work {
-        Work::Scores(s) => s,
+        Work::Scores(s) => (s, 0),
         Work::Features(f) => {
             let net = net.context("features without a network")?;
-            let probs = net.predict_proba(&f.data, f.n, f.cols)?;
-            Scores::new(f.n, q, probs)
+            let r = net.refine(&f.data, f.n, f.cols)?;
+            (Scores::new(f.n, q, r.probs), r.skipped)
         }
         Work::Skip => bail!("internal: a skipped frame has no scores"),
     })
@@ -260,14 +301,26 @@ pub fn run(args: Args) -> Result<()> {
                 .as_deref()
                 .context("--method p2net needs --model RUN (a `p2net train` run directory)")?;
             let device = device_from_name(&args.device)?;
-            let which = match args.weights {
-                WhichArg::Best => Which::Best,
-                WhichArg::Last => Which::Last,
-            };
-            let (run_config, net) = load_model(run, which, q, &config.fingerprint(), &device)?;
+            let (run_config, net) = load_inference(
+                run,
+                args.weights.into(),
+                q,
+                &config.fingerprint(),
+                &device,
+                &args.fast.options(),
+            )?;
+            for note in net.notes() {
+                eprintln!("note: {note}");
+            }
             Some((run_config, net.with_batch_rows(args.batch)))
         }
-        _ => None,
+        _ => {
+            anyhow::ensure!(
+                args.fast.precision == Precision::Fp32 && args.fast.skip == SkipMode::Off,
+                "--precision and --skip apply to --method p2net only"
+            );
+            None
+        }
     };
     let producer = match (&net, args.method) {
         (Some((rc, _)), _) => Producer::Features {
@@ -295,13 +348,15 @@ pub fn run(args: Args) -> Result<()> {
     let (mut frames, mut points) = (0usize, 0usize);
     let t0 = Instant::now();
     let mut net_seconds = 0.0f64;
+    let mut skipped = 0usize;
     for (seq, poses) in &seqs {
         let labelled = seq.has_labels();
         with_gt &= labelled;
         stream_sequence(seq, poses, &scores_ds, q, producer, |fw| {
             let t = Instant::now();
             let is_net = matches!(fw.work, Work::Features(_));
-            let refined = refined_scores(fw.work, net.as_ref().map(|(_, n)| n), q)?;
+            let (refined, skipped_here) = refined_scores(fw.work, net.as_ref().map(|(_, n)| n), q)?;
+            skipped += skipped_here;
             if is_net {
                 net_seconds += t.elapsed().as_secs_f64();
             }
@@ -343,6 +398,9 @@ pub fn run(args: Args) -> Result<()> {
             "points": points,
             "seconds": seconds,
             "network_seconds": net_seconds,
+            "precision": net.as_ref().map(|(_, n)| n.precision_name()),
+            "skip_rule": net.as_ref().and_then(|(_, n)| n.skip_rule()),
+            "skipped_fraction": (points > 0).then(|| skipped as f64 / points as f64),
             "out": args.out.display().to_string(),
             "miou": report.as_ref().map(|r| r.miou),
             "acc": report.as_ref().map(|r| r.acc),
@@ -354,12 +412,22 @@ pub fn run(args: Args) -> Result<()> {
             ids.join(","),
             args.out.display()
         );
-        if net.is_some() && frames > 0 {
+        if let Some((_, n)) = &net
+            && frames > 0
+        {
             println!(
-                "  network: {:.3} s per frame, {:.0} points/s",
+                "  network ({}): {:.3} s per frame, {:.0} points/s",
+                n.precision_name(),
                 net_seconds / frames as f64,
                 points as f64 / net_seconds.max(1e-9)
             );
+            if let Some(rule) = n.skip_rule() {
+                println!(
+                    "  skipped {:.1} % of points ({})",
+                    100.0 * skipped as f64 / points.max(1) as f64,
+                    rule.describe()
+                );
+            }
         }
         if let Some(r) = report {
             println!(

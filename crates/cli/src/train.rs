@@ -175,6 +175,7 @@ pub fn run(args: Args) -> Result<()> {
             return Ok(f64::NAN);
         }
         let mut conf = ConfusionMatrix::new(q);
+        let net = p2net_models::InferenceNet::from_fp32(net.clone(), args.prev);
         for (seq, poses) in &val {
             stream_sequence(
                 seq,
@@ -189,7 +190,7 @@ pub fn run(args: Args) -> Result<()> {
                     if matches!(fw.work, Work::Skip) {
                         return Ok(());
                     }
-                    let refined = refined_scores(fw.work, Some(net), q)?;
+                    let (refined, _) = refined_scores(fw.work, Some(&net), q)?;
                     let pred: Vec<u32> = refined
                         .argmax_among(&classes)
                         .iter()

@@ -217,7 +217,7 @@ impl FoldedNet {
                 || (vec![0.0f32; block * widest], vec![0.0f32; block * widest]),
                 |(a, b), (out, x)| {
                     let rows = x.len() / cols;
-                    self.block_forward(x, rows, a, b, out);
+                    self.block_forward(x, rows, a, b, out, None);
                     if probs {
                         for row in out.chunks_exact_mut(q) {
                             softmax_row(row);
@@ -228,7 +228,70 @@ impl FoldedNet {
         out
     }
 
-    fn block_forward(&self, x: &[f32], rows: usize, a: &mut [f32], b: &mut [f32], out: &mut [f32]) {
+    /// The largest value of every hidden layer's output channel (after
+    /// ReLU) over the `n` rows of `features`: `max[layer][channel]`.
+    pub fn hidden_maxima(&self, features: &[f32], n: usize) -> Result<Vec<Vec<f32>>> {
+        use rayon::prelude::*;
+        let cols = self.input_dim();
+        self.check(features, n, cols)?;
+        let q = self.num_classes();
+        let block = Self::HOST_BLOCK_ROWS;
+        let widest = self.host.iter().map(|l| l.d_out).max().unwrap_or(1);
+        let hidden = self.host.len() - 1;
+        let zeros = || -> Vec<Vec<f32>> {
+            self.host[..hidden]
+                .iter()
+                .map(|l| vec![0.0; l.d_out])
+                .collect()
+        };
+        let merge = |mut a: Vec<Vec<f32>>, b: Vec<Vec<f32>>| {
+            for (x, y) in a.iter_mut().zip(b) {
+                for (u, v) in x.iter_mut().zip(y) {
+                    *u = u.max(v);
+                }
+            }
+            a
+        };
+        Ok(features
+            .par_chunks(block * cols)
+            .fold(
+                || {
+                    (
+                        zeros(),
+                        vec![0.0f32; block * widest],
+                        vec![0.0f32; block * widest],
+                        vec![0.0f32; block * q],
+                    )
+                },
+                |(mut max, mut a, mut b, mut out), x| {
+                    let rows = x.len() / cols;
+                    let mut observe = |layer: usize, values: &[f32]| {
+                        if layer < hidden {
+                            let m = &mut max[layer];
+                            for row in values.chunks_exact(m.len()) {
+                                for (u, &v) in m.iter_mut().zip(row) {
+                                    *u = u.max(v);
+                                }
+                            }
+                        }
+                    };
+                    self.block_forward(x, rows, &mut a, &mut b, &mut out, Some(&mut observe));
+                    (max, a, b, out)
+                },
+            )
+            .map(|(max, ..)| max)
+            .reduce(zeros, merge))
+    }
+
+    fn block_forward(
+        &self,
+        x: &[f32],
+        rows: usize,
+        a: &mut [f32],
+        b: &mut [f32],
+        out: &mut [f32],
+        mut observe: Option<&mut dyn FnMut(usize, &[f32])>,
+    ) {
         let last = self.host.len() - 1;
         for (i, l) in self.host.iter().enumerate() {
             // Layer i reads x (i = 0) or the buffer layer i-1 wrote, and
@@ -278,6 +341,9 @@ impl FoldedNet {
                     *v = v.max(0.0);
                 }
             }
+            if let Some(f) = observe.as_mut() {
+                f(i, dst);
+            }
         }
     }
 
@@ -322,7 +388,7 @@ pub fn measure_matmul_gflops(device: &Device, m: usize, k: usize, n: usize, reps
     flops / best / 1e9
 }
 
-fn softmax_row(row: &mut [f32]) {
+pub(crate) fn softmax_row(row: &mut [f32]) {
     let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
     let mut s = 0.0f32;
     for v in row.iter_mut() {

@@ -34,19 +34,29 @@
 //! Devices: [`device_from_name`] (`cpu` = burn flex; `cuda` with this crate's
 //! `cuda` feature).
 
+mod amx;
 mod error;
+mod fast;
 mod infer;
 mod net;
+mod quant;
 mod run;
+mod skip;
 mod train;
 
 pub use error::{ModelError, Result};
+pub use fast::{
+    CALIBRATION_FILE, Calibration, InferenceNet, InferenceOptions, Precision, Refinement,
+    SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
+};
 pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
 pub use net::{NetConfig, P2Net};
+pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
 pub use run::{
     BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, RunConfig, TrainSettings, Which,
     load_model, load_run_config,
 };
+pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};
 pub use train::{
     EpochReport, FrameSource, PointSampler, SourceError, TrainEvent, TrainFrame, TrainSummary,
     train,

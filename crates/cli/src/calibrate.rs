@@ -1,0 +1,199 @@
+//! `p2net calibrate`: what the fast inference settings need from data,
+//! measured on a trained run's validation sequences and written to
+//! `RUN/calibration.json`: the activation range of every hidden channel
+//! (for `--precision int8`) and the skip rule (for `--skip auto`), the
+//! loosest of a grid that keeps validation mIoU within `--tolerance` of
+//! running every point through the float32 network.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use p2net_kitti::{Dataset, LabelConfig, Scores};
+use p2net_metrics::ConfusionMatrix;
+use p2net_models::{
+    ActivationRanges, CONFIDENCE_GRID, Calibration, DISTANCE_GRID, P2NET_VERSION, SkipChoice,
+    SkipRule, SkipTrial, Which, agreement, device_from_name, file_checksum, load_model,
+};
+
+use crate::common::{ConfigArg, progress};
+use crate::refine::{Producer, WhichArg, Work, ground_truth, preflight, stream_sequence};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Run directory of `p2net train`
+    #[arg(long, value_name = "RUN")]
+    pub model: PathBuf,
+    /// Dataset root in SemanticKITTI layout (with labels)
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy
+    #[arg(long, value_name = "DIR")]
+    pub scores: PathBuf,
+    /// Sequences to calibrate on [default: the run's validation sequences]
+    #[arg(long, value_name = "LIST")]
+    pub sequences: Option<String>,
+    /// Which weights of the run
+    #[arg(long, value_enum, default_value_t = WhichArg::Best)]
+    pub weights: WhichArg,
+    /// Use every S-th frame (all frames still pass through the stream)
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    pub frame_stride: usize,
+    /// The skip rule may cost at most this many mIoU points on these sequences
+    #[arg(long, value_name = "POINTS", default_value_t = 0.1)]
+    pub tolerance: f64,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    /// Print the calibration as JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Every rule of the grid.
+fn rules() -> Vec<SkipRule> {
+    DISTANCE_GRID
+        .iter()
+        .flat_map(|&max_dist| {
+            CONFIDENCE_GRID.iter().map(move |&min_confidence| SkipRule {
+                min_confidence,
+                max_dist,
+            })
+        })
+        .collect()
+}
+
+pub fn run(args: Args) -> Result<()> {
+    anyhow::ensure!(args.frame_stride >= 1, "--frame-stride must be at least 1");
+    anyhow::ensure!(
+        args.tolerance.is_finite() && args.tolerance >= 0.0,
+        "--tolerance must be a finite number of mIoU points >= 0, got {}",
+        args.tolerance
+    );
+    let config: LabelConfig = args.config.load()?;
+    let q = config.num_classes();
+    let which: Which = args.weights.into();
+    let device = device_from_name("cpu")?;
+    let (run_config, net) = load_model(&args.model, which, q, &config.fingerprint(), &device)
+        .with_context(|| format!("--model {}", args.model.display()))?;
+    let ids = match &args.sequences {
+        Some(list) => p2net_kitti::parse_sequence_list(list)?,
+        None => run_config.val_sequences.clone(),
+    };
+    anyhow::ensure!(
+        !ids.is_empty(),
+        "no sequences to calibrate on: the run has no validation sequences; give --sequences"
+    );
+    let ds = Dataset::open(&args.dataset).context("--dataset")?;
+    let scores_ds = Dataset::open(&args.scores).context("--scores")?;
+    let mut seqs = Vec::new();
+    for id in &ids {
+        seqs.push(preflight(&ds, &scores_ds, id, q, true)?);
+    }
+    let k = run_config.net.k;
+    let classes = config.scored_classes();
+    let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
+    let map = config.raw_to_train();
+    let rules = rules();
+    let mut full = ConfusionMatrix::new(q);
+    let mut with_rule: Vec<ConfusionMatrix> =
+        rules.iter().map(|_| ConfusionMatrix::new(q)).collect();
+    let mut skipped = vec![0u64; rules.len()];
+    let mut ranges = ActivationRanges::zeros(&net);
+    let (mut frames, mut points) = (0usize, 0u64);
+    let total: usize = seqs
+        .iter()
+        .map(|(s, _)| s.frames.len().div_ceil(args.frame_stride))
+        .sum();
+    let bar = progress(total as u64, "calibrate");
+    let producer = Producer::Features {
+        k,
+        stride: args.frame_stride,
+    };
+    for (seq, poses) in &seqs {
+        stream_sequence(seq, poses, &scores_ds, q, producer, |fw| {
+            let Work::Features(f) = fw.work else {
+                return Ok(());
+            };
+            ranges.observe(&net, &f.data, f.n)?;
+            let probs = net.predict_proba(&f.data, f.n, f.cols)?;
+            let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
+            let own_at = f.own_block() + 1;
+            let own_scores: Vec<f32> = (0..f.n)
+                .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
+                .collect();
+            let own = Scores::new(f.n, q, own_scores).argmax_among(&classes);
+            let gt = ground_truth(seq, fw.frame, f.n, &map)?;
+            for i in 0..f.n {
+                let g = gt[i] as usize;
+                full.add(refined[i], g);
+                let agreed = agreement(f.row(i), q, k);
+                for (r, rule) in rules.iter().enumerate() {
+                    if rule.skips(agreed) {
+                        skipped[r] += 1;
+                        with_rule[r].add(own[i], g);
+                    } else {
+                        with_rule[r].add(refined[i], g);
+                    }
+                }
+            }
+            frames += 1;
+            points += f.n as u64;
+            bar.inc(1);
+            Ok(())
+        })?;
+    }
+    bar.finish_and_clear();
+    anyhow::ensure!(points > 0, "no points in {}", ids.join(","));
+    let full_miou = full.report(&ignore).miou;
+    let trials: Vec<SkipTrial> = rules
+        .iter()
+        .zip(&with_rule)
+        .zip(&skipped)
+        .map(|((rule, conf), &s)| SkipTrial {
+            rule: *rule,
+            miou: conf.report(&ignore).miou,
+            skipped: s as f64 / points as f64,
+        })
+        .collect();
+    let choice = SkipChoice::choose(full_miou, args.tolerance / 100.0, trials);
+    let weights_path = args.model.join(which.file_name());
+    let cal = Calibration {
+        p2net_version: P2NET_VERSION.to_string(),
+        weights: which.file_name().to_string(),
+        weights_checksum: file_checksum(&weights_path)?,
+        sequences: ids.clone(),
+        frames,
+        points,
+        ranges,
+        skip: choice,
+    };
+    cal.save(&args.model)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&cal)?);
+        return Ok(());
+    }
+    println!(
+        "calibrated {} on {frames} frames ({points} points) of {} -> {}",
+        which.file_name(),
+        ids.join(","),
+        Calibration::path(&args.model).display()
+    );
+    println!(
+        "  int8: activation ranges of {} hidden layers",
+        cal.ranges.max.len()
+    );
+    match cal.skip.chosen() {
+        Some(t) => println!(
+            "  skip rule: {}; skips {:.1} % of points, mIoU {:.2} % vs {:.2} % with every point",
+            t.rule.describe(),
+            100.0 * t.skipped,
+            100.0 * t.miou,
+            100.0 * full_miou
+        ),
+        None => println!(
+            "  skip rule: none keeps mIoU within {} points of {:.2} %; --skip auto skips nothing",
+            args.tolerance,
+            100.0 * full_miou
+        ),
+    }
+    Ok(())
+}

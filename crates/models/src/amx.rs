@@ -1,0 +1,211 @@
+//! Intel AMX tile kernels for the reduced-precision inference path.
+//!
+//! No Rust crate exposes AMX (the `x86_amx_intrinsics` are unstable), so the
+//! few tile instructions are written with stable `asm!`. The compiler never
+//! uses the tile registers itself, so their state survives between the small
+//! `asm!` blocks of one kernel call on one thread.
+//!
+//! Geometry (both precisions): an A tile is 16 rows x 64 bytes of the
+//! row-major activations, a B tile 16 rows x 64 bytes of pre-packed weights,
+//! a C tile 16 x 16 32-bit accumulators. Each call computes a 32 x 32 block
+//! of C with tmm0..tmm3 (2 A tiles in tmm4/tmm5, 2 B tiles in tmm6/tmm7), so
+//! every loaded tile feeds two dot-product instructions.
+//!
+//! Linux hands out the 8 KiB tile state only to processes that ask for it
+//! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`); [`available`]
+//! asks once per process.
+
+#[cfg(target_arch = "x86_64")]
+mod imp {
+    use std::arch::asm;
+    use std::sync::OnceLock;
+
+    const ARCH_REQ_XCOMP_PERM: i64 = 0x1023;
+    const XFEATURE_XTILEDATA: i64 = 18;
+    const SYS_ARCH_PRCTL: i64 = 158;
+
+    /// What the CPU (and the kernel) allow.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct Support {
+        pub int8: bool,
+        pub bf16: bool,
+    }
+
+    fn detect() -> Support {
+        let none = Support {
+            int8: false,
+            bf16: false,
+        };
+        // The epilogues use AVX-512 (F, BW, VL, BF16).
+        if !(is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512bw")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512bf16"))
+        {
+            return none;
+        }
+        // cpuid leaf 7 exists on every CPU with AVX-512.
+        let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
+        let tile = leaf7.edx & (1 << 24) != 0;
+        let int8 = leaf7.edx & (1 << 25) != 0;
+        let bf16 = leaf7.edx & (1 << 22) != 0;
+        if !tile {
+            return none;
+        }
+        let ret: i64;
+        // SAFETY: a plain arch_prctl system call with two integer arguments;
+        // rcx and r11 are clobbered by `syscall`.
+        unsafe {
+            asm!(
+                "syscall",
+                inlateout("rax") SYS_ARCH_PRCTL => ret,
+                in("rdi") ARCH_REQ_XCOMP_PERM,
+                in("rsi") XFEATURE_XTILEDATA,
+                lateout("rcx") _,
+                lateout("r11") _,
+                options(nostack),
+            );
+        }
+        if ret != 0 {
+            return none;
+        }
+        Support { int8, bf16 }
+    }
+
+    /// AMX support of this process (asks the kernel for tile state once).
+    pub fn support() -> Support {
+        static SUPPORT: OnceLock<Support> = OnceLock::new();
+        *SUPPORT.get_or_init(detect)
+    }
+
+    /// The tile configuration: palette 1, eight tiles of 16 rows x 64 bytes.
+    #[repr(C, align(64))]
+    struct TileConfig([u8; 64]);
+
+    const CONFIG: TileConfig = {
+        let mut c = [0u8; 64];
+        c[0] = 1;
+        let mut t = 0;
+        while t < 8 {
+            c[16 + 2 * t] = 64; // bytes per row (u16, little endian)
+            c[48 + t] = 16; // rows
+            t += 1;
+        }
+        TileConfig(c)
+    };
+
+    /// Loads the tile configuration on this thread. Must precede
+    /// [`block_32x32`] on every thread (cheap; done once per row block).
+    ///
+    /// # Safety
+    /// [`support`] must have reported AMX.
+    pub unsafe fn configure() {
+        // SAFETY: CONFIG is a valid 64-byte palette-1 configuration.
+        unsafe { asm!("ldtilecfg [{0}]", in(reg) CONFIG.0.as_ptr(), options(nostack)) };
+    }
+
+    /// Gives the tile state back (so that context switches of this thread
+    /// stay cheap once it stops using AMX).
+    ///
+    /// # Safety
+    /// [`support`] must have reported AMX.
+    pub unsafe fn release() {
+        unsafe { asm!("tilerelease", options(nostack)) };
+    }
+
+    /// One 32 x 32 block of `C = A B` (i32 from u8 x i8 when `INT8`, f32
+    /// from bf16 x bf16 otherwise), stored row-major into `c` (32 x 32, 4
+    /// bytes each).
+    ///
+    /// `a` points at row 0, byte 0 of the block's 32 rows of A, `lda` bytes
+    /// apart; `b0` and `b1` at the packed weight tiles of the block's two
+    /// 16-column groups (consecutive 1 KiB tiles over K); `k_tiles` = K bytes / 64.
+    ///
+    /// # Safety
+    /// [`configure`] ran on this thread; `a` is readable for 32 rows x
+    /// `64 * k_tiles` bytes, `b0`/`b1` for `1024 * k_tiles` bytes, `c` is
+    /// writable for 4096 bytes.
+    #[inline(always)]
+    pub unsafe fn block_32x32<const INT8: bool>(
+        a: *const u8,
+        lda: usize,
+        b0: *const u8,
+        b1: *const u8,
+        k_tiles: usize,
+        c: *mut u8,
+    ) {
+        unsafe {
+            asm!(
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                options(nostack)
+            );
+            let a1 = a.add(16 * lda);
+            for kt in 0..k_tiles {
+                let off = kt * 64;
+                let boff = kt * 1024;
+                asm!(
+                    "tileloadd tmm4, [{a0} + {lda}*1]",
+                    "tileloadd tmm5, [{a1} + {lda}*1]",
+                    "tileloadd tmm6, [{b0} + {s64}*1]",
+                    "tileloadd tmm7, [{b1} + {s64}*1]",
+                    a0 = in(reg) a.add(off),
+                    a1 = in(reg) a1.add(off),
+                    b0 = in(reg) b0.add(boff),
+                    b1 = in(reg) b1.add(boff),
+                    lda = in(reg) lda,
+                    s64 = in(reg) 64usize,
+                    options(nostack, readonly)
+                );
+                if INT8 {
+                    asm!(
+                        "tdpbusd tmm0, tmm4, tmm6",
+                        "tdpbusd tmm1, tmm4, tmm7",
+                        "tdpbusd tmm2, tmm5, tmm6",
+                        "tdpbusd tmm3, tmm5, tmm7",
+                        options(nostack, nomem)
+                    );
+                } else {
+                    asm!(
+                        "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tdpbf16ps tmm1, tmm4, tmm7",
+                        "tdpbf16ps tmm2, tmm5, tmm6",
+                        "tdpbf16ps tmm3, tmm5, tmm7",
+                        options(nostack, nomem)
+                    );
+                }
+            }
+            asm!(
+                "tilestored [{c} + {s}*1], tmm0",
+                "tilestored [{c1} + {s}*1], tmm1",
+                "tilestored [{c2} + {s}*1], tmm2",
+                "tilestored [{c3} + {s}*1], tmm3",
+                c = in(reg) c,
+                c1 = in(reg) c.add(64),
+                c2 = in(reg) c.add(16 * 128),
+                c3 = in(reg) c.add(16 * 128 + 64),
+                s = in(reg) 128usize,
+                options(nostack)
+            );
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod imp {
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct Support {
+        pub int8: bool,
+        pub bf16: bool,
+    }
+    pub fn support() -> Support {
+        Support {
+            int8: false,
+            bf16: false,
+        }
+    }
+}
+
+pub use imp::*;

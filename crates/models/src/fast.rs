@@ -1,0 +1,448 @@
+//! The inference front: a trained run loaded with a precision and a skip
+//! setting ([`InferenceOptions`]), as one [`InferenceNet`] that `p2net
+//! refine`, `p2net bench` and the online refiner all call.
+//!
+//! `RUN/calibration.json` ([`Calibration`], written by `p2net calibrate`)
+//! holds what the fast settings need from data: the activation ranges of
+//! the int8 form and the skip rule chosen on validation sequences. It names
+//! the weights file it was made for and that file's checksum, so stale
+//! calibration (after more training) is refused instead of used.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+use crate::infer::FoldedNet;
+use crate::quant::{ActivationRanges, Kernel, QuantNet, Reduced};
+use crate::run::{RunConfig, Which, read_json, write_json};
+use crate::skip::SkipRule;
+
+/// The calibration file of a run directory.
+pub const CALIBRATION_FILE: &str = "calibration.json";
+
+/// `--precision`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// The reference: float32 as trained (BatchNorm folded).
+    #[default]
+    Fp32,
+    /// bf16 activations and weights, float32 sums (AMX where present).
+    Bf16,
+    /// int8 with per-channel scales from `p2net calibrate` (AMX where present).
+    Int8,
+    /// The fastest this CPU runs with AMX that the run was calibrated for:
+    /// int8, else bf16, else float32.
+    Auto,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::Fp32 => "fp32",
+            Precision::Bf16 => "bf16",
+            Precision::Int8 => "int8",
+            Precision::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Precision, String> {
+        Ok(match s {
+            "fp32" => Precision::Fp32,
+            "bf16" => Precision::Bf16,
+            "int8" => Precision::Int8,
+            "auto" => Precision::Auto,
+            other => return Err(format!("{other:?}: expected fp32, bf16, int8 or auto")),
+        })
+    }
+}
+
+/// `--skip`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum SkipMode {
+    /// Every point goes through the network.
+    #[default]
+    Off,
+    /// The rule recorded by `p2net calibrate` (none recorded: nothing skipped).
+    Auto,
+}
+
+impl std::str::FromStr for SkipMode {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<SkipMode, String> {
+        match s {
+            "off" => Ok(SkipMode::Off),
+            "auto" => Ok(SkipMode::Auto),
+            other => Err(format!("{other:?}: expected auto or off")),
+        }
+    }
+}
+
+/// How a run is loaded for inference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct InferenceOptions {
+    pub precision: Precision,
+    pub skip: SkipMode,
+}
+
+/// One skip rule tried on the validation sequences.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkipTrial {
+    pub rule: SkipRule,
+    /// Validation mIoU (0..1) with the rule.
+    pub miou: f64,
+    /// Fraction of validation points it skips.
+    pub skipped: f64,
+}
+
+/// The skip rule chosen by `p2net calibrate`: the one that skips most
+/// among those keeping validation mIoU within `tolerance` of running every
+/// point (`rule` is `None` when none does).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkipChoice {
+    pub rule: Option<SkipRule>,
+    /// Validation mIoU (0..1) with every point through the network (fp32).
+    pub full_miou: f64,
+    pub tolerance: f64,
+    pub trials: Vec<SkipTrial>,
+}
+
+impl SkipChoice {
+    /// Picks from `trials` (validation mIoU `full_miou` without skipping).
+    pub fn choose(full_miou: f64, tolerance: f64, trials: Vec<SkipTrial>) -> SkipChoice {
+        let rule = trials
+            .iter()
+            .filter(|t| t.miou >= full_miou - tolerance)
+            .max_by(|a, b| a.skipped.total_cmp(&b.skipped))
+            .map(|t| t.rule);
+        SkipChoice {
+            rule,
+            full_miou,
+            tolerance,
+            trials,
+        }
+    }
+
+    /// The chosen rule's trial.
+    pub fn chosen(&self) -> Option<&SkipTrial> {
+        let rule = self.rule?;
+        self.trials.iter().find(|t| t.rule == rule)
+    }
+}
+
+/// `RUN/calibration.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub p2net_version: String,
+    /// The weights file it was made for (`best.safetensors` / `last.safetensors`).
+    pub weights: String,
+    /// FNV-1a 64 of that file's bytes, hex.
+    pub weights_checksum: String,
+    pub sequences: Vec<String>,
+    pub frames: usize,
+    pub points: u64,
+    pub ranges: ActivationRanges,
+    pub skip: SkipChoice,
+}
+
+/// FNV-1a 64 of a file's bytes, as 16 hex digits.
+pub fn file_checksum(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    Ok(format!("{h:016x}"))
+}
+
+impl Calibration {
+    pub fn path(run_dir: &Path) -> PathBuf {
+        run_dir.join(CALIBRATION_FILE)
+    }
+
+    /// Writes `RUN/calibration.json` atomically.
+    pub fn save(&self, run_dir: &Path) -> Result<()> {
+        write_json(&Self::path(run_dir), self)
+    }
+
+    /// The run's calibration for the weights `which`: `Ok(None)` when the
+    /// run has none; an error when it is unreadable or made for other
+    /// weights (stale).
+    pub fn load(run_dir: &Path, which: Which) -> Result<Option<Calibration>> {
+        let path = Self::path(run_dir);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let cal: Calibration = read_json(&path)?;
+        if cal.weights != which.file_name() {
+            return Err(ModelError::file(
+                &path,
+                format!(
+                    "made for {}, but {} are loaded: run `p2net calibrate` with these weights",
+                    cal.weights,
+                    which.file_name()
+                ),
+            ));
+        }
+        let now = file_checksum(&run_dir.join(which.file_name()))?;
+        if now != cal.weights_checksum {
+            return Err(ModelError::file(
+                &path,
+                format!(
+                    "made for other weights ({} has changed since): run `p2net calibrate` again",
+                    which.file_name()
+                ),
+            ));
+        }
+        Ok(Some(cal))
+    }
+}
+
+/// The network of a run as inference uses it: float32, bf16 or int8, with
+/// or without a skip rule.
+#[derive(Clone, Debug)]
+pub struct InferenceNet {
+    fp32: FoldedNet,
+    quant: Option<QuantNet>,
+    skip: Option<SkipRule>,
+    q: usize,
+    k: usize,
+    /// What `auto` settled on and why, for the user.
+    notes: Vec<String>,
+}
+
+/// Refined probabilities of one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Refinement {
+    /// Row-major `n x q`.
+    pub probs: Vec<f32>,
+    /// Points that kept their own scores (skip rule).
+    pub skipped: usize,
+}
+
+impl InferenceNet {
+    /// `fp32` at `options`, with the run's calibration (if any).
+    pub fn new(
+        fp32: FoldedNet,
+        k: usize,
+        calibration: Option<&Calibration>,
+        options: &InferenceOptions,
+    ) -> Result<InferenceNet> {
+        let q = fp32.num_classes();
+        let mut notes = Vec::new();
+        let on_cpu = fp32.uses_host_path();
+        let amx8 = Kernel::amx_available(Reduced::Int8);
+        let amx16 = Kernel::amx_available(Reduced::Bf16);
+        let precision = match options.precision {
+            Precision::Auto if !on_cpu => Precision::Fp32,
+            Precision::Auto if amx8 && calibration.is_some() => Precision::Int8,
+            Precision::Auto if amx16 => {
+                if amx8 {
+                    notes.push(
+                        "auto: bf16 (the run has no calibration.json for int8: `p2net calibrate`)"
+                            .into(),
+                    );
+                }
+                Precision::Bf16
+            }
+            Precision::Auto => {
+                notes.push("auto: fp32 (this CPU has no AMX)".into());
+                Precision::Fp32
+            }
+            p => p,
+        };
+        if precision != Precision::Fp32 && !on_cpu {
+            return Err(ModelError::Device(format!(
+                "--precision {} runs on the CPU only; use fp32 on this device",
+                precision.name()
+            )));
+        }
+        let quant = match precision {
+            Precision::Fp32 | Precision::Auto => None,
+            Precision::Bf16 => Some(QuantNet::bf16(&fp32, Kernel::best(Reduced::Bf16))),
+            Precision::Int8 => {
+                let cal = calibration.ok_or_else(|| {
+                    ModelError::Input(
+                        "--precision int8 needs the run's calibration.json: run `p2net calibrate \
+                         --model RUN --dataset D --scores S` first (or use bf16 / auto)"
+                            .into(),
+                    )
+                })?;
+                Some(QuantNet::int8(
+                    &fp32,
+                    &cal.ranges,
+                    Kernel::best(Reduced::Int8),
+                )?)
+            }
+        };
+        if let Some(qn) = &quant
+            && qn.kernel() == Kernel::Portable
+        {
+            notes.push(format!(
+                "{}: this CPU has no AMX, running the portable kernel (slow)",
+                qn.precision().name()
+            ));
+        }
+        let skip = match options.skip {
+            SkipMode::Off => None,
+            SkipMode::Auto => match calibration {
+                None => {
+                    notes.push(
+                        "skip auto: the run has no calibration.json, nothing is skipped".into(),
+                    );
+                    None
+                }
+                Some(cal) => {
+                    if cal.skip.rule.is_none() {
+                        notes.push(
+                            "skip auto: no rule kept validation mIoU, nothing is skipped".into(),
+                        );
+                    }
+                    cal.skip.rule
+                }
+            },
+        };
+        Ok(InferenceNet {
+            fp32,
+            quant,
+            skip,
+            q,
+            k,
+            notes,
+        })
+    }
+
+    /// The float32 network as it is, every point through it.
+    pub fn from_fp32(fp32: FoldedNet, k: usize) -> InferenceNet {
+        InferenceNet {
+            q: fp32.num_classes(),
+            fp32,
+            quant: None,
+            skip: None,
+            k,
+            notes: Vec::new(),
+        }
+    }
+
+    /// Rows per batch of the burn-tensor (non-CPU) path.
+    pub fn with_batch_rows(mut self, rows: usize) -> InferenceNet {
+        self.fp32 = self.fp32.with_batch_rows(rows);
+        self
+    }
+
+    /// "fp32", "int8 (AMX)", "bf16 (portable)".
+    pub fn precision_name(&self) -> String {
+        match &self.quant {
+            None => "fp32".into(),
+            Some(q) => format!(
+                "{} ({})",
+                q.precision().name(),
+                match q.kernel() {
+                    Kernel::Amx => "AMX",
+                    Kernel::Portable => "portable",
+                }
+            ),
+        }
+    }
+
+    pub fn skip_rule(&self) -> Option<SkipRule> {
+        self.skip
+    }
+
+    /// What `auto` chose and other remarks for the user.
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    pub fn fp32(&self) -> &FoldedNet {
+        &self.fp32
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.fp32.input_dim()
+    }
+
+    pub fn num_classes(&self) -> usize {
+        self.q
+    }
+
+    /// Softmax probabilities (`n x q`) of the network at this precision on
+    /// every row, no skipping.
+    pub fn network_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
+        match &self.quant {
+            None => self.fp32.predict_proba(features, n, cols),
+            Some(q) => q.predict_proba(features, n, cols),
+        }
+    }
+
+    /// Refined probabilities of one frame's feature matrix (`n x cols`):
+    /// skipped rows keep their own scores `c_t`, the others go through the
+    /// network.
+    pub fn refine(&self, features: &[f32], n: usize, cols: usize) -> Result<Refinement> {
+        let Some(rule) = self.skip else {
+            return Ok(Refinement {
+                probs: self.network_proba(features, n, cols)?,
+                skipped: 0,
+            });
+        };
+        if cols != self.input_dim() || features.len() != n * cols {
+            return Err(ModelError::Input(format!(
+                "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
+                features.len(),
+                self.input_dim()
+            )));
+        }
+        let q = self.q;
+        let mask = rule.mask(features, cols, q, self.k);
+        let keep: Vec<usize> = (0..n).filter(|&i| !mask[i]).collect();
+        let mut packed = Vec::with_capacity(keep.len() * cols);
+        for &i in &keep {
+            packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
+        }
+        let net = self.network_proba(&packed, keep.len(), cols)?;
+        let own = self.k * (q + 5) + 1;
+        let mut probs = vec![0.0f32; n * q];
+        for (i, skipped) in mask.iter().enumerate() {
+            if *skipped {
+                probs[i * q..(i + 1) * q].copy_from_slice(&features[i * cols + own..][..q]);
+            }
+        }
+        for (r, &i) in keep.iter().enumerate() {
+            probs[i * q..(i + 1) * q].copy_from_slice(&net[r * q..(r + 1) * q]);
+        }
+        Ok(Refinement {
+            probs,
+            skipped: n - keep.len(),
+        })
+    }
+
+    /// [`InferenceNet::refine`]'s probabilities.
+    pub fn predict_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
+        Ok(self.refine(features, n, cols)?.probs)
+    }
+}
+
+/// Loads a trained run for inference at `options`: the checks of
+/// [`crate::load_model`], then the run's calibration (refused when stale).
+pub fn load_inference(
+    run_dir: &Path,
+    which: Which,
+    q: usize,
+    fingerprint: &str,
+    device: &crate::Device,
+    options: &InferenceOptions,
+) -> Result<(RunConfig, InferenceNet)> {
+    let (config, fp32) = crate::run::load_model(run_dir, which, q, fingerprint, device)?;
+    let calibration = match Calibration::load(run_dir, which) {
+        Ok(c) => c,
+        // Stale or broken calibration only matters to settings that use it.
+        Err(_) if options.precision == Precision::Fp32 && options.skip == SkipMode::Off => None,
+        Err(e) => return Err(e),
+    };
+    let net = InferenceNet::new(fp32, config.net.k, calibration.as_ref(), options)?;
+    Ok((config, net))
+}

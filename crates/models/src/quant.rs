@@ -1,0 +1,848 @@
+//! Reduced-precision P²Net inference: int8 and bf16 forms of a
+//! [`FoldedNet`], run with Intel AMX tiles where the CPU has them and with a
+//! portable (slow, same arithmetic) kernel elsewhere.
+//!
+//! **int8.** The first layer stays float32 (1 % of the multiply-adds, and
+//! its inputs are signed offsets and distances of very different ranges);
+//! its ReLU output is quantised to u8. Every later layer multiplies u8
+//! activations by i8 weights into i32 (exact), then requantises in one
+//! fused step: `u8 = clamp(round(acc * mul[j] + add[j]), 0, 255)`, which is
+//! bias, ReLU and the next layer's scale together. Activations get one scale
+//! per channel, from the channel's largest value on calibration features
+//! ([`ActivationRanges`], made by `p2net calibrate`); the input scales are
+//! folded into the next layer's weights before those are quantised with one
+//! scale per output column, so per-channel activation scales cost nothing
+//! at run time. The last layer dequantises to float32 logits. Integer
+//! products are exact and the epilogue is one fused multiply-add and a
+//! round-to-nearest-even, so the AMX and the portable kernels give the same
+//! bits (tested).
+//!
+//! **bf16.** Every layer takes bf16 activations and weights with float32
+//! accumulation; bias and ReLU in float32, then rounded to bf16 (nearest
+//! even). Needs no calibration.
+//!
+//! Rows go through the network in blocks of [`QuantNet::BLOCK_ROWS`] (all
+//! layers of a block while its activations stay in L2), blocks spread over
+//! the rayon threads, as in the float32 host path.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::amx;
+use crate::error::{ModelError, Result};
+use crate::infer::{FoldedLayer, FoldedNet};
+
+/// A reduced precision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Reduced {
+    Bf16,
+    Int8,
+}
+
+impl Reduced {
+    pub fn name(self) -> &'static str {
+        match self {
+            Reduced::Bf16 => "bf16",
+            Reduced::Int8 => "int8",
+        }
+    }
+}
+
+/// Which kernel runs the reduced-precision layers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// Intel AMX tiles (`tdpbusd` / `tdpbf16ps`).
+    Amx,
+    /// Plain Rust with the same arithmetic (any CPU; slow).
+    Portable,
+}
+
+impl Kernel {
+    /// Whether this CPU (and OS) can run `precision` on AMX. Setting the
+    /// environment variable `P2NET_NO_AMX` (to anything) says no, as a CPU
+    /// without AMX would.
+    pub fn amx_available(precision: Reduced) -> bool {
+        if std::env::var_os("P2NET_NO_AMX").is_some() {
+            return false;
+        }
+        let s = amx::support();
+        match precision {
+            Reduced::Int8 => s.int8,
+            Reduced::Bf16 => s.bf16,
+        }
+    }
+
+    /// AMX where available, the portable kernel otherwise.
+    pub fn best(precision: Reduced) -> Kernel {
+        if Self::amx_available(precision) {
+            Kernel::Amx
+        } else {
+            Kernel::Portable
+        }
+    }
+}
+
+/// The largest value of every hidden layer's (post-ReLU) output channel on
+/// calibration features: `max[l][j]` for hidden layer `l` (0 = the first
+/// layer's output), channel `j`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActivationRanges {
+    pub max: Vec<Vec<f32>>,
+    /// Rows the ranges were measured on.
+    pub rows: u64,
+}
+
+impl ActivationRanges {
+    /// Ranges of zero, of the shape of `net`'s hidden layers.
+    pub fn zeros(net: &FoldedNet) -> ActivationRanges {
+        let layers = net.layers();
+        ActivationRanges {
+            max: layers[..layers.len() - 1]
+                .iter()
+                .map(|l| vec![0.0; l.d_out])
+                .collect(),
+            rows: 0,
+        }
+    }
+
+    /// Widens these ranges by `features` (`n x F`) run through `net` in
+    /// float32.
+    pub fn observe(&mut self, net: &FoldedNet, features: &[f32], n: usize) -> Result<()> {
+        let observed = net.hidden_maxima(features, n)?;
+        if observed.len() != self.max.len() {
+            return Err(ModelError::Input(
+                "activation ranges of another network shape".into(),
+            ));
+        }
+        for (acc, new) in self.max.iter_mut().zip(observed) {
+            for (a, b) in acc.iter_mut().zip(new) {
+                *a = a.max(b);
+            }
+        }
+        self.rows += n as u64;
+        Ok(())
+    }
+
+    fn check(&self, net: &FoldedNet) -> Result<()> {
+        let layers = net.layers();
+        let fits = self.max.len() + 1 == layers.len()
+            && self.max.iter().zip(layers).all(|(m, l)| m.len() == l.d_out);
+        let finite = self
+            .max
+            .iter()
+            .flatten()
+            .all(|v| v.is_finite() && *v >= 0.0);
+        if !fits {
+            return Err(ModelError::Input(
+                "calibration ranges do not fit the network's layer widths".into(),
+            ));
+        }
+        if !finite {
+            return Err(ModelError::Input(
+                "calibration ranges hold a negative or non-finite value".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Per-channel u8 scales of one hidden layer's output: `max / 255`; a
+/// channel never seen above zero borrows the layer's median scale, so that a
+/// value it does take at run time is not saturated at a tiny scale.
+fn channel_scales(max: &[f32]) -> Vec<f32> {
+    let mut live: Vec<f32> = max.iter().copied().filter(|&m| m > 0.0).collect();
+    live.sort_by(f32::total_cmp);
+    let fallback = live.get(live.len() / 2).copied().unwrap_or(1.0) / 255.0;
+    max.iter()
+        .map(|&m| if m > 0.0 { m / 255.0 } else { fallback })
+        .collect()
+}
+
+fn round_up(v: usize, to: usize) -> usize {
+    v.div_ceil(to) * to
+}
+
+/// What a layer's epilogue writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Out {
+    /// u8 activations (int8 hidden layers).
+    U8,
+    /// bf16 activations after ReLU (bf16 hidden layers).
+    Bf16,
+    /// float32 logits (the last layer).
+    F32,
+}
+
+/// One AMX layer: weights packed as B tiles, and the epilogue
+/// `out = acc * mul[j] + add[j]` (then ReLU / rounding by `out`).
+#[derive(Clone, Debug)]
+struct TileLayer {
+    /// Input width padded to whole 64-byte tiles (in elements).
+    k_pad: usize,
+    /// Output width padded to 32 (a pair of 16-column tiles) or to 64 for
+    /// hidden layers (the next layer's `k_pad`).
+    n_pad: usize,
+    /// `[n_pad / 16][k_tiles][16 rows][64 bytes]`.
+    packed: Vec<u8>,
+    /// The same weights row-major `[k_pad][n_pad]` as i8 or bf16 bits, for
+    /// the portable kernel.
+    plain_i8: Vec<i8>,
+    plain_bf16: Vec<u16>,
+    mul: Vec<f32>,
+    add: Vec<f32>,
+    out: Out,
+}
+
+/// The float32 first layer of the int8 form, with the u8 output scale.
+#[derive(Clone, Debug)]
+struct FirstLayer {
+    layer: FoldedLayer,
+    /// 1 / scale per output channel, padded to `n_pad` with zeros.
+    inv_scale: Vec<f32>,
+    n_pad: usize,
+}
+
+/// P²Net in int8 or bf16.
+#[derive(Clone, Debug)]
+pub struct QuantNet {
+    precision: Reduced,
+    kernel: Kernel,
+    first: Option<FirstLayer>,
+    layers: Vec<TileLayer>,
+    input_dim: usize,
+    q: usize,
+}
+
+fn elem_bytes(p: Reduced) -> usize {
+    match p {
+        Reduced::Int8 => 1,
+        Reduced::Bf16 => 2,
+    }
+}
+
+/// float32 to bf16, rounding to nearest even (NaN stays NaN).
+pub fn f32_to_bf16(v: f32) -> u16 {
+    let bits = v.to_bits();
+    if v.is_nan() {
+        return ((bits >> 16) | 0x40) as u16;
+    }
+    let round = 0x7fff + ((bits >> 16) & 1);
+    (bits.wrapping_add(round) >> 16) as u16
+}
+
+pub fn bf16_to_f32(v: u16) -> f32 {
+    f32::from_bits((v as u32) << 16)
+}
+
+/// Packs a row-major `[k_pad][n_pad]` matrix of `e`-byte elements (given as
+/// little-endian bytes) into B tiles.
+fn pack_tiles(plain: &[u8], k_pad: usize, n_pad: usize, e: usize) -> Vec<u8> {
+    let per_group = 4 / e; // K elements in one 4-byte group
+    let k_per_tile = 64 / e;
+    let k_tiles = k_pad / k_per_tile;
+    let mut packed = vec![0u8; n_pad / 16 * k_tiles * 1024];
+    for nt in 0..n_pad / 16 {
+        for kt in 0..k_tiles {
+            let tile = &mut packed[(nt * k_tiles + kt) * 1024..][..1024];
+            for r in 0..16 {
+                for n in 0..16 {
+                    for i in 0..per_group {
+                        let k = kt * k_per_tile + r * per_group + i;
+                        let col = nt * 16 + n;
+                        let src = (k * n_pad + col) * e;
+                        let dst = r * 64 + n * 4 + i * e;
+                        tile[dst..dst + e].copy_from_slice(&plain[src..src + e]);
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+impl QuantNet {
+    /// Rows per block (a multiple of 32).
+    pub const BLOCK_ROWS: usize = 256;
+
+    /// The int8 form of `net` with activation scales from `ranges`.
+    pub fn int8(net: &FoldedNet, ranges: &ActivationRanges, kernel: Kernel) -> Result<QuantNet> {
+        ranges.check(net)?;
+        let layers = net.layers();
+        let last = layers.len() - 1;
+        if last == 0 {
+            return Err(ModelError::Input(
+                "int8 needs a network with a hidden layer".into(),
+            ));
+        }
+        let scales: Vec<Vec<f32>> = ranges.max.iter().map(|m| channel_scales(m)).collect();
+        let first_pad = round_up(layers[0].d_out, 64);
+        let mut inv_scale = vec![0.0f32; first_pad];
+        for (j, s) in scales[0].iter().enumerate() {
+            inv_scale[j] = 1.0 / s;
+        }
+        let first = FirstLayer {
+            layer: layers[0].clone(),
+            inv_scale,
+            n_pad: first_pad,
+        };
+        let mut tiles = Vec::with_capacity(last);
+        for (l, layer) in layers.iter().enumerate().skip(1) {
+            let s_in = &scales[l - 1];
+            let k_pad = round_up(layer.d_in, 64);
+            let hidden = l < last;
+            let n_pad = if hidden {
+                round_up(layer.d_out, 64)
+            } else {
+                round_up(layer.d_out, 32)
+            };
+            let mut plain = vec![0i8; k_pad * n_pad];
+            let mut mul = vec![0.0f32; n_pad];
+            let mut add = vec![0.0f32; n_pad];
+            for j in 0..layer.d_out {
+                let folded: Vec<f64> = (0..layer.d_in)
+                    .map(|c| layer.weight[c * layer.d_out + j] as f64 * s_in[c] as f64)
+                    .collect();
+                let amax = folded.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
+                let sw = if amax > 0.0 { amax / 127.0 } else { 1.0 };
+                for (c, &v) in folded.iter().enumerate() {
+                    plain[c * n_pad + j] = (v / sw).round_ties_even().clamp(-127.0, 127.0) as i8;
+                }
+                if hidden {
+                    let s_out = scales[l][j] as f64;
+                    mul[j] = (sw / s_out) as f32;
+                    add[j] = (layer.bias[j] as f64 / s_out) as f32;
+                } else {
+                    mul[j] = sw as f32;
+                    add[j] = layer.bias[j];
+                }
+            }
+            let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
+            tiles.push(TileLayer {
+                k_pad,
+                n_pad,
+                packed: pack_tiles(&bytes, k_pad, n_pad, 1),
+                plain_i8: plain,
+                plain_bf16: Vec::new(),
+                mul,
+                add,
+                out: if hidden { Out::U8 } else { Out::F32 },
+            });
+        }
+        Ok(QuantNet {
+            precision: Reduced::Int8,
+            kernel,
+            first: Some(first),
+            layers: tiles,
+            input_dim: net.input_dim(),
+            q: net.num_classes(),
+        })
+    }
+
+    /// The bf16 form of `net`.
+    pub fn bf16(net: &FoldedNet, kernel: Kernel) -> QuantNet {
+        let layers = net.layers();
+        let last = layers.len() - 1;
+        let tiles = layers
+            .iter()
+            .enumerate()
+            .map(|(l, layer)| {
+                // The input of a later layer is the previous one's output,
+                // padded to 64 columns; the features only to whole tiles.
+                let k_pad = round_up(layer.d_in, if l == 0 { 32 } else { 64 });
+                let hidden = l < last;
+                let n_pad = if hidden {
+                    round_up(layer.d_out, 64)
+                } else {
+                    round_up(layer.d_out, 32)
+                };
+                let mut plain = vec![0u16; k_pad * n_pad];
+                for c in 0..layer.d_in {
+                    for j in 0..layer.d_out {
+                        plain[c * n_pad + j] = f32_to_bf16(layer.weight[c * layer.d_out + j]);
+                    }
+                }
+                let mut add = vec![0.0f32; n_pad];
+                add[..layer.d_out].copy_from_slice(&layer.bias);
+                let bytes: Vec<u8> = plain.iter().flat_map(|v| v.to_le_bytes()).collect();
+                TileLayer {
+                    k_pad,
+                    n_pad,
+                    packed: pack_tiles(&bytes, k_pad, n_pad, 2),
+                    plain_i8: Vec::new(),
+                    plain_bf16: plain,
+                    mul: vec![1.0; n_pad],
+                    add,
+                    out: if hidden { Out::Bf16 } else { Out::F32 },
+                }
+            })
+            .collect();
+        QuantNet {
+            precision: Reduced::Bf16,
+            kernel,
+            first: None,
+            layers: tiles,
+            input_dim: net.input_dim(),
+            q: net.num_classes(),
+        }
+    }
+
+    pub fn precision(&self) -> Reduced {
+        self.precision
+    }
+
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// The same network on another kernel (for comparisons and tests).
+    pub fn with_kernel(mut self, kernel: Kernel) -> Result<QuantNet> {
+        if kernel == Kernel::Amx && !Kernel::amx_available(self.precision) {
+            return Err(ModelError::Device(format!(
+                "this CPU (or OS) has no AMX for {}",
+                self.precision.name()
+            )));
+        }
+        self.kernel = kernel;
+        Ok(self)
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.input_dim
+    }
+
+    pub fn num_classes(&self) -> usize {
+        self.q
+    }
+
+    /// Raw logits, row-major `n x q`.
+    pub fn predict_logits(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
+        self.run(features, n, cols, false)
+    }
+
+    /// Softmax probabilities, row-major `n x q`.
+    pub fn predict_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
+        self.run(features, n, cols, true)
+    }
+
+    fn run(&self, features: &[f32], n: usize, cols: usize, probs: bool) -> Result<Vec<f32>> {
+        if cols != self.input_dim || features.len() != n * cols {
+            return Err(ModelError::Input(format!(
+                "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
+                features.len(),
+                self.input_dim
+            )));
+        }
+        let q = self.q;
+        let block = Self::BLOCK_ROWS;
+        let e = elem_bytes(self.precision);
+        let widest = self
+            .layers
+            .iter()
+            .map(|l| l.k_pad.max(l.n_pad))
+            .chain(self.first.iter().map(|f| f.n_pad))
+            .max()
+            .unwrap_or(64);
+        let first_width = self.first.as_ref().map_or(0, |f| f.layer.d_out);
+        let mut out = vec![0.0f32; n * q];
+        out.par_chunks_mut(block * q)
+            .zip(features.par_chunks(block * cols))
+            .for_each_init(
+                || Scratch::new(block, widest * e, first_width),
+                |s, (out, x)| {
+                    let rows = x.len() / cols;
+                    self.block_forward(x, rows, s, out);
+                    if probs {
+                        for row in out.chunks_exact_mut(q) {
+                            crate::infer::softmax_row(row);
+                        }
+                    }
+                },
+            );
+        Ok(out)
+    }
+
+    /// All layers of one block of `rows <= BLOCK_ROWS` rows.
+    fn block_forward(&self, x: &[f32], rows: usize, s: &mut Scratch, out: &mut [f32]) {
+        let cols = self.input_dim;
+        // Rows rounded up to whole 32-row tile pairs; the extra rows are zeros.
+        let rows_pad = round_up(rows, 32);
+        let e = elem_bytes(self.precision);
+        let (mut src, mut dst) = (&mut s.a, &mut s.b);
+        match &self.first {
+            Some(first) => first_layer_u8(
+                first,
+                x,
+                rows,
+                rows_pad,
+                &mut s.f32_scratch,
+                src,
+                self.kernel,
+            ),
+            None => {
+                let k_pad = self.layers[0].k_pad;
+                src[..rows_pad * k_pad * e].fill(0);
+                for r in 0..rows {
+                    let row = &mut src[r * k_pad * 2..(r + 1) * k_pad * 2];
+                    for c in 0..cols {
+                        let v = f32_to_bf16(x[r * cols + c]).to_le_bytes();
+                        row[2 * c..2 * c + 2].copy_from_slice(&v);
+                    }
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == Kernel::Amx {
+            // SAFETY: Kernel::Amx is only set after amx_available().
+            unsafe { amx::configure() };
+        }
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let target: &mut [u8] = if i == last {
+                &mut s.logits
+            } else {
+                &mut dst[..]
+            };
+            match self.kernel {
+                Kernel::Amx => self.layer_amx(layer, src, rows_pad, target, &mut s.c),
+                Kernel::Portable => self.layer_portable(layer, src, rows_pad, target),
+            }
+            std::mem::swap(&mut src, &mut dst);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == Kernel::Amx {
+            // SAFETY: as above.
+            unsafe { amx::release() };
+        }
+        let last = &self.layers[last];
+        for r in 0..rows {
+            for j in 0..self.q {
+                let at = (r * last.n_pad + j) * 4;
+                out[r * self.q + j] =
+                    f32::from_le_bytes(s.logits[at..at + 4].try_into().expect("4 bytes"));
+            }
+        }
+    }
+
+    /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
+    /// gets `rows_pad x n_pad` elements of the layer's output kind.
+    fn layer_amx(
+        &self,
+        layer: &TileLayer,
+        input: &[u8],
+        rows_pad: usize,
+        output: &mut [u8],
+        c: &mut [u8; 4096],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let e = elem_bytes(self.precision);
+            let lda = layer.k_pad * e;
+            let k_tiles = lda / 64;
+            assert!(input.len() >= rows_pad * lda);
+            let out_e = match layer.out {
+                Out::U8 => 1,
+                Out::Bf16 => 2,
+                Out::F32 => 4,
+            };
+            assert!(output.len() >= rows_pad * layer.n_pad * out_e);
+            for n0 in (0..layer.n_pad).step_by(32) {
+                let b0 = layer.packed[(n0 / 16) * k_tiles * 1024..].as_ptr();
+                let b1 = layer.packed[(n0 / 16 + 1) * k_tiles * 1024..].as_ptr();
+                for m0 in (0..rows_pad).step_by(32) {
+                    // SAFETY: bounds asserted above: 32 rows of lda bytes
+                    // from row m0, two column groups of k_tiles tiles.
+                    unsafe {
+                        let a = input.as_ptr().add(m0 * lda);
+                        if self.precision == Reduced::Int8 {
+                            amx::block_32x32::<true>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
+                        } else {
+                            amx::block_32x32::<false>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
+                        }
+                    }
+                    epilogue(layer, self.precision, c, m0, n0, output);
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (layer, input, rows_pad, output, c);
+            unreachable!("Kernel::Amx exists only on x86_64");
+        }
+    }
+
+    /// One layer in plain Rust: the accumulators of each 32 x 32 block are
+    /// computed exactly as AMX does for int8 (i32) and in float32 for bf16,
+    /// then the same epilogue runs.
+    fn layer_portable(&self, layer: &TileLayer, input: &[u8], rows_pad: usize, output: &mut [u8]) {
+        let e = elem_bytes(self.precision);
+        let k = layer.k_pad;
+        let mut c = [0u8; 4096];
+        let mut acc_i = vec![0i32; 32 * layer.n_pad];
+        let mut acc_f = vec![0.0f32; 32 * layer.n_pad];
+        for m0 in (0..rows_pad).step_by(32) {
+            match self.precision {
+                Reduced::Int8 => {
+                    acc_i.fill(0);
+                    for r in 0..32 {
+                        let row = &input[(m0 + r) * k..(m0 + r + 1) * k];
+                        let acc = &mut acc_i[r * layer.n_pad..(r + 1) * layer.n_pad];
+                        for (kk, &a) in row.iter().enumerate() {
+                            if a == 0 {
+                                continue;
+                            }
+                            let w = &layer.plain_i8[kk * layer.n_pad..(kk + 1) * layer.n_pad];
+                            for (s, &wv) in acc.iter_mut().zip(w) {
+                                *s += a as i32 * wv as i32;
+                            }
+                        }
+                    }
+                }
+                Reduced::Bf16 => {
+                    acc_f.fill(0.0);
+                    for r in 0..32 {
+                        let row = &input[(m0 + r) * k * e..(m0 + r + 1) * k * e];
+                        let acc = &mut acc_f[r * layer.n_pad..(r + 1) * layer.n_pad];
+                        for kk in 0..k {
+                            let a = bf16_to_f32(u16::from_le_bytes([row[2 * kk], row[2 * kk + 1]]));
+                            if a == 0.0 {
+                                continue;
+                            }
+                            let w = &layer.plain_bf16[kk * layer.n_pad..(kk + 1) * layer.n_pad];
+                            for (s, &wv) in acc.iter_mut().zip(w) {
+                                *s += a * bf16_to_f32(wv);
+                            }
+                        }
+                    }
+                }
+            }
+            for n0 in (0..layer.n_pad).step_by(32) {
+                for r in 0..32 {
+                    for j in 0..32 {
+                        let v = match self.precision {
+                            Reduced::Int8 => acc_i[r * layer.n_pad + n0 + j].to_le_bytes(),
+                            Reduced::Bf16 => acc_f[r * layer.n_pad + n0 + j].to_le_bytes(),
+                        };
+                        c[(r * 32 + j) * 4..(r * 32 + j) * 4 + 4].copy_from_slice(&v);
+                    }
+                }
+                epilogue_scalar(layer, self.precision, &c, m0, n0, output);
+            }
+        }
+    }
+}
+
+/// Per-thread buffers of one block.
+struct Scratch {
+    a: Vec<u8>,
+    b: Vec<u8>,
+    logits: Vec<u8>,
+    f32_scratch: Vec<f32>,
+    c: Box<[u8; 4096]>,
+}
+
+impl Scratch {
+    fn new(block: usize, widest_bytes: usize, first_width: usize) -> Scratch {
+        Scratch {
+            a: vec![0; block * widest_bytes],
+            b: vec![0; block * widest_bytes],
+            logits: vec![0; block * widest_bytes.max(64) * 4],
+            f32_scratch: vec![0.0; block * first_width.max(1)],
+            c: Box::new([0; 4096]),
+        }
+    }
+}
+
+/// The float32 first layer of the int8 form: gemm into a buffer holding the
+/// bias, then `u8 = clamp(round(y / scale), 0, 255)` (ReLU included).
+fn first_layer_u8(
+    first: &FirstLayer,
+    x: &[f32],
+    rows: usize,
+    rows_pad: usize,
+    y: &mut [f32],
+    out: &mut [u8],
+    kernel: Kernel,
+) {
+    let l = &first.layer;
+    let y = &mut y[..rows * l.d_out];
+    for row in y.chunks_exact_mut(l.d_out) {
+        row.copy_from_slice(&l.bias);
+    }
+    // SAFETY: y is rows x d_out, x rows x d_in, weight d_in x d_out, all
+    // row-major, in bounds and distinct.
+    unsafe {
+        gemm::gemm(
+            rows,
+            l.d_out,
+            l.d_in,
+            y.as_mut_ptr(),
+            1,
+            l.d_out as isize,
+            true,
+            x.as_ptr(),
+            1,
+            l.d_in as isize,
+            l.weight.as_ptr(),
+            1,
+            l.d_out as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+    let n_pad = first.n_pad;
+    out[..rows_pad * n_pad].fill(0);
+    for r in 0..rows {
+        let src = &y[r * l.d_out..(r + 1) * l.d_out];
+        let dst = &mut out[r * n_pad..r * n_pad + l.d_out];
+        quantize_u8(src, &first.inv_scale[..l.d_out], dst, kernel);
+    }
+}
+
+/// `dst = clamp(round(src * inv), 0, 255)` (nearest even): the first
+/// layer's ReLU output to u8.
+fn quantize_u8(src: &[f32], inv: &[f32], dst: &mut [u8], kernel: Kernel) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Amx {
+        // SAFETY: Kernel::Amx implies AVX-512 (amx::support()).
+        done = unsafe { quantize_u8_avx512(src, inv, dst) };
+    }
+    let _ = kernel;
+    for ((d, &v), &s) in dst[done..].iter_mut().zip(&src[done..]).zip(&inv[done..]) {
+        *d = (v * s).clamp(0.0, 255.0).round_ties_even() as u8;
+    }
+}
+
+/// The whole 16-lane part of [`quantize_u8`]; returns how many it did.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+unsafe fn quantize_u8_avx512(src: &[f32], inv: &[f32], dst: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let n = src.len().min(inv.len()).min(dst.len()) / 16 * 16;
+    // SAFETY: every access is below n, within all three slices.
+    unsafe {
+        let zero = _mm512_setzero_ps();
+        let top = _mm512_set1_ps(255.0);
+        for i in (0..n).step_by(16) {
+            let v = _mm512_mul_ps(
+                _mm512_loadu_ps(src.as_ptr().add(i)),
+                _mm512_loadu_ps(inv.as_ptr().add(i)),
+            );
+            let v = _mm512_min_ps(_mm512_max_ps(v, zero), top);
+            let b = _mm512_cvtepi32_epi8(_mm512_cvtps_epi32(v));
+            _mm_storeu_si128(dst.as_mut_ptr().add(i) as *mut __m128i, b);
+        }
+    }
+    n
+}
+
+/// Writes one 32 x 32 block of accumulators `c` (row-major, 4 bytes each)
+/// at rows `m0..m0+32`, columns `n0..n0+32` of `output`.
+fn epilogue(
+    layer: &TileLayer,
+    precision: Reduced,
+    c: &[u8; 4096],
+    m0: usize,
+    n0: usize,
+    output: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL (and BF16 for bf16),
+        // checked by amx::support().
+        unsafe { epilogue_avx512(layer, precision, c, m0, n0, output) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    epilogue_scalar(layer, precision, c, m0, n0, output)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
+unsafe fn epilogue_avx512(
+    layer: &TileLayer,
+    precision: Reduced,
+    c: &[u8; 4096],
+    m0: usize,
+    n0: usize,
+    output: &mut [u8],
+) {
+    use std::arch::x86_64::*;
+    let n_pad = layer.n_pad;
+    // SAFETY (whole body): all pointers stay within c (4096 bytes),
+    // layer.mul/add (n_pad >= n0 + 32) and output (rows_pad x n_pad
+    // elements, asserted by the caller).
+    unsafe {
+        let zero = _mm512_setzero_ps();
+        let top = _mm512_set1_ps(255.0);
+        for half in 0..2 {
+            let j = n0 + 16 * half;
+            let mul = _mm512_loadu_ps(layer.mul.as_ptr().add(j));
+            let add = _mm512_loadu_ps(layer.add.as_ptr().add(j));
+            for r in 0..32 {
+                let src = c.as_ptr().add((r * 32 + 16 * half) * 4);
+                let acc = match precision {
+                    Reduced::Int8 => _mm512_cvtepi32_ps(_mm512_loadu_si512(src as *const _)),
+                    Reduced::Bf16 => _mm512_loadu_ps(src as *const f32),
+                };
+                let v = _mm512_fmadd_ps(acc, mul, add);
+                let at = (m0 + r) * n_pad + j;
+                match layer.out {
+                    Out::U8 => {
+                        let v = _mm512_min_ps(_mm512_max_ps(v, zero), top);
+                        let i = _mm512_cvtps_epi32(v);
+                        let b = _mm512_cvtepi32_epi8(i);
+                        _mm_storeu_si128(output.as_mut_ptr().add(at) as *mut __m128i, b);
+                    }
+                    Out::Bf16 => {
+                        let v = _mm512_max_ps(v, zero);
+                        let b: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(v));
+                        _mm256_storeu_si256(output.as_mut_ptr().add(at * 2) as *mut __m256i, b);
+                    }
+                    Out::F32 => {
+                        _mm512_storeu_ps(output.as_mut_ptr().add(at * 4) as *mut f32, v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The epilogue in plain Rust: the same operations as the AVX-512 one
+/// (fused multiply-add, round to nearest even, clamp), so the same bits.
+fn epilogue_scalar(
+    layer: &TileLayer,
+    precision: Reduced,
+    c: &[u8; 4096],
+    m0: usize,
+    n0: usize,
+    output: &mut [u8],
+) {
+    let n_pad = layer.n_pad;
+    for r in 0..32 {
+        for jj in 0..32 {
+            let j = n0 + jj;
+            let raw: [u8; 4] = c[(r * 32 + jj) * 4..(r * 32 + jj) * 4 + 4]
+                .try_into()
+                .expect("4 bytes");
+            let acc = match precision {
+                Reduced::Int8 => i32::from_le_bytes(raw) as f32,
+                Reduced::Bf16 => f32::from_le_bytes(raw),
+            };
+            let v = acc.mul_add(layer.mul[j], layer.add[j]);
+            let at = (m0 + r) * n_pad + j;
+            match layer.out {
+                Out::U8 => output[at] = v.max(0.0).min(255.0).round_ties_even() as u8,
+                Out::Bf16 => {
+                    let b = f32_to_bf16(v.max(0.0)).to_le_bytes();
+                    output[at * 2..at * 2 + 2].copy_from_slice(&b);
+                }
+                Out::F32 => output[at * 4..at * 4 + 4].copy_from_slice(&v.to_le_bytes()),
+            }
+        }
+    }
+}
