@@ -184,6 +184,8 @@ fn train_resume_refine_end_to_end() {
     assert!(refined > none + 0.03, "P²Net {refined} vs segmenter {none}");
     assert!(refined > vote, "P²Net {refined} vs temporal-vote {vote}");
 
+    fast_path(&d, &s, &run, &out, tmp.path());
+
     // The online Refiner fed one frame at a time gives `p2net refine`'s
     // labels bit for bit, for every method.
     for (method, dir) in [
@@ -337,4 +339,173 @@ fn train_resume_refine_end_to_end() {
     let err = refine_err("w");
     assert!(err.contains("poses"), "{err}");
     assert!(!tmp.path().join("w").exists());
+}
+
+/// Predictions (raw ids) of sequence 03 under `out`.
+fn predictions(out: &Path) -> Vec<u32> {
+    let dir = out.join("sequences/03/predictions");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .flat_map(|f| p2net_kitti::read_labels(f, None).unwrap())
+        .collect()
+}
+
+/// `p2net calibrate`, then refine and bench at reduced precision with the
+/// skip rule, against the fp32 predictions in `fp32_out`.
+fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
+    let refine = |out: &Path, precision: &str, skip: &str, no_amx: bool| {
+        let mut cmd = p2net();
+        cmd.args([
+            "refine",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--scores",
+            s.to_str().unwrap(),
+            "--model",
+            run.to_str().unwrap(),
+            "--sequences",
+            "03",
+            "--out",
+            out.to_str().unwrap(),
+            "--precision",
+            precision,
+            "--skip",
+            skip,
+            "--json",
+        ]);
+        if no_amx {
+            cmd.env("P2NET_NO_AMX", "1");
+        }
+        cmd
+    };
+    // int8 before calibration: a clear error; auto falls back and runs.
+    let err = run_err(&mut refine(&tmp.join("i8x"), "int8", "off", false));
+    assert!(err.contains("p2net calibrate"), "{err}");
+    assert!(!tmp.join("i8x").exists());
+    let v = json(&run_ok(&mut refine(
+        &tmp.join("auto0"),
+        "auto",
+        "auto",
+        false,
+    )));
+    assert!(!v["precision"].as_str().unwrap().starts_with("int8"), "{v}");
+    assert_eq!(v["skipped_fraction"], 0.0);
+
+    // Calibrate on the run's validation sequence (02).
+    let cal = json(&run_ok(p2net().args([
+        "calibrate",
+        "--model",
+        run.to_str().unwrap(),
+        "--dataset",
+        d.to_str().unwrap(),
+        "--scores",
+        s.to_str().unwrap(),
+        "--json",
+    ])));
+    assert_eq!(cal["sequences"], serde_json::json!(["02"]));
+    assert_eq!(cal["ranges"]["max"].as_array().unwrap().len(), 3);
+    let trials = cal["skip"]["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 40);
+    let full = cal["skip"]["full_miou"].as_f64().unwrap();
+    if let Some(rule) = cal["skip"]["rule"].as_object() {
+        // The chosen rule keeps validation mIoU within 0.1 points and
+        // skips the most among those that do.
+        let chosen = trials
+            .iter()
+            .find(|t| t["rule"].as_object() == Some(rule))
+            .unwrap();
+        assert!(chosen["miou"].as_f64().unwrap() >= full - 0.001);
+        for t in trials {
+            if t["miou"].as_f64().unwrap() >= full - 0.001 {
+                assert!(t["skipped"].as_f64() <= chosen["skipped"].as_f64());
+            }
+        }
+    }
+    println!(
+        "calibration: full mIoU {full}, rule {}",
+        cal["skip"]["rule"]
+    );
+
+    let fp32 = predictions(fp32_out);
+    let agreement = |other: &[u32]| {
+        assert_eq!(other.len(), fp32.len());
+        let same = other.iter().zip(&fp32).filter(|(a, b)| a == b).count();
+        same as f64 / fp32.len() as f64
+    };
+    for precision in ["bf16", "int8"] {
+        let out = tmp.join(format!("{precision}-all"));
+        let v = json(&run_ok(&mut refine(&out, precision, "off", false)));
+        let a = agreement(&predictions(&out));
+        println!(
+            "{}: labels equal fp32 on {a:.5} of points, mIoU {}",
+            v["precision"], v["miou"]
+        );
+        assert!(a >= 0.99, "{precision}: {a}");
+    }
+    // The portable kernel (as on a CPU without AMX) gives int8's labels
+    // bit for bit; auto without AMX is fp32's.
+    let slow = tmp.join("int8-portable");
+    let v = json(&run_ok(&mut refine(&slow, "int8", "off", true)));
+    assert!(v["precision"].as_str().unwrap().contains("portable"), "{v}");
+    assert_eq!(predictions(&slow), predictions(&tmp.join("int8-all")));
+    let auto_slow = tmp.join("auto-no-amx");
+    let v = json(&run_ok(&mut refine(&auto_slow, "auto", "off", true)));
+    assert_eq!(v["precision"], "fp32");
+    assert_eq!(predictions(&auto_slow), fp32);
+
+    // Everything at once.
+    let fast = tmp.join("fast");
+    let v = json(&run_ok(&mut refine(&fast, "auto", "auto", false)));
+    let skipped = v["skipped_fraction"].as_f64().unwrap();
+    println!(
+        "auto/auto: {}, skipped {skipped}, mIoU {}",
+        v["precision"], v["miou"]
+    );
+    assert!(agreement(&predictions(&fast)) >= 0.97);
+
+    let b = json(&run_ok(p2net().args([
+        "bench",
+        "--dataset",
+        d.to_str().unwrap(),
+        "--sequence",
+        "03",
+        "--scores",
+        s.to_str().unwrap(),
+        "--model",
+        run.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--precision",
+        "int8",
+        "--skip",
+        "auto",
+        "--json",
+    ])));
+    let stages = &b["stages_ms"];
+    for key in ["p2net", "p2net_fast", "refine_total", "refine_total_fp32"] {
+        assert!(stages[key].as_f64().unwrap() > 0.0, "{key}: {b}");
+    }
+    assert!(stages["refine_total"].as_f64() >= stages["p2net_fast"].as_f64());
+    let a = b["fast"]["agreement"].as_f64().unwrap();
+    assert!((0.97..=1.0).contains(&a), "{b}");
+    assert!(b["fast"]["precision"].as_str().unwrap().starts_with("int8"));
+
+    // Calibration made for other weights is refused, naming the file.
+    let path = run.join("calibration.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let stale = json(&text);
+    let mut stale = stale.as_object().unwrap().clone();
+    stale.insert("weights_checksum".into(), "0000000000000000".into());
+    std::fs::write(&path, serde_json::to_string(&stale).unwrap()).unwrap();
+    let err = run_err(&mut refine(&tmp.join("stale"), "int8", "off", false));
+    assert!(
+        err.contains("calibration.json") && err.contains("calibrate"),
+        "{err}"
+    );
+    std::fs::write(&path, text).unwrap();
 }

@@ -184,3 +184,192 @@ fn ranges_of_another_shape_are_refused() {
     bad.max[0][3] = f32::NAN;
     assert!(QuantNet::int8(&a, &bad, Kernel::Portable).is_err());
 }
+
+/// The skip rule against a direct reading of the feature row: it skips
+/// exactly the points whose own argmax and every neighbour's (over classes
+/// 1..q) agree, with every such maximum >= the confidence and every
+/// neighbour within the distance; never one whose argmaxes disagree.
+#[test]
+fn skip_rule_matches_brute_force_and_never_skips_disagreement() {
+    use p2net_models::{SkipRule, agreement};
+    let (q, k) = (6, 3);
+    let cols = k * (q + 5) + q + 1;
+    let seed = 21;
+    println!("seed {seed}");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let rule = SkipRule {
+        min_confidence: 0.6,
+        max_dist: 0.3,
+    };
+    let (mut skipped, mut disagreeing) = (0, 0);
+    for _ in 0..5000 {
+        // Rows where agreement is common: one class made likely everywhere.
+        let favourite = rng.random_range(1..q);
+        let mut row = vec![0.0f32; cols];
+        let mut maxima = Vec::new();
+        let mut classes = Vec::new();
+        let mut far = 0.0f32;
+        let blocks: Vec<usize> = (0..k)
+            .map(|j| j * (q + 5) + 5)
+            .chain([k * (q + 5) + 1])
+            .collect();
+        for (b, &at) in blocks.iter().enumerate() {
+            // Mostly the row's favourite class, sometimes another one.
+            let top = if rng.random_bool(0.8) {
+                favourite
+            } else {
+                rng.random_range(0..q)
+            };
+            let p: Vec<f32> = (0..q)
+                .map(|c| rng.random::<f32>() + if c == top { 6.0 } else { 0.0 })
+                .collect();
+            let s: f32 = p.iter().sum();
+            for c in 0..q {
+                row[at + c] = p[c] / s;
+            }
+            // Brute force: argmax over 1..q by a scan from the top.
+            let mut best = q - 1;
+            for c in (1..q).rev() {
+                if row[at + c] >= row[at + best] {
+                    best = c;
+                }
+            }
+            classes.push(best);
+            maxima.push(row[at + best]);
+            if b < k {
+                row[at - 1] = rng.random_range(0.0..0.5);
+                far = far.max(row[at - 1]);
+            }
+        }
+        let agree = classes.iter().all(|&c| c == classes[0]);
+        let expected =
+            agree && maxima.iter().all(|&m| m >= rule.min_confidence) && far <= rule.max_dist;
+        let got = rule.skips(agreement(&row, q, k));
+        assert_eq!(got, expected, "row {row:?}");
+        if !agree {
+            disagreeing += 1;
+            assert!(!got);
+        }
+        skipped += got as usize;
+    }
+    println!("skipped {skipped} of 5000 rows, {disagreeing} rows disagreed");
+    assert!(skipped > 100 && disagreeing > 100, "the cases must occur");
+    // The mask over a matrix is the row rule.
+    let x = features(300, q, k, seed);
+    let mask = rule.mask(&x, cols, q, k);
+    for (i, m) in mask.iter().enumerate() {
+        assert_eq!(
+            *m,
+            rule.skips(agreement(&x[i * cols..(i + 1) * cols], q, k))
+        );
+    }
+}
+
+/// InferenceNet with a skip rule: skipped rows carry the point's own scores
+/// c_t, the others exactly the network's output on them.
+#[test]
+fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
+    use p2net_models::{
+        Calibration, InferenceNet, InferenceOptions, Precision, SkipChoice, SkipMode, SkipRule,
+        agreement,
+    };
+    let (q, k) = (20, 2);
+    let seed = 31;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &[32, 64], seed);
+    let cols = fp32.input_dim();
+    let n = 700;
+    let mut x = features(n, q, k, seed);
+    // Every other row: the neighbours' scores equal the point's own, so
+    // that the rule has rows to skip.
+    let own = k * (q + 5) + 1;
+    for i in (0..n).step_by(2) {
+        let row = &mut x[i * cols..(i + 1) * cols];
+        let mine: Vec<f32> = row[own..own + q].to_vec();
+        for j in 0..k {
+            row[j * (q + 5) + 5..j * (q + 5) + 5 + q].copy_from_slice(&mine);
+        }
+    }
+    let rule = SkipRule {
+        min_confidence: 0.2,
+        max_dist: 0.6,
+    };
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    let cal = Calibration {
+        p2net_version: "test".into(),
+        weights: "best.safetensors".into(),
+        weights_checksum: "0".into(),
+        sequences: vec![],
+        frames: 0,
+        points: 0,
+        ranges,
+        skip: SkipChoice {
+            rule: Some(rule),
+            full_miou: 0.5,
+            tolerance: 0.001,
+            trials: vec![],
+        },
+    };
+    for precision in [Precision::Fp32, Precision::Bf16, Precision::Int8] {
+        let opts = InferenceOptions {
+            precision,
+            skip: SkipMode::Auto,
+        };
+        let inet = InferenceNet::new(fp32.clone(), k, Some(&cal), &opts).unwrap();
+        let plain = InferenceNet::new(
+            fp32.clone(),
+            k,
+            Some(&cal),
+            &InferenceOptions {
+                precision,
+                skip: SkipMode::Off,
+            },
+        )
+        .unwrap();
+        let r = inet.refine(&x, n, cols).unwrap();
+        let all = plain.refine(&x, n, cols).unwrap();
+        assert_eq!(all.skipped, 0);
+        let mut skipped = 0;
+        for i in 0..n {
+            let row = &x[i * cols..(i + 1) * cols];
+            let got = &r.probs[i * q..(i + 1) * q];
+            if rule.skips(agreement(row, q, k)) {
+                skipped += 1;
+                assert_eq!(got, &row[own..own + q]);
+            } else {
+                // Rows go through the network in other blocks, which must
+                // not change a row's result.
+                assert_eq!(got, &all.probs[i * q..(i + 1) * q], "row {i}");
+            }
+        }
+        assert_eq!(r.skipped, skipped);
+        println!("{}: skipped {skipped} of {n}", inet.precision_name());
+        assert!(skipped > 20 && skipped < n - 20, "{skipped}");
+    }
+    // int8 without calibration is refused; auto falls back.
+    let err = InferenceNet::new(
+        fp32.clone(),
+        k,
+        None,
+        &InferenceOptions {
+            precision: Precision::Int8,
+            skip: SkipMode::Off,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("p2net calibrate"), "{err}");
+    let auto = InferenceNet::new(
+        fp32,
+        k,
+        None,
+        &InferenceOptions {
+            precision: Precision::Auto,
+            skip: SkipMode::Auto,
+        },
+    )
+    .unwrap();
+    assert!(!auto.precision_name().starts_with("int8"));
+    assert!(auto.skip_rule().is_none());
+    println!("auto without calibration: {}", auto.precision_name());
+}
