@@ -3,6 +3,7 @@
 //! stages (the P²Net network, ...) join by passing a
 //! `p2net_temporal::bench::Stage` in `extra_stages` below.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -27,13 +28,13 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     pub scores: Option<PathBuf>,
     /// Time only the first N frames [default: all]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     pub frames: Option<usize>,
     /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// Worker threads [default: all logical CPUs]
-    #[arg(long, value_name = "T")]
+    #[arg(long, value_name = "T", value_parser = args::count)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub config: ConfigArg,
@@ -128,7 +129,6 @@ fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage
 
 pub fn run(args: Args) -> Result<()> {
     if let Some(t) = args.threads {
-        anyhow::ensure!(t > 0, "--threads must be at least 1");
         rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build_global()
@@ -147,7 +147,7 @@ pub fn run(args: Args) -> Result<()> {
         .frames
         .unwrap_or(seq.frames.len())
         .min(seq.frames.len());
-    anyhow::ensure!(count > 0, "--frames 0: nothing to time");
+    anyhow::ensure!(count > 0, "sequence {}: no frames to time", seq.id);
     let bar = progress(count as u64, "bench");
     let mut extra = network_stages(&args, &config)?;
     let opts = BenchOptions {

@@ -5,6 +5,7 @@
 //! `--out`. A stage that finished is recorded in `--out/.done/`, so running
 //! the demo again after an interruption continues where it stopped.
 
+use crate::args;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Instant;
@@ -30,22 +31,22 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Frames per simulated sequence [default: 20, quick 12, paper 100]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::int_in(1, p2net_sim::MAX_FRAMES))]
     frames: Option<usize>,
     /// Epochs of each base segmenter [default: 4, quick 3, paper 47]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     base_epochs: Option<usize>,
     /// Epochs of P²Net [default: 4, quick 4, paper 43]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     p2net_epochs: Option<usize>,
     /// Laser beams of the simulated sensor [default: 32, paper 64]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::int_in(1, p2net_sim::MAX_BEAMS))]
     beams: Option<usize>,
     /// Azimuth steps of the simulated sensor [default: 1024, paper 2048]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::int_in(p2net_sim::AZIMUTH_STEPS.0, p2net_sim::AZIMUTH_STEPS.1))]
     azimuth_steps: Option<usize>,
     /// Frames of the 64-beam timing sequence [default: 6, quick 4]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::int_in(1, p2net_sim::MAX_FRAMES))]
     bench_frames: Option<usize>,
     /// cpu or cuda (a build with --features cuda)
     #[arg(long, default_value = "cpu")]

@@ -1,5 +1,6 @@
 //! `p2net features`: dump the P²Net input feature matrix of one frame.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -26,7 +27,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     #[command(flatten)]
     pub config: ConfigArg,
@@ -89,7 +90,7 @@ pub fn run(args: Args) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use p2net_kitti::{Calib, Scores, read_scores, write_calib, write_poses, write_scan};
+    use p2net_kitti::{Calib, Scores, read_matrix, write_calib, write_poses, write_scan};
     use p2net_temporal::{features_for_frame, synthetic};
 
     /// A small synthetic sequence (16 beams x 256) with random scores.
@@ -151,7 +152,7 @@ mod tests {
         for (frame, prev) in [(0, 2), (1, 2), (3, 2), (3, 3)] {
             let out = tmp.path().join(format!("f{frame}_{prev}.npy"));
             run(args(&root, &scores, frame, out.clone(), prev)).unwrap();
-            let m = read_scores(&out, None, None).unwrap();
+            let m = read_matrix(&out, None, None).unwrap();
             let want = features_for_frame(&seq, &poses, Some(&sd), frame, prev, 20).unwrap();
             assert_eq!((m.n, m.q), (want.n, prev * 25 + 21));
             assert_eq!(m.data, want.data, "frame {frame}, K = {prev}");

@@ -1,6 +1,7 @@
 //! `p2net`: the command-line tool. Argument parsing and glue only; the work
 //! is done in the library crates.
 
+mod args;
 mod bench;
 mod common;
 mod demo;

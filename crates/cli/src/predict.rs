@@ -1,6 +1,7 @@
 //! `p2net predict`: per-point class scores (and predictions) of a trained
 //! base segmenter for every frame of the given sequences.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -43,7 +44,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "best")]
     pub weights: Weights,
     /// Points the network takes per frame [default: the training --points]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     pub points: Option<usize>,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
     #[arg(long, default_value = "cpu")]

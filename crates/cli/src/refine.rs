@@ -6,6 +6,7 @@
 //! thread reads frames and builds correspondences / features for the next
 //! frames while the network runs on the current one.
 
+use crate::args;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::Instant;
@@ -68,13 +69,13 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = WhichArg::Best)]
     pub weights: WhichArg,
     /// Previous frames for temporal-vote (P²Net uses its model's K)
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out
-    #[arg(long, value_name = "M", default_value_t = 0.5)]
+    #[arg(long, value_name = "M", default_value_t = 0.5, value_parser = args::distance)]
     pub max_dist: f32,
     /// Points per network batch
-    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS)]
+    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS, value_parser = args::count)]
     pub batch: usize,
     #[command(flatten)]
     pub config: ConfigArg,

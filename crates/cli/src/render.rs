@@ -1,5 +1,6 @@
 //! `p2net render`: the paper's bird's-eye figure panels for one frame.
 
+use crate::args;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -27,11 +28,11 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Half the width of the square window, in metres
-    #[arg(long, default_value_t = 35.0)]
+    #[arg(long, value_name = "M", default_value_t = 35.0, value_parser = args::distance)]
     extent: f32,
     /// Panel size in pixels
-    #[arg(long, default_value_t = 480)]
-    pixels: u32,
+    #[arg(long, default_value_t = 480, value_parser = args::int_in(16, 8192))]
+    pixels: usize,
     #[command(flatten)]
     config: ConfigArg,
 }
@@ -142,7 +143,7 @@ pub fn run(args: Args) -> Result<()> {
     let view = BevView {
         center: [args.extent * 0.3, 0.0],
         half_extent_m: args.extent,
-        pixels: args.pixels,
+        pixels: args.pixels as u32,
     };
     let img = figure_image(&data, &config, view, "refined");
     p2net_viz::write_png(&args.out, &img)

@@ -1,6 +1,7 @@
 //! `p2net simulate`: synthetic LiDAR sequences with ground truth, in
 //! SemanticKITTI layout.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -19,20 +20,20 @@ pub struct Args {
     #[arg(long, value_name = "LIST", default_value = "00,01")]
     sequences: String,
     /// Frames per sequence (10 Hz)
-    #[arg(long, value_name = "N", default_value_t = 40)]
+    #[arg(long, value_name = "N", default_value_t = 40, value_parser = args::int_in(1, p2net_sim::MAX_FRAMES))]
     frames: usize,
     /// Seed: same seed, same bytes; each sequence gets its own scene
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
     /// Laser beams: 64 HDL-64E-like (+2.0 to -24.8 degrees), 32 HDL-32E-like
     /// (+10.67 to -30.67), 16 VLP-16-like (+15 to -15); others: HDL-64E field of view
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = args::int_in(1, p2net_sim::MAX_BEAMS))]
     beams: usize,
     /// Firings per beam and revolution
-    #[arg(long, default_value_t = 2048)]
+    #[arg(long, default_value_t = 2048, value_parser = args::int_in(p2net_sim::AZIMUTH_STEPS.0, p2net_sim::AZIMUTH_STEPS.1))]
     azimuth_steps: usize,
     /// No returns beyond this range, metres
-    #[arg(long, value_name = "M", default_value_t = 120.0)]
+    #[arg(long, value_name = "M", default_value_t = 120.0, value_parser = args::f32_in(p2net_sim::MAX_RANGE_M.0, p2net_sim::MAX_RANGE_M.1))]
     max_range: f32,
     /// Print JSON instead of text
     #[arg(long)]

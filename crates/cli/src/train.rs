@@ -1,6 +1,7 @@
 //! `p2net train`: train P²Net on the scores of training sequences, with
 //! the official validation mIoU after every epoch.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -33,18 +34,18 @@ pub struct Args {
     #[arg(long, value_name = "RUN")]
     pub out: PathBuf,
     /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// Points sampled per frame and step (all if a frame has fewer)
-    #[arg(long, value_name = "N", default_value_t = 75_000)]
+    #[arg(long, value_name = "N", default_value_t = 75_000, value_parser = args::count)]
     pub points: usize,
-    #[arg(long, value_name = "N", default_value_t = 43)]
+    #[arg(long, value_name = "N", default_value_t = 43, value_parser = args::count)]
     pub epochs: usize,
     /// Initial learning rate (Adam)
-    #[arg(long, value_name = "LR", default_value_t = 0.01)]
+    #[arg(long, value_name = "LR", default_value_t = 0.01, value_parser = args::learning_rate)]
     pub lr: f64,
     /// Learning rate multiplier per epoch: lr * lr_decay^epoch
-    #[arg(long, value_name = "F", default_value_t = 0.9)]
+    #[arg(long, value_name = "F", default_value_t = 0.9, value_parser = args::fraction)]
     pub lr_decay: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -53,7 +54,8 @@ pub struct Args {
         long,
         value_name = "LIST",
         default_value = "128,1024,512,256,128",
-        value_delimiter = ','
+        value_delimiter = ',',
+        value_parser = args::layer_width
     )]
     pub hidden: Vec<usize>,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
@@ -64,10 +66,10 @@ pub struct Args {
     pub resume: bool,
     /// Validate on every S-th frame of the validation sequences (all frames
     /// still pass through the nearest-neighbour stream); 1 = every frame
-    #[arg(long, value_name = "S", default_value_t = 1)]
+    #[arg(long, value_name = "S", default_value_t = 1, value_parser = args::count)]
     pub val_stride: usize,
     /// Training frames built ahead of the network
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = args::int_in(1, 64))]
     pub prefetch: usize,
     #[command(flatten)]
     pub config: ConfigArg,

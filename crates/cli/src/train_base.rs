@@ -1,6 +1,7 @@
 //! `p2net train-base`: train a PointNet or PointNet++ base segmenter on
 //! labelled sequences, with the official validation mIoU after every epoch.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -38,29 +39,29 @@ pub struct Args {
     #[arg(long, value_name = "RUN")]
     pub out: PathBuf,
     /// Points per frame and step, and at inference [default: 50000 PointNet, 45000 PointNet++]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     pub points: Option<usize>,
-    #[arg(long, value_name = "N", default_value_t = 47)]
+    #[arg(long, value_name = "N", default_value_t = 47, value_parser = args::count)]
     pub epochs: usize,
     /// Initial learning rate (Adam) [default: 0.01 PointNet, 0.003 PointNet++]
-    #[arg(long, value_name = "LR")]
+    #[arg(long, value_name = "LR", value_parser = args::learning_rate)]
     pub lr: Option<f64>,
     /// Learning rate multiplier per epoch: lr * lr_decay^epoch
-    #[arg(long, value_name = "F", default_value_t = 0.9)]
+    #[arg(long, value_name = "F", default_value_t = 0.9, value_parser = args::fraction)]
     pub lr_decay: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Multiplier of every hidden width (1 = the original networks; e.g. 0.25 for CPU budgets)
-    #[arg(long, value_name = "F", default_value_t = 1.0)]
+    #[arg(long, value_name = "F", default_value_t = 1.0, value_parser = args::multiplier)]
     pub width: f64,
     /// PointNet++: number of set-abstraction levels (1..4, the finest kept)
-    #[arg(long, value_name = "L", default_value_t = 4)]
+    #[arg(long, value_name = "L", default_value_t = 4, value_parser = args::int_in(1, 4))]
     pub levels: usize,
     /// PointNet++: multiplier of the centroid counts (4096, 1024, 256, 64)
-    #[arg(long, value_name = "F", default_value_t = 1.0)]
+    #[arg(long, value_name = "F", default_value_t = 1.0, value_parser = args::multiplier)]
     pub npoint_scale: f64,
     /// Validate on every N-th frame of the validation sequences
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = args::count)]
     pub val_stride: usize,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
     #[arg(long, default_value = "cpu")]
@@ -69,7 +70,7 @@ pub struct Args {
     #[arg(long)]
     pub resume: bool,
     /// Training frames prepared ahead of the network
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = args::int_in(1, 64))]
     pub prefetch: usize,
     #[command(flatten)]
     pub config: ConfigArg,

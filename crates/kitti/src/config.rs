@@ -5,6 +5,9 @@ use serde::Deserialize;
 
 use crate::{KittiError, Result};
 
+/// The largest raw id: a label stores it in its low 16 bits.
+pub const MAX_RAW_ID: u32 = 0xFFFF;
+
 /// The official configuration shipped with the repository (a copy of
 /// SemanticKITTI's `semantic-kitti.yaml`, unchanged).
 pub const SEMANTIC_KITTI_YAML: &str = include_str!("../../../config/semantic-kitti.yaml");
@@ -52,7 +55,7 @@ impl LabelConfig {
     }
 
     pub fn from_path(path: &Path) -> Result<LabelConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| KittiError::io(path, e))?;
+        let text = crate::read_text_file(path)?;
         LabelConfig::from_yaml_str(path, &text)
     }
 
@@ -86,6 +89,19 @@ impl LabelConfig {
         }
         if raw.learning_map.is_empty() {
             return Err(err("learning_map is empty".into()));
+        }
+        // A label keeps its raw id in the low 16 bits, so a larger id can
+        // never be read or written; it would also size the lookup table.
+        let too_big = |what: &str, id: u32| {
+            err(format!(
+                "{what} raw id {id} is larger than {MAX_RAW_ID} (labels keep raw ids in 16 bits)"
+            ))
+        };
+        if let Some(id) = raw.learning_map.keys().find(|r| **r > MAX_RAW_ID) {
+            return Err(too_big("learning_map", *id));
+        }
+        if let Some(id) = learning_map_inv.iter().find(|r| **r > MAX_RAW_ID) {
+            return Err(too_big("learning_map_inv", *id));
         }
         let learning_ignore = (0..q as u32)
             .map(|t| raw.learning_ignore.get(&t).copied().unwrap_or(false))

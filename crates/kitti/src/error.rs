@@ -46,6 +46,10 @@ pub enum KittiError {
     Config { path: PathBuf, msg: String },
     #[error("{path}: {msg}")]
     Dataset { path: PathBuf, msg: String },
+    #[error("{path}: {len} bytes is more than the {max} bytes a file may have")]
+    TooLarge { path: PathBuf, len: u64, max: u64 },
+    #[error("{path}: not a safetensors file: {msg}")]
+    Safetensors { path: PathBuf, msg: String },
     #[error("sequence list {spec:?}: {msg}")]
     SequenceList { spec: String, msg: String },
 }

@@ -15,7 +15,7 @@ pub fn instance_id(label: u32) -> u32 {
 /// Reads a `.label` file (little-endian uint32 per point). With
 /// `expected_points`, a count that differs from the scan is an error.
 pub fn read_labels(path: &Path, expected_points: Option<usize>) -> Result<Vec<u32>> {
-    let bytes = std::fs::read(path).map_err(|e| KittiError::io(path, e))?;
+    let bytes = crate::read_file(path)?;
     if !bytes.len().is_multiple_of(4) {
         return Err(KittiError::LabelSize {
             path: path.to_path_buf(),

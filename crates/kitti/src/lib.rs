@@ -12,18 +12,27 @@ mod dataset;
 mod error;
 mod labels;
 mod poses;
+mod read;
+mod safetensors;
 mod scan;
 mod scores;
 mod seqlist;
 
 pub use atomic::{atomic_write, atomic_write_bytes};
-pub use config::{LabelConfig, RawToTrain};
+pub use config::{LabelConfig, MAX_RAW_ID, RawToTrain};
 pub use dataset::{Dataset, Sequence, frame_file_name, list_frames};
 pub use error::{KittiError, Result};
 pub use labels::{instance_id, read_labels, semantic_id, write_labels};
 pub use poses::{
     Calib, SequencePoses, read_calib, read_poses, read_times, write_calib, write_poses, write_times,
 };
+pub use read::{MAX_FILE_BYTES, read_file, read_file_bounded, read_text_file};
+pub use safetensors::{
+    SafetensorsHeader, TensorInfo, canonical_safetensors, parse_safetensors_header,
+};
 pub use scan::{Scan, read_scan, write_scan};
-pub use scores::{ScoreDtype, Scores, read_scores, write_scores};
+pub use scores::{
+    PROBABILITY_SUM_TOLERANCE, ScoreDtype, Scores, are_probabilities, read_matrix, read_scores,
+    softmax_rows, write_scores,
+};
 pub use seqlist::{format_sequence_id, parse_sequence_list};

@@ -55,15 +55,11 @@ fn push_row(out: &mut String, values: &[f64]) {
     out.push('\n');
 }
 
-fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| KittiError::io(path, e))
-}
-
 /// Reads `poses.txt`: line i is `P_i`, the pose of cam0 at scan i in the
 /// cam0 frame of scan 0 (`world_cam_from_cam_i`). Blank lines at the end
 /// are allowed; anything else malformed is an error with its line number.
 pub fn read_poses(path: &Path) -> Result<Vec<DMat4>> {
-    let text = read_text(path)?;
+    let text = crate::read_text_file(path)?;
     let lines: Vec<&str> = text.lines().collect();
     let used = lines
         .iter()
@@ -91,7 +87,7 @@ pub fn write_poses(path: &Path, poses: &[DMat4]) -> Result<()> {
 
 /// Reads `times.txt`: one timestamp in seconds per scan.
 pub fn read_times(path: &Path) -> Result<Vec<f64>> {
-    let text = read_text(path)?;
+    let text = crate::read_text_file(path)?;
     let mut times = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -147,7 +143,7 @@ impl Calib {
 }
 
 pub fn read_calib(path: &Path) -> Result<Calib> {
-    let text = read_text(path)?;
+    let text = crate::read_text_file(path)?;
     let mut entries = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {

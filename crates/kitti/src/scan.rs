@@ -60,7 +60,7 @@ impl Scan {
 }
 
 pub fn read_scan(path: &Path) -> Result<Scan> {
-    let bytes = std::fs::read(path).map_err(|e| KittiError::io(path, e))?;
+    let bytes = crate::read_file(path)?;
     Scan::from_bytes(path, &bytes)
 }
 

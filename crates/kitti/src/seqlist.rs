@@ -1,5 +1,8 @@
 use crate::{KittiError, Result};
 
+/// The most sequences one range (`a-b`) may name.
+const MAX_RANGE: u32 = 1000;
+
 /// SemanticKITTI names sequences with two digits ("04"); longer numbers are
 /// kept as they are.
 pub fn format_sequence_id(n: u32) -> String {
@@ -28,6 +31,13 @@ pub fn parse_sequence_list(spec: &str) -> Result<Vec<String>> {
                 let (a, b) = (parse(a)?, parse(b)?);
                 if a > b {
                     return Err(err(format!("range {part:?} runs backwards")));
+                }
+                // A typo like `0-4000000000` must not build a list of
+                // billions of ids.
+                if b - a >= MAX_RANGE {
+                    return Err(err(format!(
+                        "range {part:?} spans more than {MAX_RANGE} sequences"
+                    )));
                 }
                 (a..=b).collect::<Vec<_>>()
             }
@@ -63,7 +73,7 @@ mod tests {
 
     #[test]
     fn bad_lists_are_errors() {
-        for bad in ["", "a", "3-1", "1,,2", "-1", "1-", "0x1"] {
+        for bad in ["", "a", "3-1", "1,,2", "-1", "1-", "0x1", "0-4000000000"] {
             assert!(parse_sequence_list(bad).is_err(), "{bad:?} accepted");
         }
     }

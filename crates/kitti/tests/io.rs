@@ -177,10 +177,16 @@ fn scores_round_trip_f32_and_f16() {
     let mut rng = rng();
     let dir = tempfile::tempdir().unwrap();
     let data: Vec<f32> = (0..7 * 20).map(|_| rng.random()).collect();
-    let scores = Scores::new(7, 20, data);
+    let mut scores = Scores::new(7, 20, data);
+    // Rows that are probabilities come back as they are.
+    for row in scores.data.chunks_exact_mut(20) {
+        let sum: f32 = row.iter().sum();
+        row.iter_mut().for_each(|v| *v /= sum);
+    }
     let p32 = dir.path().join("a.npy");
     write_scores(&p32, &scores, ScoreDtype::F32).unwrap();
     assert_eq!(read_scores(&p32, Some(7), Some(20)).unwrap(), scores);
+    assert_eq!(read_matrix(&p32, Some(7), Some(20)).unwrap(), scores);
     let p16 = dir.path().join("b.npy");
     write_scores(&p16, &scores, ScoreDtype::F16).unwrap();
     let back = read_scores(&p16, Some(7), Some(20)).unwrap();
@@ -235,12 +241,25 @@ fn scores_layouts_and_bad_scores() {
         &body(&[1.0, 4.0, 2.0, 5.0, 3.0, 6.0]),
     );
     assert_eq!(
-        read_scores(&p, None, None).unwrap().data,
+        read_matrix(&p, None, None).unwrap().data,
         vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
     );
     let cases: Vec<(&str, bool, &str, Vec<u8>, &str)> = vec![
-        ("<f8", false, "(1, 2)", vec![0; 16], "dtype"),
         ("<i4", false, "(1, 2)", vec![0; 8], "dtype"),
+        (
+            "<f8",
+            false,
+            "(1, 2)",
+            1e39f64.to_le_bytes().repeat(2),
+            "float32's range",
+        ),
+        (
+            "<f4",
+            false,
+            "(1000000000, 20)",
+            body(&[0.5]),
+            "header claims",
+        ),
         ("<f4", false, "(2,)", body(&[0.5, 0.5]), "2 dimensions"),
         ("<f4", false, "(1, 2)", body(&[f32::NAN, 0.5]), "non-finite"),
         ("<f4", false, "(1, 2)", body(&[0.5]), "s.npy"),
@@ -253,6 +272,150 @@ fn scores_layouts_and_bad_scores() {
             "{descr} {shape}: {e}"
         );
     }
+}
+
+/// numpy's default float64 and big-endian files are converted; the values
+/// are the same as the float32 little-endian file's.
+#[test]
+fn scores_in_any_float_dtype_and_byte_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("s.npy");
+    let want = [0.25f32, 0.75, 1.0, 0.0, 0.5, 0.5];
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("<f4", want.iter().flat_map(|v| v.to_le_bytes()).collect()),
+        (">f4", want.iter().flat_map(|v| v.to_be_bytes()).collect()),
+        (
+            "<f8",
+            want.iter()
+                .flat_map(|v| (*v as f64).to_le_bytes())
+                .collect(),
+        ),
+        (
+            ">f8",
+            want.iter()
+                .flat_map(|v| (*v as f64).to_be_bytes())
+                .collect(),
+        ),
+        (
+            "<f2",
+            want.iter()
+                .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                .collect(),
+        ),
+        (
+            ">f2",
+            want.iter()
+                .flat_map(|v| half::f16::from_f32(*v).to_be_bytes())
+                .collect(),
+        ),
+    ];
+    for (descr, body) in cases {
+        raw_npy(&p, descr, false, "(3, 2)", &body);
+        let s = read_scores(&p, Some(3), Some(2)).unwrap();
+        assert_eq!(s.data, want, "{descr}");
+        // Fortran order too: the same values column after column.
+        let mut cols = Vec::new();
+        let item = body.len() / 6;
+        for c in 0..2 {
+            for i in 0..3 {
+                let k = (i * 2 + c) * item;
+                cols.extend_from_slice(&body[k..k + item]);
+            }
+        }
+        raw_npy(&p, descr, true, "(3, 2)", &cols);
+        assert_eq!(
+            read_scores(&p, Some(3), Some(2)).unwrap().data,
+            want,
+            "{descr} F"
+        );
+    }
+}
+
+/// Rows that are not probabilities (logits, or not summing to 1) make the
+/// whole file go through a softmax, computed here by hand.
+#[test]
+fn logits_are_turned_into_probabilities() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("logits.npy");
+    // Row 0 would pass as probabilities, row 1 does not: both are softmaxed.
+    let logits = [0.5f32, 0.5, 0.0, 2.0];
+    raw_npy(
+        &p,
+        "<f8",
+        false,
+        "(2, 2)",
+        &logits
+            .iter()
+            .flat_map(|v| (*v as f64).to_le_bytes())
+            .collect::<Vec<u8>>(),
+    );
+    let s = read_scores(&p, None, None).unwrap();
+    let e2 = 2f64.exp();
+    let want = [0.5, 0.5, 1.0 / (1.0 + e2), e2 / (1.0 + e2)];
+    for (a, b) in s.data.iter().zip(want) {
+        assert!((*a as f64 - b).abs() < 1e-7, "{:?} vs {want:?}", s.data);
+    }
+    assert!(are_probabilities(&s));
+    // read_matrix keeps the values as stored.
+    assert_eq!(read_matrix(&p, None, None).unwrap().data, logits);
+    // Sums off by more than the tolerance count as not probabilities.
+    let off = Scores::new(1, 2, vec![0.5, 0.52]);
+    assert!(!are_probabilities(&off));
+    let near = Scores::new(1, 2, vec![0.5, 0.5 + PROBABILITY_SUM_TOLERANCE / 2.0]);
+    assert!(are_probabilities(&near));
+    // Huge logits do not overflow.
+    let mut big = Scores::new(1, 3, vec![1000.0, 999.0, -1e30]);
+    softmax_rows(&mut big);
+    let e = (-1f64).exp();
+    assert!(
+        (big.data[0] as f64 - 1.0 / (1.0 + e)).abs() < 1e-7,
+        "{:?}",
+        big.data
+    );
+    assert_eq!(big.data[2], 0.0);
+}
+
+/// A file far larger than any scan (sparse: it takes no disk space) is
+/// refused before anything is allocated for it; a safetensors header that
+/// claims more bytes than the file has is refused too.
+#[test]
+fn huge_files_and_headers_are_refused_without_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["huge.bin", "huge.label", "huge.npy", "poses.txt"] {
+        let p = dir.path().join(name);
+        let f = std::fs::File::create(&p).unwrap();
+        f.set_len(1 << 40).unwrap();
+        let e = match name {
+            "huge.bin" => read_scan(&p).unwrap_err(),
+            "huge.label" => read_labels(&p, None).unwrap_err(),
+            "huge.npy" => read_scores(&p, None, None).unwrap_err(),
+            _ => read_poses(&p).unwrap_err(),
+        }
+        .to_string();
+        assert!(
+            e.contains(name) && e.contains("1099511627776 bytes") && e.contains("1073741824"),
+            "{e}"
+        );
+    }
+    let p = dir.path().join("w.safetensors");
+    let mut bytes = (1u64 << 60).to_le_bytes().to_vec();
+    bytes.extend_from_slice(b"{}");
+    let e = parse_safetensors_header(&p, &bytes)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("w.safetensors") && e.contains("claims 1152921504606846976 bytes"),
+        "{e}"
+    );
+    // A tensor whose shape claims more data than there is.
+    let header = br#"{"t":{"dtype":"F32","shape":[1000000000000],"data_offsets":[0,4]}}"#;
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(header);
+    bytes.extend_from_slice(&[0; 4]);
+    let e = parse_safetensors_header(&p, &bytes)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("needs 4000000000000 bytes"), "{e}");
 }
 
 #[test]

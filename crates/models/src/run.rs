@@ -170,7 +170,7 @@ pub(crate) struct Progress {
 }
 
 pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| ModelError::io(path, e))?;
+    let text = p2net_kitti::read_text_file(path)?;
     serde_json::from_str(&text).map_err(|e| ModelError::file(path, format!("bad JSON: {e}")))
 }
 
@@ -194,7 +194,8 @@ pub fn load_run_config(run_dir: &Path) -> Result<RunConfig> {
     read_json(&path)
 }
 
-/// Weights as safetensors, written atomically.
+/// Weights as canonical safetensors (same weights, same bytes), written
+/// atomically.
 pub(crate) fn save_safetensors(model: &P2Net, path: &Path) -> Result<()> {
     let mut store = SafetensorsStore::from_bytes(None);
     model
@@ -203,6 +204,7 @@ pub(crate) fn save_safetensors(model: &P2Net, path: &Path) -> Result<()> {
     let bytes = store
         .get_bytes()
         .map_err(|e| ModelError::file(path, format!("cannot serialise weights: {e}")))?;
+    let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
     p2net_kitti::atomic_write_bytes(path, &bytes)?;
     Ok(())
 }
@@ -212,7 +214,8 @@ pub(crate) fn load_safetensors(config: &NetConfig, path: &Path, device: &Device)
     if !path.is_file() {
         return Err(ModelError::file(path, "weights not found"));
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes = p2net_kitti::read_file(path)?;
+    p2net_kitti::parse_safetensors_header(path, &bytes)?;
     let mut model = P2Net::new(config, device, 0)?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = model

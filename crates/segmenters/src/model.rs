@@ -423,6 +423,7 @@ pub(crate) fn save_weights(net: &Net, path: &Path) -> Result<()> {
     let bytes = net
         .to_safetensors()
         .map_err(|e| SegError::file(path, format!("cannot serialise weights: {e}")))?;
+    let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
     p2net_kitti::atomic_write_bytes(path, &bytes)?;
     Ok(())
 }
@@ -431,7 +432,8 @@ pub(crate) fn load_weights(arch: &ArchConfig, path: &Path, device: &Device) -> R
     if !path.is_file() {
         return Err(SegError::file(path, "weights not found"));
     }
-    let bytes = std::fs::read(path).map_err(|e| SegError::io(path, e))?;
+    let bytes = p2net_kitti::read_file(path)?;
+    p2net_kitti::parse_safetensors_header(path, &bytes)?;
     Net::from_safetensors(arch, bytes, device).map_err(|e| SegError::file(path, e))
 }
 

@@ -36,6 +36,15 @@ use parry3d::partitioning::Bvh;
 
 pub use rng::sequence_seed;
 
+/// The most frames per sequence the simulator makes.
+pub const MAX_FRAMES: usize = 20_000;
+/// The most laser beams.
+pub const MAX_BEAMS: usize = 512;
+/// Firings per beam and revolution, least and most.
+pub const AZIMUTH_STEPS: (usize, usize) = (8, 16_384);
+/// The sensor's maximum range, least and most, in metres.
+pub const MAX_RANGE_M: (f32, f32) = (5.0, 1000.0);
+
 /// How the beams are spread over the vertical field of view.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BeamLayout {
@@ -115,21 +124,26 @@ impl SimConfig {
     /// Checks that every setting is in a range the simulator supports.
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |msg: String| Err(SimError::Config(msg));
-        if self.frames == 0 || self.frames > 20_000 {
-            return bad(format!("frames must be 1..=20000, got {}", self.frames));
-        }
-        if self.beams == 0 || self.beams > 512 {
-            return bad(format!("beams must be 1..=512, got {}", self.beams));
-        }
-        if self.azimuth_steps < 8 || self.azimuth_steps > 16384 {
+        if !(1..=MAX_FRAMES).contains(&self.frames) {
             return bad(format!(
-                "azimuth steps must be 8..=16384, got {}",
+                "frames must be 1..={MAX_FRAMES}, got {}",
+                self.frames
+            ));
+        }
+        if !(1..=MAX_BEAMS).contains(&self.beams) {
+            return bad(format!("beams must be 1..={MAX_BEAMS}, got {}", self.beams));
+        }
+        let (lo, hi) = AZIMUTH_STEPS;
+        if !(lo..=hi).contains(&self.azimuth_steps) {
+            return bad(format!(
+                "azimuth steps must be {lo}..={hi}, got {}",
                 self.azimuth_steps
             ));
         }
-        if !(self.max_range.is_finite() && self.max_range >= 5.0 && self.max_range <= 1000.0) {
+        let (lo, hi) = MAX_RANGE_M;
+        if !(self.max_range.is_finite() && self.max_range >= lo && self.max_range <= hi) {
             return bad(format!(
-                "max range must be 5..=1000 m, got {}",
+                "max range must be {lo}..={hi} m, got {}",
                 self.max_range
             ));
         }

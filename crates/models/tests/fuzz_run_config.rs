@@ -1,0 +1,110 @@
+//! Property test of the run directory's `config.json` parser: any bytes
+//! either load as a `RunConfig` that writes back and loads the same, or give
+//! an error naming the file; none panics. Seed printed.
+
+#[path = "../../kitti/tests/support/runner.rs"]
+mod runner;
+
+use p2net_models::{CONFIG_FILE, ModelError, NetConfig, RunConfig, TrainSettings, load_run_config};
+use proptest::prelude::*;
+
+fn run_config() -> impl Strategy<Value = RunConfig> {
+    let seqs = prop::collection::vec("[0-9]{2}", 0..4);
+    (
+        (
+            2usize..30,
+            1usize..17,
+            prop::collection::vec(1usize..2048, 0..6),
+        ),
+        // Learning rates with an exact binary form, so equality is exact.
+        (
+            1usize..100,
+            1usize..10_000,
+            1u32..1024,
+            1u32..=1024,
+            any::<u64>(),
+            0usize..8,
+        ),
+        ("[0-9a-f]{16}", seqs.clone(), seqs, "[ -~]{0,10}"),
+    )
+        .prop_map(
+            |(
+                (q, k, hidden),
+                (epochs, points, lr, decay, seed, prefetch),
+                (fp, train, val, note),
+            )| {
+                RunConfig {
+                    p2net_version: "0.1.0".into(),
+                    net: NetConfig { q, k, hidden },
+                    train: TrainSettings {
+                        epochs,
+                        points,
+                        lr: lr as f64 / 1024.0,
+                        lr_decay: decay as f64 / 1024.0,
+                        seed,
+                        prefetch,
+                    },
+                    label_config_fingerprint: fp,
+                    train_sequences: train,
+                    val_sequences: val,
+                    extra: serde_json::json!({ "note": note }),
+                }
+            },
+        )
+}
+
+fn write(dir: &std::path::Path, bytes: &[u8]) -> std::path::PathBuf {
+    let p = dir.join(CONFIG_FILE);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn run_config_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut r = runner::runner("config.json", 96);
+    r.run(&run_config(), |c| {
+        write(
+            dir.path(),
+            serde_json::to_string_pretty(&c).unwrap().as_bytes(),
+        );
+        prop_assert_eq!(load_run_config(dir.path()).unwrap(), c);
+        Ok(())
+    })
+    .unwrap();
+    // Valid files with one byte changed or cut short, and garbage.
+    let good = serde_json::to_vec_pretty(&RunConfig {
+        p2net_version: "0.1.0".into(),
+        net: NetConfig::paper(20, 2),
+        train: TrainSettings::default(),
+        label_config_fingerprint: "0123456789abcdef".into(),
+        train_sequences: vec!["00".into()],
+        val_sequences: vec!["08".into()],
+        extra: serde_json::json!({}),
+    })
+    .unwrap();
+    let inputs = prop_oneof![
+        (0..good.len(), any::<u8>(), 0..good.len() + 1).prop_map(move |(at, flip, cut)| {
+            let mut b = good.clone();
+            b[at] ^= flip;
+            b.truncate(cut.max(at + 1));
+            b
+        }),
+        prop::collection::vec(any::<u8>(), 0..64),
+    ];
+    r.run(&inputs, |bytes| {
+        let p = write(dir.path(), &bytes);
+        match load_run_config(dir.path()) {
+            Ok(c) => {
+                write(dir.path(), serde_json::to_string(&c).unwrap().as_bytes());
+                prop_assert_eq!(load_run_config(dir.path()).unwrap(), c);
+            }
+            Err(e @ (ModelError::File { .. } | ModelError::Kitti(_))) => {
+                prop_assert!(e.to_string().contains(&p.display().to_string()), "{}", e)
+            }
+            Err(e) => prop_assert!(false, "untyped error {e}"),
+        }
+        Ok(())
+    })
+    .unwrap();
+}
