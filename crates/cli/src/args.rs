@@ -87,7 +87,7 @@ fn positive_up_to(s: &str, hi: f64) -> Result<f64, String> {
     let v = parse_float(s)?;
     if v > 0.0 && v <= hi {
         Ok(v)
-    } else if hi == f64::MAX {
+    } else if hi >= f32::MAX as f64 {
         Err("must be a finite number > 0".into())
     } else {
         Err(format!("must be a finite number in (0, {hi}]"))

@@ -14,7 +14,7 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout (ROOT/sequences/XX/velodyne, poses.txt, calib.txt)
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
-    /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy (N x q, float32 or float16)
+    /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy (N x q, float32, float16 or float64)
     #[arg(long, value_name = "DIR")]
     pub scores: PathBuf,
     /// Sequence id, e.g. 08

@@ -1,0 +1,140 @@
+//! Memory stays flat over long sequences: `p2net refine` of 300 frames
+//! peaks within 10 % of the same refinement of 30 frames (a frame's data
+//! kept per frame would add tens of MB here). Peak RSS of the child alone,
+//! from wait4. Tiny simulated frames (16 beams x 256 steps).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use p2net_kitti::{Dataset, LabelConfig, ScoreDtype, Scores, semantic_id, write_scores};
+
+fn p2net(args: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_p2net"));
+    cmd.args(args);
+    cmd
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Runs `cmd` to its end; returns its peak resident set size in bytes.
+fn peak_rss(mut cmd: Command) -> u64 {
+    let child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value to be filled in.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: pid is our own unreaped child; status and usage are valid
+    // out-pointers for the duration of the call.
+    let got = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(got, pid, "wait4 failed");
+    assert!(
+        libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+        "{cmd:?} failed (status {status})"
+    );
+    // Linux reports ru_maxrss in KiB.
+    usage.ru_maxrss as u64 * 1024
+}
+
+fn run_ok(mut cmd: Command) {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Scores that favour the true class, so the run is a realistic one.
+fn write_label_scores(data: &Path, scores: &Path) {
+    let config = LabelConfig::semantic_kitti();
+    let (q, map) = (config.num_classes(), config.raw_to_train());
+    let seq = Dataset::open(data).unwrap().sequence("00").unwrap();
+    for &f in &seq.frames {
+        let n = seq.read_scan(f).unwrap().len();
+        let mut rows = vec![0.5 / q as f32; n * q];
+        for (i, l) in seq.read_labels(f, n).unwrap().into_iter().enumerate() {
+            rows[i * q + map.get(semantic_id(l)).unwrap_or(0) as usize] += 0.5;
+        }
+        let path = scores.join(format!("sequences/00/scores/{f:06}.npy"));
+        write_scores(&path, &Scores::new(n, q, rows), ScoreDtype::F16).unwrap();
+    }
+}
+
+#[test]
+fn refine_memory_is_flat_over_300_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut peaks = Vec::new();
+    let run = tmp.path().join("run");
+    for frames in [30, 300] {
+        let data = tmp.path().join(format!("data{frames}"));
+        let scores = tmp.path().join(format!("scores{frames}"));
+        run_ok(p2net(&[
+            "simulate",
+            "--out",
+            s(&data),
+            "--sequences",
+            "00",
+            "--frames",
+            &frames.to_string(),
+            "--beams",
+            "16",
+            "--azimuth-steps",
+            "256",
+            "--seed",
+            "7",
+        ]));
+        write_label_scores(&data, &scores);
+        if frames == 30 {
+            run_ok(p2net(&[
+                "train",
+                "--dataset",
+                s(&data),
+                "--scores",
+                s(&scores),
+                "--train",
+                "00",
+                "--val",
+                "",
+                "--out",
+                s(&run),
+                "--epochs",
+                "1",
+                "--points",
+                "1000",
+                "--hidden",
+                "32,32",
+            ]));
+        }
+        let peak = peak_rss(p2net(&[
+            "refine",
+            "--model",
+            s(&run),
+            "--dataset",
+            s(&data),
+            "--scores",
+            s(&scores),
+            "--sequences",
+            "00",
+            "--out",
+            s(&tmp.path().join(format!("refined{frames}"))),
+            "--write-scores",
+        ]));
+        println!(
+            "refine of {frames} frames: peak RSS {:.1} MB",
+            peak as f64 / 1e6
+        );
+        peaks.push(peak);
+    }
+    assert!(
+        peaks[1] as f64 <= peaks[0] as f64 * 1.10,
+        "peak RSS grows with the sequence: {} B for 30 frames, {} B for 300",
+        peaks[0],
+        peaks[1]
+    );
+}
