@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const SEED: u64 = 15;
-const KILLS: usize = 3;
+const KILLS: usize = 5;
 
 fn p2net(args: &[&str]) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_p2net"));

@@ -1,6 +1,6 @@
-//! Memory stays flat over long sequences: `p2net refine` of 300 frames
-//! peaks within 10 % of the same refinement of 30 frames (a frame's data
-//! kept per frame would add tens of MB here). Peak RSS of the child alone,
+//! Memory stays flat over long sequences: `p2net refine` (P²Net, writing
+//! refined scores) of 300 frames peaks within 10 % (at least 3 MB) of the
+//! same refinement of 30 frames. Peak RSS of the child alone,
 //! from wait4. Tiny simulated frames (16 beams x 256 steps).
 
 use std::path::Path;
@@ -20,9 +20,13 @@ fn s(p: &Path) -> &str {
 
 /// Runs `cmd` to its end; returns its peak resident set size in bytes.
 fn peak_rss(mut cmd: Command) -> u64 {
+    // One malloc arena and one worker thread: fewer, steadier allocator
+    // effects, so the peak reflects what the program keeps.
     let child = cmd
+        .env("MALLOC_ARENA_MAX", "1")
+        .env("RAYON_NUM_THREADS", "1")
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stderr(Stdio::null())
         .spawn()
         .unwrap();
     let pid = child.id() as libc::pid_t;
@@ -131,8 +135,14 @@ fn refine_memory_is_flat_over_300_frames() {
         );
         peaks.push(peak);
     }
+    // 10 %, but at least 3 MB: on this ~18 MB process the peak moves by
+    // 1-2 MB with allocator layout alone (measured on the 2-core machine:
+    // 17.2, 18.3, 19.2, 18.8 MB for 30, 100, 300, 600 frames, which does
+    // not grow with length). Keeping each frame's refined scores (~65 k
+    // values) would add ~70 MB over the 270 extra frames.
+    let limit = (peaks[0] as f64 * 1.10).max(peaks[0] as f64 + 3e6);
     assert!(
-        peaks[1] as f64 <= peaks[0] as f64 * 1.10,
+        peaks[1] as f64 <= limit,
         "peak RSS grows with the sequence: {} B for 30 frames, {} B for 300",
         peaks[0],
         peaks[1]
