@@ -68,6 +68,15 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         o,
     ];
     let demo = ["demo", "--out", o];
+    let calibrate = [
+        "calibrate",
+        "--model",
+        "m",
+        "--dataset",
+        "d",
+        "--scores",
+        "s",
+    ];
     let positive = "finite number > 0";
     let count = "integer >= 1";
     let cases: Vec<(&[&str], &str, &str, &str)> = vec![
@@ -109,6 +118,9 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         (&features, "--prev", "0", "1..=16"),
         (&render, "--extent", "0", positive),
         (&render, "--pixels", "0", "16..=8192"),
+        (&calibrate, "--frame-stride", "0", count),
+        (&calibrate, "--tolerance", "-1", "0..=100"),
+        (&calibrate, "--tolerance", "nan", "finite"),
         (&demo, "--frames", "0", "1..=20000"),
         (&demo, "--base-epochs", "0", count),
         (&demo, "--p2net-epochs", "0", count),
