@@ -150,7 +150,7 @@ pub struct Calibration {
 
 /// FNV-1a 64 of a file's bytes, as 16 hex digits.
 pub fn file_checksum(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes = p2net_kitti::read_file(path)?;
     let mut h: u64 = 0xcbf29ce484222325;
     for b in bytes {
         h ^= b as u64;
