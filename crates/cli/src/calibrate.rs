@@ -12,12 +12,13 @@ use p2net_kitti::{Dataset, LabelConfig, Scores};
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{
     ActivationRanges, CONFIDENCE_GRID, Calibration, DISTANCE_GRID, P2NET_VERSION, SkipChoice,
-    SkipRule, SkipTrial, Which, agreement, device_from_name, file_checksum, load_model,
+    SkipRule, SkipTrial, Which, agreement, file_checksum,
 };
+use p2net_refiner::{Method, Prepared, Refiner, RefinerOptions, prepare_sequence};
 
 use crate::args;
 use crate::common::{ConfigArg, progress};
-use crate::refine::{Producer, WhichArg, Work, ground_truth, preflight, stream_sequence};
+use crate::refine::{WhichArg, ground_truth, preflight};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -72,9 +73,23 @@ pub fn run(args: Args) -> Result<()> {
     let config: LabelConfig = args.config.load()?;
     let q = config.num_classes();
     let which: Which = args.weights.into();
-    let device = device_from_name("cpu")?;
-    let (run_config, net) = load_model(&args.model, which, q, &config.fingerprint(), &device)
+    let options = RefinerOptions {
+        method: Method::P2net,
+        weights: which,
+        config: config.clone(),
+        ..RefinerOptions::default()
+    };
+    let mut refiner = Refiner::load(Some(&args.model), options)
         .with_context(|| format!("--model {}", args.model.display()))?;
+    let run_config = refiner
+        .run_config()
+        .context("internal: P²Net without a run")?
+        .clone();
+    let scorer = refiner.scorer();
+    let net = scorer
+        .network()
+        .context("internal: P²Net without a network")?
+        .fp32();
     let ids = match &args.sequences {
         Some(list) => p2net_kitti::parse_sequence_list(list)?,
         None => run_config.val_sequences.clone(),
@@ -98,49 +113,52 @@ pub fn run(args: Args) -> Result<()> {
     let mut with_rule: Vec<ConfusionMatrix> =
         rules.iter().map(|_| ConfusionMatrix::new(q)).collect();
     let mut skipped = vec![0u64; rules.len()];
-    let mut ranges = ActivationRanges::zeros(&net);
+    let mut ranges = ActivationRanges::zeros(net);
     let (mut frames, mut points) = (0usize, 0u64);
     let total: usize = seqs
         .iter()
         .map(|(s, _)| s.frames.len().div_ceil(args.frame_stride))
         .sum();
     let bar = progress(total as u64, "calibrate");
-    let producer = Producer::Features {
-        k,
-        stride: args.frame_stride,
-    };
     for (seq, poses) in &seqs {
-        stream_sequence(seq, poses, &scores_ds, q, producer, |fw| {
-            let Work::Features(f) = fw.work else {
-                return Ok(());
-            };
-            ranges.observe(&net, &f.data, f.n)?;
-            let probs = net.predict_proba(&f.data, f.n, f.cols)?;
-            let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
-            let own_at = f.own_block() + 1;
-            let own_scores: Vec<f32> = (0..f.n)
-                .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
-                .collect();
-            let own = Scores::new(f.n, q, own_scores).argmax_among(&classes);
-            let gt = ground_truth(seq, fw.frame, f.n, &map)?;
-            for i in 0..f.n {
-                let g = gt[i] as usize;
-                full.add(refined[i], g);
-                let agreed = agreement(f.row(i), q, k);
-                for (r, rule) in rules.iter().enumerate() {
-                    if rule.skips(agreed) {
-                        skipped[r] += 1;
-                        with_rule[r].add(own[i], g);
-                    } else {
-                        with_rule[r].add(refined[i], g);
+        prepare_sequence(
+            &mut refiner,
+            seq,
+            poses,
+            &scores_ds,
+            args.frame_stride,
+            |frame, p| -> Result<()> {
+                let Some(Prepared::Features(f)) = p else {
+                    return Ok(());
+                };
+                ranges.observe(net, &f.data, f.n)?;
+                let probs = net.predict_proba(&f.data, f.n, f.cols)?;
+                let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
+                let own_at = f.own_block() + 1;
+                let own_scores: Vec<f32> = (0..f.n)
+                    .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
+                    .collect();
+                let own = Scores::new(f.n, q, own_scores).argmax_among(&classes);
+                let gt = ground_truth(seq, frame, f.n, &map)?;
+                for i in 0..f.n {
+                    let g = gt[i] as usize;
+                    full.add(refined[i], g);
+                    let agreed = agreement(f.row(i), q, k);
+                    for (r, rule) in rules.iter().enumerate() {
+                        if rule.skips(agreed) {
+                            skipped[r] += 1;
+                            with_rule[r].add(own[i], g);
+                        } else {
+                            with_rule[r].add(refined[i], g);
+                        }
                     }
                 }
-            }
-            frames += 1;
-            points += f.n as u64;
-            bar.inc(1);
-            Ok(())
-        })?;
+                frames += 1;
+                points += f.n as u64;
+                bar.inc(1);
+                Ok(())
+            },
+        )?;
     }
     bar.finish_and_clear();
     anyhow::ensure!(points > 0, "no points in {}", ids.join(","));

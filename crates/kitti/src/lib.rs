@@ -35,4 +35,4 @@ pub use scores::{
     PROBABILITY_SUM_TOLERANCE, ScoreDtype, Scores, are_probabilities, read_matrix, read_scores,
     softmax_rows, write_scores,
 };
-pub use seqlist::{format_sequence_id, parse_sequence_list};
+pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};
