@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use std::rc::Rc;
 
 use anyhow::{Context, Result};
+
+use crate::args;
 use p2net_kitti::Dataset;
 use p2net_kitti::LabelConfig;
 use p2net_models::{InferenceNet, InferenceOptions, load_inference};
@@ -30,13 +32,13 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     pub scores: Option<PathBuf>,
     /// Time only the first N frames [default: all]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     pub frames: Option<usize>,
     /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// Worker threads [default: all logical CPUs]
-    #[arg(long, value_name = "T")]
+    #[arg(long, value_name = "T", value_parser = args::count)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub config: ConfigArg,
@@ -243,7 +245,6 @@ fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
 
 pub fn run(args: Args) -> Result<()> {
     if let Some(t) = args.threads {
-        anyhow::ensure!(t > 0, "--threads must be at least 1");
         rayon::ThreadPoolBuilder::new()
             .num_threads(t)
             .build_global()
@@ -262,7 +263,7 @@ pub fn run(args: Args) -> Result<()> {
         .frames
         .unwrap_or(seq.frames.len())
         .min(seq.frames.len());
-    anyhow::ensure!(count > 0, "--frames 0: nothing to time");
+    anyhow::ensure!(count > 0, "sequence {}: no frames to time", seq.id);
     let bar = progress(count as u64, "bench");
     let seen = Rc::new(RefCell::new(Agreement::default()));
     let mut extra = network_stages(&args, &config, &seen)?;

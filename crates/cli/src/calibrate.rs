@@ -16,6 +16,7 @@ use p2net_models::{
 };
 use p2net_refiner::{Method, Prepared, Refiner, RefinerOptions, prepare_sequence};
 
+use crate::args;
 use crate::common::{ConfigArg, progress};
 use crate::refine::{WhichArg, ground_truth, preflight};
 
@@ -37,10 +38,10 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = WhichArg::Best)]
     pub weights: WhichArg,
     /// Use every S-th frame (all frames still pass through the stream)
-    #[arg(long, value_name = "S", default_value_t = 1)]
+    #[arg(long, value_name = "S", default_value_t = 1, value_parser = args::count)]
     pub frame_stride: usize,
     /// The skip rule may cost at most this many mIoU points on these sequences
-    #[arg(long, value_name = "POINTS", default_value_t = 0.1)]
+    #[arg(long, value_name = "POINTS", default_value_t = 0.1, value_parser = args::float_in(0.0, 100.0))]
     pub tolerance: f64,
     #[command(flatten)]
     pub config: ConfigArg,
