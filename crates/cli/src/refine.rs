@@ -5,6 +5,7 @@
 //! thread reads frames and builds correspondences / features for the next
 //! frames while the network runs on the current one).
 
+use crate::args;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -14,7 +15,7 @@ use p2net_kitti::{
     write_labels, write_scores,
 };
 use p2net_metrics::ConfusionMatrix;
-use p2net_models::{FoldedNet, Which};
+use p2net_models::{FoldedNet, InferenceOptions, Precision, SkipMode, Which};
 use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
 use p2net_temporal::{DEFAULT_PREV, load_frame};
 
@@ -49,6 +50,38 @@ pub enum WhichArg {
     Last,
 }
 
+impl From<WhichArg> for Which {
+    fn from(w: WhichArg) -> Which {
+        match w {
+            WhichArg::Best => Which::Best,
+            WhichArg::Last => Which::Last,
+        }
+    }
+}
+
+/// `--precision` and `--skip`, shared by `refine` and `bench`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct FastArgs {
+    /// P²Net network precision: fp32 (the reference), bf16, int8 (needs `p2net
+    /// calibrate`), or auto (the fastest this CPU has AMX for that the run is
+    /// calibrated for; fp32 without AMX)
+    #[arg(long, value_name = "P", default_value = "fp32")]
+    pub precision: Precision,
+    /// auto: points the run's calibrated rule calls settled keep the
+    /// segmenter's scores and skip the network; off: every point runs
+    #[arg(long, value_name = "MODE", default_value = "off")]
+    pub skip: SkipMode,
+}
+
+impl FastArgs {
+    pub fn options(&self) -> InferenceOptions {
+        InferenceOptions {
+            precision: self.precision,
+            skip: self.skip,
+        }
+    }
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Run directory of `p2net train` (needed for --method p2net)
@@ -78,14 +111,16 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = WhichArg::Best)]
     pub weights: WhichArg,
     /// Previous frames for temporal-vote (P²Net uses its model's K)
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out
-    #[arg(long, value_name = "M", default_value_t = 0.5)]
+    #[arg(long, value_name = "M", default_value_t = 0.5, value_parser = args::distance)]
     pub max_dist: f32,
-    /// Points per network batch
-    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS)]
+    /// Points per network batch (burn-tensor path, e.g. CUDA)
+    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS, value_parser = args::count)]
     pub batch: usize,
+    #[command(flatten)]
+    pub fast: FastArgs,
     #[command(flatten)]
     pub shard: ShardArg,
     #[command(flatten)]
@@ -162,18 +197,24 @@ pub fn run(args: Args) -> Result<()> {
     let options = RefinerOptions {
         method: args.method.into(),
         device: args.device.clone(),
-        weights: match args.weights {
-            WhichArg::Best => Which::Best,
-            WhichArg::Last => Which::Last,
-        },
+        weights: args.weights.into(),
         prev: args.prev,
         max_dist: args.max_dist,
         batch: args.batch,
+        fast: args.fast.options(),
         config: config.clone(),
         ..RefinerOptions::default()
     };
+    anyhow::ensure!(
+        args.method == Method::P2net || args.fast.options() == InferenceOptions::default(),
+        "--precision and --skip apply to --method p2net only"
+    );
     let mut refiner = Refiner::load(args.model.as_deref(), options)?;
-    let uses_net = args.method == Method::P2net;
+    let scorer = refiner.scorer();
+    let network = scorer.network();
+    for note in network.map(|n| n.notes()).unwrap_or_default() {
+        eprintln!("note: {note}");
+    }
     let mut seqs = Vec::new();
     for id in &ids {
         seqs.push(preflight(&ds, &scores_ds, id, q, false)?);
@@ -187,6 +228,7 @@ pub fn run(args: Args) -> Result<()> {
     let (mut frames, mut points) = (0usize, 0usize);
     let t0 = Instant::now();
     let mut net_seconds = 0.0f64;
+    let mut skipped = 0usize;
     for (seq, poses) in &seqs {
         let labelled = seq.has_labels();
         with_gt &= labelled;
@@ -216,6 +258,7 @@ pub fn run(args: Args) -> Result<()> {
                 frames += 1;
                 points += refined.probs.n;
                 net_seconds += refined.network_seconds;
+                skipped += refined.skipped;
                 bar.inc(1);
                 Ok(())
             },
@@ -235,6 +278,10 @@ pub fn run(args: Args) -> Result<()> {
             "points": points,
             "seconds": seconds,
             "network_seconds": net_seconds,
+            "precision": network.map(|n| n.precision_name()),
+            "skip_rule": network.and_then(|n| n.skip_rule()),
+            "skipped_fraction": (network.is_some() && points > 0)
+                .then(|| skipped as f64 / points as f64),
             "out": args.out.display().to_string(),
             "miou": report.as_ref().map(|r| r.miou),
             "acc": report.as_ref().map(|r| r.acc),
@@ -246,12 +293,22 @@ pub fn run(args: Args) -> Result<()> {
             ids.join(","),
             args.out.display()
         );
-        if uses_net && frames > 0 {
+        if let Some(n) = network
+            && frames > 0
+        {
             println!(
-                "  network: {:.3} s per frame, {:.0} points/s",
+                "  network ({}): {:.3} s per frame, {:.0} points/s",
+                n.precision_name(),
                 net_seconds / frames as f64,
                 points as f64 / net_seconds.max(1e-9)
             );
+            if let Some(rule) = n.skip_rule() {
+                println!(
+                    "  skipped {:.1} % of points ({})",
+                    100.0 * skipped as f64 / points.max(1) as f64,
+                    rule.describe()
+                );
+            }
         }
         if let Some(r) = report {
             println!(

@@ -35,12 +35,15 @@ use std::sync::Arc;
 
 use glam::DMat4;
 use p2net_kitti::{LabelConfig, Scan, Scores};
-use p2net_models::{FoldedNet, ModelError, RunConfig, Which, device_from_name, load_model};
+use p2net_models::{
+    FoldedNet, InferenceNet, InferenceOptions, ModelError, RunConfig, Which, device_from_name,
+    load_inference,
+};
 use p2net_temporal::{
     CorrespondenceStream, DEFAULT_PREV, Features, Frame, KnnVote, TemporalError, knn_vote,
 };
 
-pub use sequence::{SequenceFrame, refine_sequence};
+pub use sequence::{SequenceFrame, prepare_sequence, refine_sequence};
 
 /// How the scores are refined; the same choice as `p2net refine --method`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -110,6 +113,8 @@ pub struct RefinerOptions {
     pub max_dist: f32,
     /// Points per network batch (devices other than the CPU).
     pub batch: usize,
+    /// P²Net's precision and skip rule (`--precision`, `--skip`).
+    pub fast: InferenceOptions,
     /// knn-vote's neighbours, cut-off and vote.
     pub knn: KnnVote,
     /// The label configuration: q, the scored classes and the raw ids the
@@ -126,6 +131,7 @@ impl Default for RefinerOptions {
             prev: DEFAULT_PREV,
             max_dist: 0.5,
             batch: FoldedNet::DEFAULT_BATCH_ROWS,
+            fast: InferenceOptions::default(),
             knn: KnnVote::default(),
             config: LabelConfig::semantic_kitti(),
         }
@@ -266,6 +272,8 @@ pub struct Refined {
     pub labels: Vec<u32>,
     /// Seconds the network took (0 for none and the baselines).
     pub network_seconds: f64,
+    /// Points the skip rule left to their own scores (`--skip auto`).
+    pub skipped: usize,
 }
 
 /// A frame after the history stage, before the network: what
@@ -283,33 +291,39 @@ pub enum Prepared {
 /// network can run on one frame while the next is prepared.
 #[derive(Clone, Debug)]
 pub struct Scorer {
-    net: Option<Arc<FoldedNet>>,
+    net: Option<Arc<InferenceNet>>,
     classes: Vec<usize>,
     train_to_raw: Vec<u32>,
     q: usize,
 }
 
 impl Scorer {
-    /// The one place where refined probabilities come from the network.
-    pub fn probabilities(&self, prepared: Prepared) -> Result<Scores> {
+    /// The one place where refined probabilities come from the network,
+    /// with the number of points the skip rule left to their own scores.
+    pub fn probabilities(&self, prepared: Prepared) -> Result<(Scores, usize)> {
         match prepared {
-            Prepared::Scores(s) => Ok(s),
+            Prepared::Scores(s) => Ok((s, 0)),
             Prepared::Features(f) => {
                 let net = self.net.as_ref().ok_or_else(|| RefinerError::Option {
                     what: "scorer".into(),
                     msg: "P²Net features but no network loaded".into(),
                 })?;
-                let probs = net.predict_proba(&f.data, f.n, f.cols)?;
-                Ok(Scores::new(f.n, self.q, probs))
+                let r = net.refine(&f.data, f.n, f.cols)?;
+                Ok((Scores::new(f.n, self.q, r.probs), r.skipped))
             }
         }
+    }
+
+    /// The P²Net network as loaded (precision, skip rule), if any.
+    pub fn network(&self) -> Option<&InferenceNet> {
+        self.net.as_deref()
     }
 
     /// Probabilities and labels of a prepared frame.
     pub fn finish(&self, prepared: Prepared) -> Result<Refined> {
         let t0 = std::time::Instant::now();
         let on_net = matches!(prepared, Prepared::Features(_));
-        let probs = self.probabilities(prepared)?;
+        let (probs, skipped) = self.probabilities(prepared)?;
         let network_seconds = if on_net {
             t0.elapsed().as_secs_f64()
         } else {
@@ -329,6 +343,7 @@ impl Scorer {
             train_ids,
             labels,
             network_seconds,
+            skipped,
         })
     }
 }
@@ -375,12 +390,14 @@ impl Refiner {
             None,
         )?;
         refiner.k = k;
-        refiner.scorer.net = Some(Arc::new(net.with_batch_rows(batch)));
+        refiner.scorer.net = Some(Arc::new(
+            InferenceNet::from_fp32(net, k).with_batch_rows(batch),
+        ));
         refiner.reset();
         Ok(refiner)
     }
 
-    fn build(options: RefinerOptions, net: Option<(RunConfig, FoldedNet)>) -> Result<Refiner> {
+    fn build(options: RefinerOptions, net: Option<(RunConfig, InferenceNet)>) -> Result<Refiner> {
         let q = options.config.num_classes();
         let k = match (&net, options.method) {
             (Some((rc, _)), _) => rc.net.k,
@@ -579,14 +596,15 @@ impl Refiner {
 }
 
 /// The one place where a trained P²Net is loaded for refinement.
-fn load_network(run_dir: &Path, options: &RefinerOptions) -> Result<(RunConfig, FoldedNet)> {
+fn load_network(run_dir: &Path, options: &RefinerOptions) -> Result<(RunConfig, InferenceNet)> {
     let device = device_from_name(&options.device)?;
     let q = options.config.num_classes();
-    Ok(load_model(
+    Ok(load_inference(
         run_dir,
         options.weights,
         q,
         &options.config.fingerprint(),
         &device,
+        &options.fast,
     )?)
 }

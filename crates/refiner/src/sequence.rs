@@ -29,8 +29,25 @@ pub fn refine_sequence<E: From<crate::RefinerError>>(
     stride: usize,
     mut consume: impl FnMut(SequenceFrame) -> Result<(), E>,
 ) -> Result<(), E> {
-    refiner.reset();
     let scorer = refiner.scorer();
+    prepare_sequence(refiner, seq, poses, scores, stride, |frame, prepared| {
+        let refined = prepared.map(|p| scorer.finish(p)).transpose()?;
+        consume(SequenceFrame { frame, refined })
+    })
+}
+
+/// The history stage of [`refine_sequence`] alone: `consume` gets each
+/// frame's [`Prepared`] input of the network (`None` for a frame only
+/// observed), e.g. to measure the network on it (`p2net calibrate`).
+pub fn prepare_sequence<E: From<crate::RefinerError>>(
+    refiner: &mut Refiner,
+    seq: &Sequence,
+    poses: &SequencePoses,
+    scores: &Dataset,
+    stride: usize,
+    mut consume: impl FnMut(u32, Option<Prepared>) -> Result<(), E>,
+) -> Result<(), E> {
+    refiner.reset();
     let q = refiner.num_classes();
     let stride = stride.max(1);
     std::thread::scope(|scope| -> Result<(), E> {
@@ -60,8 +77,7 @@ pub fn refine_sequence<E: From<crate::RefinerError>>(
         });
         for item in rx {
             let (frame, prepared) = item?;
-            let refined = prepared.map(|p| scorer.finish(p)).transpose()?;
-            consume(SequenceFrame { frame, refined })?;
+            consume(frame, prepared)?;
         }
         Ok(())
     })
