@@ -21,6 +21,7 @@
 //! | a layer width | [`layer_width`] | 1..=[`MAX_LAYER_WIDTH`] |
 //! | any other integer range | [`int_in`]`(lo, hi)` | lo..=hi |
 //! | any other float range | [`float_in`]`(lo, hi)`, [`f32_in`] | lo..=hi, finite |
+//! | a shard of a job array (`--shard I/N`) | `p2net_kitti::Shard`'s `FromStr` | 0 <= I < N |
 //!
 //! `Option<T>` and list (`value_delimiter`) flags check each value given.
 
