@@ -1,0 +1,544 @@
+//! `p2net demo`: the paper in miniature on a simulated dataset.
+//!
+//! The demo is a list of named [`Step`]s ([`plan`]), each one of this
+//! binary's own subcommands run in a child process as a user would run it,
+//! composing through the SemanticKITTI-layout files under `--out`; one small
+//! loop ([`run`]) runs them. A step that finished is recorded in
+//! `--out/.done/KEY` with its stdout, so running the demo again after an
+//! interruption continues where it stopped. To add a stage, add a step to
+//! [`plan`]; its stdout is available to the report under its key.
+
+mod report;
+
+use std::collections::BTreeMap;
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use p2net_kitti::{Dataset, LabelConfig, atomic_write_bytes, parse_sequence_list};
+use p2net_viz::BevView;
+use serde::{Deserialize, Serialize};
+
+use crate::render::{figure_image, load_figure_data};
+use report::Report;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Where everything goes: data/, scores/, runs/, refined/, figures/, report.md, report.json
+    #[arg(long, value_name = "DIR", default_value = "demo-out")]
+    out: PathBuf,
+    /// PointNet only (no PointNet++), fewer frames and epochs
+    #[arg(long)]
+    quick: bool,
+    /// The paper's sizes: 64 x 2048 sensor, paper epochs and points (hours on a CPU)
+    #[arg(long)]
+    paper: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frames per simulated sequence [default: 20, quick 12, paper 100]
+    #[arg(long, value_name = "N")]
+    frames: Option<usize>,
+    /// Epochs of each base segmenter [default: 4, quick 3, paper 47]
+    #[arg(long, value_name = "N")]
+    base_epochs: Option<usize>,
+    /// Epochs of P²Net [default: 4, quick 4, paper 43]
+    #[arg(long, value_name = "N")]
+    p2net_epochs: Option<usize>,
+    /// Laser beams of the simulated sensor [default: 32, paper 64]
+    #[arg(long, value_name = "N")]
+    beams: Option<usize>,
+    /// Azimuth steps of the simulated sensor [default: 1024, paper 2048]
+    #[arg(long, value_name = "N")]
+    azimuth_steps: Option<usize>,
+    /// Frames of the 64-beam timing sequence [default: 6, quick 4]
+    #[arg(long, value_name = "N")]
+    bench_frames: Option<usize>,
+    /// cpu or cuda (a build with --features cuda)
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// Every size the demo runs with; written to `settings.json` and the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Settings {
+    seed: u64,
+    train: String,
+    val: String,
+    test: String,
+    frames: usize,
+    beams: usize,
+    azimuth_steps: usize,
+    segmenters: Vec<String>,
+    base_points: usize,
+    base_epochs: usize,
+    base_width: f64,
+    pointnet2_levels: usize,
+    pointnet2_npoint_scale: f64,
+    p2net_points: usize,
+    p2net_epochs: usize,
+    p2net_lr: f64,
+    /// Validate on every n-th frame of the validation sequence.
+    val_stride: usize,
+    prev: usize,
+    bench_sequence: String,
+    bench_frames: usize,
+    device: String,
+}
+
+impl Settings {
+    fn from_args(a: &Args) -> Settings {
+        let (frames, base_epochs, p2net_epochs) = if a.paper {
+            (100, 47, 43)
+        } else if a.quick {
+            (12, 3, 4)
+        } else {
+            (20, 4, 4)
+        };
+        let mut segmenters = vec!["pointnet".to_string()];
+        if !a.quick {
+            segmenters.push("pointnet2".into());
+        }
+        Settings {
+            seed: a.seed,
+            train: "00,01,02".into(),
+            val: "08".into(),
+            test: "04,05".into(),
+            frames: a.frames.unwrap_or(frames),
+            beams: a.beams.unwrap_or(if a.paper { 64 } else { 32 }),
+            azimuth_steps: a.azimuth_steps.unwrap_or(if a.paper { 2048 } else { 1024 }),
+            segmenters,
+            base_points: if a.paper { 50_000 } else { 8192 },
+            base_epochs: a.base_epochs.unwrap_or(base_epochs),
+            base_width: if a.paper { 1.0 } else { 0.5 },
+            pointnet2_levels: if a.paper { 4 } else { 2 },
+            pointnet2_npoint_scale: if a.paper { 1.0 } else { 0.25 },
+            p2net_points: if a.paper { 75_000 } else { 8192 },
+            p2net_epochs: a.p2net_epochs.unwrap_or(p2net_epochs),
+            p2net_lr: 0.01,
+            val_stride: if a.paper { 1 } else { 2 },
+            prev: 2,
+            bench_sequence: "21".into(),
+            bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
+            device: a.device.clone(),
+        }
+    }
+
+    fn all_sequences(&self) -> String {
+        format!("{},{},{}", self.train, self.val, self.test)
+    }
+}
+
+/// One row of the results table.
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct ResultRow {
+    segmenter: String,
+    method: String,
+    miou: f64,
+    acc: f64,
+    iou: serde_json::Map<String, serde_json::Value>,
+}
+
+/// One stage of the demo: `p2net COMMAND ARGS`, its stdout kept under `key`.
+struct Step {
+    /// Names the step's `.done/` marker and its output for the report.
+    key: String,
+    title: String,
+    args: Vec<String>,
+    /// A training run directory: a run an earlier demo started there is
+    /// continued with `--resume`.
+    resumes: Option<PathBuf>,
+}
+
+impl Step {
+    fn new(key: impl Into<String>, title: impl Into<String>, command: &str) -> Step {
+        Step {
+            key: key.into(),
+            title: title.into(),
+            args: vec![command.to_string()],
+            resumes: None,
+        }
+    }
+
+    fn arg(mut self, flag: &str, value: impl Display) -> Step {
+        self.args.push(flag.to_string());
+        self.args.push(value.to_string());
+        self
+    }
+
+    fn switch(mut self, flag: &str) -> Step {
+        self.args.push(flag.to_string());
+        self
+    }
+
+    fn resumes(mut self, run_dir: &Path) -> Step {
+        self.resumes = Some(run_dir.to_path_buf());
+        self
+    }
+
+    /// The arguments as run now: `--resume` added where a run was started.
+    fn command_line(&self) -> Vec<String> {
+        let mut args = self.args.clone();
+        if let Some(run) = &self.resumes
+            && run.join("config.json").is_file()
+        {
+            args.push("--resume".into());
+        }
+        args
+    }
+}
+
+/// The methods every segmenter's scores are refined with.
+const METHODS: [&str; 3] = ["none", "temporal-vote", "p2net"];
+
+/// Where the demo's files go under `--out`.
+struct Paths {
+    out: PathBuf,
+}
+
+impl Paths {
+    fn at(&self, rel: &str) -> PathBuf {
+        self.out.join(rel)
+    }
+    fn data(&self) -> PathBuf {
+        self.at("data")
+    }
+    fn bench_data(&self) -> PathBuf {
+        self.at("bench-data")
+    }
+    fn run(&self, name: &str) -> PathBuf {
+        self.at(&format!("runs/{name}"))
+    }
+    fn scores(&self, seg: &str) -> PathBuf {
+        self.at(&format!("scores/{seg}"))
+    }
+    fn bench_scores(&self, seg: &str) -> PathBuf {
+        self.at(&format!("bench-scores/{seg}"))
+    }
+    fn refined(&self, seg: &str, method: &str) -> PathBuf {
+        self.at(&format!("refined/{seg}/{method}"))
+    }
+}
+
+/// Every step of the demo, in order.
+fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
+    let mut steps = simulate_steps(st, p);
+    for seg in &st.segmenters {
+        steps.extend(segmenter_steps(st, p, seg));
+    }
+    steps.push(bench_step(st, p));
+    steps
+}
+
+fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
+    vec![
+        Step::new("simulate", "simulate train/val/test sequences", "simulate")
+            .arg("--out", p.data().display())
+            .arg("--sequences", st.all_sequences())
+            .arg("--frames", st.frames)
+            .arg("--seed", st.seed)
+            .arg("--beams", st.beams)
+            .arg("--azimuth-steps", st.azimuth_steps),
+        Step::new(
+            "simulate-bench",
+            "simulate a 64-beam sequence for timing",
+            "simulate",
+        )
+        .arg("--out", p.bench_data().display())
+        .arg("--sequences", &st.bench_sequence)
+        .arg("--frames", st.bench_frames)
+        .arg("--seed", st.seed)
+        .arg("--beams", 64)
+        .arg("--azimuth-steps", 2048),
+    ]
+}
+
+/// Train a segmenter, score every sequence with it, train P²Net on its
+/// scores, refine the test sequences with every method and evaluate.
+fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
+    let run_dir = p.run(seg);
+    let mut train = Step::new(format!("train-{seg}"), format!("train {seg}"), "train-base")
+        .arg("--arch", seg)
+        .arg("--dataset", p.data().display())
+        .arg("--train", &st.train)
+        .arg("--val", &st.val)
+        .arg("--out", run_dir.display())
+        .arg("--points", st.base_points)
+        .arg("--epochs", st.base_epochs)
+        .arg("--val-stride", st.val_stride)
+        .arg("--seed", st.seed)
+        .arg("--width", st.base_width)
+        .arg("--device", &st.device)
+        .resumes(&run_dir);
+    if seg == "pointnet2" {
+        train = train
+            .arg("--levels", st.pointnet2_levels)
+            .arg("--npoint-scale", st.pointnet2_npoint_scale);
+    }
+    let p2net_run = p.run(&format!("p2net-{seg}"));
+    let mut steps = vec![
+        train,
+        Step::new(
+            format!("predict-{seg}"),
+            format!("{seg}: scores for every point of every sequence"),
+            "predict",
+        )
+        .arg("--model", run_dir.display())
+        .arg("--dataset", p.data().display())
+        .arg("--sequences", st.all_sequences())
+        .arg("--out", p.scores(seg).display())
+        .arg("--device", &st.device),
+        Step::new(
+            format!("bench-predict-{seg}"),
+            format!("{seg}: scores of the 64-beam timing sequence"),
+            "predict",
+        )
+        .arg("--model", run_dir.display())
+        .arg("--dataset", p.bench_data().display())
+        .arg("--sequences", &st.bench_sequence)
+        .arg("--out", p.bench_scores(seg).display())
+        .arg("--device", &st.device),
+        Step::new(
+            format!("train-p2net-{seg}"),
+            format!("train P²Net on {seg} scores"),
+            "train",
+        )
+        .arg("--dataset", p.data().display())
+        .arg("--scores", p.scores(seg).display())
+        .arg("--train", &st.train)
+        .arg("--val", &st.val)
+        .arg("--out", p2net_run.display())
+        .arg("--prev", st.prev)
+        .arg("--points", st.p2net_points)
+        .arg("--epochs", st.p2net_epochs)
+        .arg("--lr", st.p2net_lr)
+        .arg("--val-stride", st.val_stride)
+        .arg("--seed", st.seed)
+        .arg("--device", &st.device)
+        .resumes(&p2net_run),
+    ];
+    for method in METHODS {
+        let refined = p.refined(seg, method);
+        let mut refine = Step::new(
+            format!("refine-{seg}-{method}"),
+            format!("{seg}: refine test sequences with {method}"),
+            "refine",
+        )
+        .arg("--dataset", p.data().display())
+        .arg("--scores", p.scores(seg).display())
+        .arg("--sequences", &st.test)
+        .arg("--out", refined.display())
+        .arg("--method", method)
+        .arg("--device", &st.device);
+        if method == "p2net" {
+            refine = refine.arg("--model", p2net_run.display());
+        }
+        steps.push(refine);
+        steps.push(
+            Step::new(
+                eval_key(seg, method),
+                format!("{seg} + {method}: official metric"),
+                "eval",
+            )
+            .switch("--json")
+            .arg("--dataset", p.data().display())
+            .arg("--predictions", refined.display())
+            .arg("--sequences", &st.test),
+        );
+    }
+    steps
+}
+
+fn eval_key(seg: &str, method: &str) -> String {
+    format!("eval-{seg}-{method}")
+}
+
+/// Time every stage on the 64-beam sequence, with the first segmenter's
+/// scores and P²Net, and every segmenter.
+fn bench_step(st: &Settings, p: &Paths) -> Step {
+    let first = &st.segmenters[0];
+    let mut step = Step::new("bench", "time every stage per 64-beam frame", "bench")
+        .arg("--dataset", p.bench_data().display())
+        .arg("--sequence", &st.bench_sequence)
+        .arg("--scores", p.bench_scores(first).display())
+        .arg("--model", p.run(&format!("p2net-{first}")).display())
+        .arg("--device", &st.device)
+        .switch("--json");
+    for seg in &st.segmenters {
+        step = step.arg("--segmenter", p.run(seg).display());
+    }
+    step
+}
+
+/// What running the steps gave: each step's stdout by key, and the wall
+/// time of the steps run now (steps done earlier are not timed again).
+#[derive(Default)]
+struct Outputs {
+    stdout: BTreeMap<String, String>,
+    seconds: Vec<(String, f64)>,
+}
+
+impl Outputs {
+    fn json(&self, key: &str) -> Result<serde_json::Value> {
+        let text = self
+            .stdout
+            .get(key)
+            .with_context(|| format!("no output of demo step {key}"))?;
+        serde_json::from_str(text)
+            .with_context(|| format!("reading the JSON that step {key} printed"))
+    }
+}
+
+/// Runs `p2net ARGS` as a child unless the step finished before; its
+/// stdout is returned (and saved, so that a skipped step still has it).
+fn run_step(
+    exe: &Path,
+    out: &Path,
+    step: &Step,
+    number: usize,
+    of: usize,
+) -> Result<(String, Option<f64>)> {
+    let marker = out.join(".done").join(&step.key);
+    let title = &step.title;
+    if let Ok(saved) = std::fs::read_to_string(&marker) {
+        eprintln!("[{number}/{of}] {title}: done before, skipped");
+        return Ok((saved, None));
+    }
+    let args = step.command_line();
+    eprintln!("[{number}/{of}] {title}");
+    eprintln!("      p2net {}", args.join(" "));
+    let start = Instant::now();
+    let child = Command::new(exe)
+        .args(&args)
+        .stdin(Stdio::null())
+        .stderr(Stdio::inherit())
+        .output()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    let stdout = String::from_utf8_lossy(&child.stdout).to_string();
+    if !child.status.success() {
+        eprint!("{stdout}");
+        bail!(
+            "step {title:?} failed ({}); its error is printed above",
+            child.status
+        );
+    }
+    let secs = start.elapsed().as_secs_f64();
+    eprintln!("      {secs:.1} s");
+    atomic_write_bytes(&marker, stdout.as_bytes())?;
+    Ok((stdout, Some(secs)))
+}
+
+/// Refuses an `--out` that holds a demo with other settings, then records
+/// these.
+fn claim_out_dir(out: &Path, settings: &Settings) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let settings_path = out.join("settings.json");
+    if let Ok(text) = std::fs::read_to_string(&settings_path) {
+        let old: Settings = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a demo settings file", settings_path.display()))?;
+        if &old != settings {
+            bail!(
+                "{} holds a demo run with other settings; use another --out (or delete it) to start afresh",
+                out.display()
+            );
+        }
+        eprintln!("continuing the demo in {}", out.display());
+    }
+    atomic_write_bytes(
+        &settings_path,
+        serde_json::to_string_pretty(settings)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let total_start = Instant::now();
+    let st = Settings::from_args(&args);
+    let paths = Paths {
+        out: args.out.clone(),
+    };
+    claim_out_dir(&paths.out, &st)?;
+    eprintln!(
+        "p2net demo: simulated SemanticKITTI-layout data, all stages on {}",
+        st.device
+    );
+    eprintln!("settings: {}", serde_json::to_string(&st)?);
+
+    let exe = std::env::current_exe().context("locating the p2net binary")?;
+    let steps = plan(&st, &paths);
+    let mut outputs = Outputs::default();
+    for (i, step) in steps.iter().enumerate() {
+        let (stdout, secs) = run_step(&exe, &paths.out, step, i + 1, steps.len())?;
+        if let Some(secs) = secs {
+            outputs.seconds.push((step.title.clone(), secs));
+        }
+        outputs.stdout.insert(step.key.clone(), stdout);
+    }
+
+    let mut rows = Vec::new();
+    for seg in &st.segmenters {
+        for method in METHODS {
+            let v = outputs.json(&eval_key(seg, method))?;
+            rows.push(ResultRow {
+                segmenter: seg.clone(),
+                method: method.to_string(),
+                miou: v["miou"].as_f64().unwrap_or(f64::NAN),
+                acc: v["acc"].as_f64().unwrap_or(f64::NAN),
+                iou: v["iou"].as_object().cloned().unwrap_or_default(),
+            });
+        }
+    }
+    let bench = outputs.json("bench")?;
+    let config = LabelConfig::semantic_kitti();
+    let figures = write_figures(&st, &paths, &config)?;
+
+    let report = Report {
+        config: &config,
+        settings: &st,
+        rows: &rows,
+        bench: &bench,
+        figures: &figures,
+        steps: &outputs.seconds,
+    };
+    atomic_write_bytes(&paths.at("report.md"), report.markdown().as_bytes())?;
+    atomic_write_bytes(
+        &paths.at("report.json"),
+        serde_json::to_string_pretty(&report.json())?.as_bytes(),
+    )?;
+    println!("{}", report.results_table());
+    println!(
+        "report: {}  ({} figures; {:.1} min in all)",
+        paths.at("report.md").display(),
+        figures.len(),
+        total_start.elapsed().as_secs_f64() / 60.0
+    );
+    Ok(())
+}
+
+/// One figure per segmenter of the middle frame of the first test sequence;
+/// returns their paths relative to `--out`.
+fn write_figures(st: &Settings, p: &Paths, config: &LabelConfig) -> Result<Vec<String>> {
+    let test_seq = parse_sequence_list(&st.test)?[0].clone();
+    let frame = (st.frames / 2) as u32;
+    let seq = Dataset::open(p.data())?.sequence(&test_seq)?;
+    let mut figures = Vec::new();
+    for seg in &st.segmenters {
+        let fig = load_figure_data(
+            &seq,
+            frame,
+            Some(&p.refined(seg, "none")),
+            Some(&p.refined(seg, "p2net")),
+        )?;
+        let view = BevView {
+            center: [8.0, 0.0],
+            half_extent_m: 28.0,
+            pixels: 420,
+        };
+        let img = figure_image(&fig, config, view, "p2net");
+        let rel = format!("figures/{seg}_{test_seq}_{frame:06}.png");
+        p2net_viz::write_png(&p.at(&rel), &img)?;
+        figures.push(rel);
+    }
+    Ok(figures)
+}
