@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use p2net_kitti::Dataset;
 use p2net_kitti::LabelConfig;
+use p2net_models::segmenters::Segmenter;
 use p2net_models::{FoldedNet, load_model};
-use p2net_segmenters::Segmenter;
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
 use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
 
@@ -94,9 +94,10 @@ fn extra_stages() -> Vec<Box<dyn Stage>> {
 fn network_stages(args: &Args, config: &LabelConfig) -> Result<Vec<Box<dyn Stage>>> {
     let mut stages = extra_stages();
     for run in &args.segmenter {
-        let device = p2net_segmenters::device_from_name(&args.device)?;
-        let segmenter = Segmenter::load(run, p2net_segmenters::Which::Best, config, &device)
-            .with_context(|| format!("--segmenter {}", run.display()))?;
+        let device = p2net_models::device_from_name(&args.device)?;
+        let segmenter =
+            Segmenter::load(run, p2net_models::segmenters::Which::Best, config, &device)
+                .with_context(|| format!("--segmenter {}", run.display()))?;
         let name = segmenter.arch().to_string();
         stages.push(Box::new(SegmenterStage {
             name,

@@ -48,3 +48,105 @@ pub fn one_sequence(ds: &Dataset, spec: &str) -> Result<Sequence> {
     anyhow::ensure!(ids.len() == 1, "--sequence takes one sequence, got {spec}");
     Ok(ds.sequence(&ids[0])?)
 }
+
+/// Reports a training run of the engine: the warm-up estimate before the
+/// first step, a progress bar over the steps, one line per epoch (printed
+/// with eprintln when the bar is hidden: indicatif drops its println then).
+pub struct TrainProgress {
+    bar: ProgressBar,
+    epochs: usize,
+}
+
+impl TrainProgress {
+    pub fn new(epochs: usize) -> TrainProgress {
+        TrainProgress {
+            bar: progress(0, "train"),
+            epochs,
+        }
+    }
+
+    fn line(&self, line: String) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
+    pub fn event(&mut self, ev: p2net_models::TrainEvent<'_>) {
+        use p2net_models::TrainEvent;
+        match ev {
+            TrainEvent::Estimate(e) => {
+                self.bar
+                    .set_length((e.steps_per_epoch * self.epochs) as u64);
+                self.line(format!(
+                    "estimate from a timed warm-up step: {:.2} s per step, {} per epoch of {} steps \
+                     (validation extra), {} for the {} epoch(s) to run; matmul rate {:.0} GFLOP/s",
+                    e.seconds_per_step,
+                    duration(e.epoch_seconds),
+                    e.steps_per_epoch,
+                    duration(e.total_seconds),
+                    e.epochs,
+                    e.matmul_gflops
+                ));
+            }
+            TrainEvent::Step {
+                epoch,
+                step,
+                steps,
+                loss,
+            } => {
+                self.bar.set_length((steps * self.epochs) as u64);
+                self.bar.set_position((epoch * steps + step + 1) as u64);
+                self.bar.set_message(format!("ep {epoch} loss {loss:.3}"));
+            }
+            TrainEvent::Validating { epoch } => self.bar.set_message(format!("ep {epoch} val")),
+            TrainEvent::Epoch(r) => self.line(format!(
+                "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s (val {:.1} s)  \
+                 {:.0} points/s{}{}",
+                r.epoch,
+                r.loss,
+                r.lr,
+                100.0 * r.val_miou,
+                r.seconds,
+                r.val_seconds,
+                r.points_per_s,
+                r.matmul_fraction
+                    .map(|f| format!(" ({:.0} % of the matmul rate)", 100.0 * f))
+                    .unwrap_or_default(),
+                if r.best { "  (best)" } else { "" }
+            )),
+        }
+    }
+
+    pub fn finish(self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// `12.3 s`, `4.5 min` or `6.7 h`.
+pub fn duration(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        "unknown".into()
+    } else if seconds < 120.0 {
+        format!("{seconds:.1} s")
+    } else if seconds < 7200.0 {
+        format!("{:.1} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
+/// The per-epoch reports of a run as JSON, for `--json` summaries.
+pub fn epoch_reports_json(reports: &[p2net_models::EpochReport]) -> Vec<serde_json::Value> {
+    reports
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "epoch": r.epoch, "loss": r.loss, "lr": r.lr, "val_miou": r.val_miou,
+                "seconds": r.seconds, "val_seconds": r.val_seconds, "best": r.best,
+                "points_per_s": r.points_per_s, "matmul_fraction": r.matmul_fraction,
+            })
+        })
+        .collect()
+}

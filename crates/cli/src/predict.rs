@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, ScoreDtype};
-use p2net_segmenters::{Segmenter, Which, device_from_name, predict_sequence};
+use p2net_models::segmenters::{Segmenter, Which, device_from_name, predict_sequence};
 
 use crate::common::{ConfigArg, progress};
 

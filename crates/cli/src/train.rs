@@ -7,12 +7,12 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses};
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{
-    FoldedNet, FrameSource, NetConfig, PointSampler, RunConfig, SourceError, TrainEvent,
-    TrainFrame, TrainSettings, device_from_name, train,
+    FoldedNet, NetConfig, PointSampler, RunConfig, SourceError, TrainFrame, TrainSettings,
+    TrainSource, device_from_name, train,
 };
 use p2net_temporal::{DEFAULT_PREV, features_for_frame};
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, TrainProgress, epoch_reports_json};
 use crate::refine::{Producer, Work, ground_truth, preflight, refined_scores, stream_sequence};
 
 #[derive(clap::Args)]
@@ -69,6 +69,10 @@ pub struct Args {
     /// Training frames built ahead of the network
     #[arg(long, value_name = "N", default_value_t = 2)]
     pub prefetch: usize,
+    /// Frames whose sampled points form one step's batch (1 = the paper);
+    /// more frames per step make larger matrix products, fewer steps
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub frames_per_step: usize,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary at the end
@@ -85,7 +89,7 @@ struct KittiFrames {
     map: RawToTrain,
 }
 
-impl FrameSource for KittiFrames {
+impl TrainSource<TrainFrame> for KittiFrames {
     fn num_frames(&self) -> usize {
         self.items.len()
     }
@@ -144,7 +148,9 @@ pub fn run(args: Args) -> Result<()> {
             lr: args.lr,
             lr_decay: args.lr_decay,
             seed: args.seed,
+            val_stride: args.val_stride,
             prefetch: args.prefetch,
+            frames_per_step: args.frames_per_step,
         },
         label_config_fingerprint: config.fingerprint(),
         train_sequences: train_ids.clone(),
@@ -154,7 +160,6 @@ pub fn run(args: Args) -> Result<()> {
             "scores": args.scores.display().to_string(),
             "label_config": args.config.config.as_ref().map(|p| p.display().to_string()),
             "device": args.device,
-            "val_stride": args.val_stride,
         }),
     };
     let source = KittiFrames {
@@ -205,34 +210,7 @@ pub fn run(args: Args) -> Result<()> {
         Ok(conf.report(&ignore).miou)
     };
 
-    let bar = progress((frames * args.epochs) as u64, "train");
-    let mut on_event = |ev: TrainEvent<'_>| match ev {
-        TrainEvent::Step {
-            epoch, step, loss, ..
-        } => {
-            bar.set_position((epoch * frames + step + 1) as u64);
-            bar.set_message(format!("ep {epoch} loss {loss:.3}"));
-        }
-        TrainEvent::Validating { epoch } => bar.set_message(format!("ep {epoch} val")),
-        TrainEvent::Epoch(r) => {
-            bar.set_position(((r.epoch + 1) * frames) as u64);
-            let line = format!(
-                "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s{}",
-                r.epoch,
-                r.loss,
-                r.lr,
-                100.0 * r.val_miou,
-                r.seconds,
-                if r.best { "  (best)" } else { "" }
-            );
-            // indicatif drops println when the bar is hidden (not a terminal).
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
-        }
-    };
+    let mut progress = TrainProgress::new(args.epochs);
     let summary = train(
         &args.out,
         &run_config,
@@ -240,20 +218,11 @@ pub fn run(args: Args) -> Result<()> {
         &device,
         &source,
         &mut validate,
-        &mut on_event,
+        &mut |ev| progress.event(ev),
     )?;
-    bar.finish_and_clear();
+    progress.finish();
     if args.json {
-        let reports: Vec<_> = summary
-            .reports
-            .iter()
-            .map(|r| {
-                serde_json::json!({
-                    "epoch": r.epoch, "loss": r.loss, "lr": r.lr,
-                    "val_miou": r.val_miou, "seconds": r.seconds, "best": r.best,
-                })
-            })
-            .collect();
+        let reports = epoch_reports_json(&summary.reports);
         let v = serde_json::json!({
             "out": args.out.display().to_string(),
             "start_epoch": summary.start_epoch,

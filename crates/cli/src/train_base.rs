@@ -5,12 +5,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use p2net_kitti::Dataset;
-use p2net_segmenters::{
-    ArchConfig, PointNet2Config, PointNetConfig, TrainEvent, TrainOptions, TrainSettings,
-    device_from_name, train,
+use p2net_models::device_from_name;
+use p2net_models::segmenters::{
+    ArchConfig, PointNet2Config, PointNetConfig, TrainOptions, TrainSettings, train,
 };
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, TrainProgress, epoch_reports_json};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Arch {
@@ -126,63 +126,19 @@ pub fn run(args: Args) -> Result<()> {
         resume: args.resume,
     };
 
-    let mut bar = None;
-    let epochs = args.epochs;
-    let mut on_event = |ev: TrainEvent<'_>| match ev {
-        TrainEvent::Step {
-            epoch,
-            step,
-            steps,
-            loss,
-        } => {
-            let b = bar.get_or_insert_with(|| progress((steps * epochs) as u64, "train"));
-            b.set_position((epoch * steps + step + 1) as u64);
-            b.set_message(format!("ep {epoch} loss {loss:.3}"));
-        }
-        TrainEvent::Validating { epoch, .. } => {
-            if let Some(b) = &bar {
-                b.set_message(format!("ep {epoch} val"));
-            }
-        }
-        TrainEvent::Epoch(r) => {
-            let line = format!(
-                "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s (val {:.1} s){}",
-                r.epoch,
-                r.loss,
-                r.lr,
-                100.0 * r.val_miou,
-                r.seconds,
-                r.val_seconds,
-                if r.best { "  (best)" } else { "" }
-            );
-            match &bar {
-                Some(b) if !b.is_hidden() => b.println(line),
-                _ => eprintln!("{line}"),
-            }
-        }
-    };
-    let summary = train(&opts, &device, &mut on_event)?;
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    let mut progress = TrainProgress::new(args.epochs);
+    let summary = train(&opts, &device, &mut |ev| progress.event(ev))?;
+    progress.finish();
+    let (val_frames, summary) = (summary.val_frames, summary.run);
     if args.json {
-        let reports: Vec<_> = summary
-            .reports
-            .iter()
-            .map(|r| {
-                serde_json::json!({
-                    "epoch": r.epoch, "loss": r.loss, "lr": r.lr, "val_miou": r.val_miou,
-                    "seconds": r.seconds, "val_seconds": r.val_seconds, "best": r.best,
-                })
-            })
-            .collect();
+        let reports = epoch_reports_json(&summary.reports);
         let v = serde_json::json!({
             "arch": opts.arch.name(),
             "out": args.out.display().to_string(),
             "start_epoch": summary.start_epoch,
             "epochs": args.epochs,
             "train_frames": summary.train_frames,
-            "val_frames": summary.val_frames,
+            "val_frames": val_frames,
             "best_epoch": summary.best_epoch,
             "best_val_miou": summary.best_miou,
             "reports": reports,

@@ -59,7 +59,7 @@ fn main() {
     // paper's network; ~3x the forward multiply-adds per point.
     let points = 75_000;
     struct Src(usize, usize);
-    impl p2net_models::FrameSource for Src {
+    impl p2net_models::TrainSource<p2net_models::TrainFrame> for Src {
         fn num_frames(&self) -> usize {
             self.0
         }

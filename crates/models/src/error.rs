@@ -39,13 +39,13 @@ pub enum ModelError {
 }
 
 impl ModelError {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> ModelError {
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> ModelError {
         ModelError::Io {
             path: path.into(),
             source,
         }
     }
-    pub(crate) fn file(path: impl Into<PathBuf>, msg: impl std::fmt::Display) -> ModelError {
+    pub fn file(path: impl Into<PathBuf>, msg: impl std::fmt::Display) -> ModelError {
         ModelError::File {
             path: path.into(),
             msg: msg.to_string(),

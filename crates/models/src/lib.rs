@@ -13,44 +13,51 @@
 //!   ReLU in place (the same gemm kernels burn flex uses, without its
 //!   separate bias and ReLU passes over memory). On other devices (CUDA) it
 //!   runs burn tensors in batches of [`FoldedNet::batch_rows`] points.
-//! - [`train()`]: Adam, cross-entropy ignoring train id 0, one frame per step,
-//!   per-epoch learning-rate decay, a validation callback after each epoch,
-//!   `metrics.csv`, `config.json`, safetensors weights for the last and best
-//!   epoch, resumable. Frames come from a [`FrameSource`] that is run on a
-//!   producer thread, so feature building overlaps with the network step.
+//! - [`engine`]: the one training engine of every network here (Adam,
+//!   per-epoch learning-rate decay and validation, run directory, resume,
+//!   producer thread, warm-up estimate, points/s and matmul fraction); a
+//!   network plugs in through [`engine::Trainable`]. [`train()`] is P²Net on
+//!   it: a frame is a feature matrix ([`TrainFrame`]) from a [`FrameSource`].
+//! - [`segmenters`]: the base segmenters PointNet and PointNet++ (SSG), on
+//!   the same engine and layers ([`layers`]: BatchNorm statistics as
+//!   `ones x X` products).
 //!
-//! A run directory holds `config.json` ([`RunConfig`]), `metrics.csv`
-//! (`epoch,loss,lr,val_miou,seconds`), `last.safetensors`,
-//! `best.safetensors`, and `state/` for resume: `model.bpk` (burnpack, keeps
-//! burn's parameter ids), `optim.bpk` (Adam moments and step counts) and
-//! `progress.json` (written last: the commit point of an epoch). Every file
-//! is written via a temporary file and a rename. Frame order and point
-//! samples are derived from (seed, epoch, step) and the initial weights from
-//! the seed alone, so a resumed run is bit-identical to an uninterrupted one
-//! on the CPU (tested).
+//! A run directory ([`engine::rundir`]) holds `config.json` ([`RunConfig`]),
+//! `metrics.csv` (`epoch,loss,lr,val_miou,seconds,points_per_s,matmul_fraction`),
+//! `last.safetensors`, `best.safetensors`, and `state/` for resume:
+//! `model.bpk` (burnpack, keeps burn's parameter ids), `optim.bpk` (Adam
+//! moments and step counts) and `progress.json` (written last: the commit
+//! point of an epoch). Runs written before the engine (five-column
+//! `metrics.csv`, base-segmenter `config.json` with a top-level `dataset`)
+//! still load and resume.
 //! - [`load_model`]: a trained run directory back as a [`FoldedNet`], with the
 //!   label-config / q checks.
 //!
 //! Devices: [`device_from_name`] (`cpu` = burn flex; `cuda` with this crate's
 //! `cuda` feature).
 
+pub mod engine;
 mod error;
 mod infer;
+pub mod layers;
+mod mlp_step;
 mod net;
 mod run;
+pub mod segmenters;
 mod train;
 
+pub use engine::rundir::{
+    BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, RunConfig, TrainSettings,
+    Which,
+};
+pub use engine::{
+    EpochReport, Estimate, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary,
+};
 pub use error::{ModelError, Result};
 pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
 pub use net::{NetConfig, P2Net};
-pub use run::{
-    BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, RunConfig, TrainSettings, Which,
-    load_model, load_run_config,
-};
-pub use train::{
-    EpochReport, FrameSource, PointSampler, SourceError, TrainEvent, TrainFrame, TrainSummary,
-    train,
-};
+pub use run::{load_model, load_run_config};
+pub use train::{FrameSource, TrainFrame, train};
 
 /// The version of this crate (the workspace version of p2net), written into
 /// every run's `config.json`.

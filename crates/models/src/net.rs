@@ -6,8 +6,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::engine::rundir::NetShape;
 use crate::error::{ModelError, Result};
 use crate::infer::{FoldedLayer, FoldedNet};
+use crate::layers::norm_train;
 
 /// The shape of a P²Net: number of classes `q`, number of previous frames
 /// `k`, and the hidden widths (the paper's `128, 1024, 512, 256, 128` by
@@ -68,6 +70,19 @@ impl NetConfig {
     }
 }
 
+impl NetShape for NetConfig {
+    const COMMAND: &'static str = "train";
+    fn q(&self) -> usize {
+        self.q
+    }
+    fn check(&self) -> Result<()> {
+        self.validate()
+    }
+    fn macs_per_point(&self) -> Option<u64> {
+        Some(NetConfig::macs_per_point(self))
+    }
+}
+
 /// The trainable P²Net: `layers[i]` is followed by `norms[i]` and a ReLU for
 /// every layer but the last. Parameter names in the safetensors files are
 /// `layers.{i}.weight` (`[in, out]`), `layers.{i}.bias`, `norms.{i}.gamma`,
@@ -116,15 +131,21 @@ impl P2Net {
     }
 
     /// Logits `[n, q]` for features `[n, F]`. BatchNorm uses batch
-    /// statistics on an autodiff device (training) and the running ones
-    /// otherwise.
+    /// statistics on an autodiff device (training; taken as matrix
+    /// products, [`crate::layers`]) and the running ones otherwise. (On the
+    /// CPU training does not come here but to the hand-written step.)
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         let mut x = x;
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
-                x = relu(self.norms[i].forward(x));
+                let bn = &self.norms[i];
+                x = relu(if x.device().is_autodiff() {
+                    norm_train(bn, x)
+                } else {
+                    bn.forward(x)
+                });
             }
         }
         x
@@ -173,7 +194,7 @@ impl P2Net {
     }
 }
 
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()

@@ -5,8 +5,8 @@ use std::cell::RefCell;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use p2net_models::{
-    FoldedNet, FrameSource, ModelError, NetConfig, P2Net, PointSampler, RunConfig, SourceError,
-    TrainFrame, TrainSettings, Which, load_model, train,
+    FoldedNet, ModelError, NetConfig, P2Net, PointSampler, RunConfig, SourceError, TrainFrame,
+    TrainSettings, TrainSource, Which, load_model, train,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -166,7 +166,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
     }
 }
 
-impl FrameSource for Toy {
+impl TrainSource<TrainFrame> for Toy {
     fn num_frames(&self) -> usize {
         self.frames.len()
     }
@@ -189,7 +189,9 @@ fn toy_config(epochs: usize) -> RunConfig {
             lr: 0.01,
             lr_decay: 0.9,
             seed: 11,
+            val_stride: 1,
             prefetch: 2,
+            frames_per_step: 1,
         },
         label_config_fingerprint: "toy-fingerprint".into(),
         train_sequences: vec!["00".into()],
@@ -276,7 +278,10 @@ fn toy_training_fits_and_round_trips() {
     // metrics.csv and config.json.
     let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "epoch,loss,lr,val_miou,seconds");
+    assert_eq!(
+        lines[0],
+        "epoch,loss,lr,val_miou,seconds,points_per_s,matmul_fraction"
+    );
     assert_eq!(lines.len(), 7);
     let cfg = p2net_models::load_run_config(dir.path()).unwrap();
     assert_eq!(cfg, config);

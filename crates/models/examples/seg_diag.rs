@@ -1,6 +1,6 @@
 //! Eval-mode vs batch-statistics accuracy of a trained run on a few frames.
 use p2net_kitti::{Dataset, LabelConfig};
-use p2net_segmenters::{Device, Net, load_run_config, random_subset};
+use p2net_models::segmenters::{Device, Net, load_run_config, random_subset};
 
 fn acc(logits: Vec<f32>, q: usize, gt: &[u32]) -> f64 {
     let mut right = 0;

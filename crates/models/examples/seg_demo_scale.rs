@@ -3,14 +3,14 @@
 //! trivial (majority-class) segmenter, and time inference per frame at the
 //! paper's sizes.
 //!
-//! `cargo run --release -p p2net-segmenters --example demo_scale -- DIR [FRAMES] [EPOCHS] [POINTS]`
+//! `cargo run --release -p p2net-models --example seg_demo_scale -- DIR [FRAMES] [EPOCHS] [POINTS]`
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use p2net_kitti::{Dataset, LabelConfig, ScoreDtype};
 use p2net_metrics::ConfusionMatrix;
-use p2net_segmenters::{
+use p2net_models::segmenters::{
     ArchConfig, Device, Segmenter, TrainEvent, TrainOptions, TrainSettings, Which,
     predict_sequence, train,
 };

@@ -7,13 +7,13 @@ use std::time::Instant;
 use burn::tensor::Device;
 use p2net_kitti::{Dataset, LabelConfig, Scan, ScoreDtype, Scores, write_labels, write_scores};
 use p2net_metrics::ConfusionMatrix;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::error::{Result, SegError};
-use crate::geom;
-use crate::model::{self, CONFIG_FILE, Net, SegRunConfig, Which};
+use crate::engine::rundir::{CONFIG_FILE, Which};
+use crate::engine::{mix, random_subset};
+use crate::error::{ModelError, Result};
+use crate::segmenters::arch::{self, Net, SegRunConfig};
+use crate::segmenters::geom;
 
 /// Wall time of the stages of one frame, seconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -53,34 +53,6 @@ pub struct Segmenter {
     pub points: usize,
 }
 
-/// splitmix64 of a combination of two numbers.
-pub(crate) fn mix(a: u64, b: u64) -> u64 {
-    let mut z = a
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(b)
-        .wrapping_add(0x6A09_E667_F3BC_C909);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// `k` distinct indices of `0..n` drawn reproducibly from `seed`, sorted
-/// (all of them if `k >= n`).
-pub fn random_subset(n: usize, k: usize, seed: u64) -> Vec<u32> {
-    if k >= n {
-        return (0..n as u32).collect();
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut idx: Vec<u32> = (0..n as u32).collect();
-    for i in 0..k {
-        let j = rng.random_range(i..n);
-        idx.swap(i, j);
-    }
-    idx.truncate(k);
-    idx.sort_unstable();
-    idx
-}
-
 /// Row-wise softmax of `n x q` logits, in place.
 pub(crate) fn softmax_rows(data: &mut [f32], q: usize) {
     data.par_chunks_mut(q).for_each(|row| {
@@ -105,14 +77,14 @@ impl Segmenter {
         labels: &LabelConfig,
         device: &Device,
     ) -> Result<Segmenter> {
-        let run = model::load_run_config(run_dir)?;
+        let run = arch::load_run_config(run_dir)?;
         run.check_compatible(
             &run_dir.join(CONFIG_FILE),
             labels.num_classes(),
             &labels.fingerprint(),
         )?;
         let plain = device.clone().inner();
-        let net = model::load_weights(&run.net, &run_dir.join(which.file_name()), &plain)?;
+        let net = arch::load_weights(&run.net, &run_dir.join(which.file_name()), &plain)?;
         Ok(Segmenter::from_net(run, net, &plain))
     }
 
@@ -128,7 +100,7 @@ impl Segmenter {
 
     /// A freshly initialised (untrained) network of shape `arch`, for
     /// timing: the cost of a forward pass does not depend on the weights.
-    pub fn untrained(arch: &crate::ArchConfig, device: &Device) -> Segmenter {
+    pub fn untrained(arch: &arch::ArchConfig, device: &Device) -> Segmenter {
         let plain = device.clone().inner();
         let run = SegRunConfig {
             p2net_version: crate::P2NET_VERSION.to_string(),
@@ -137,7 +109,7 @@ impl Segmenter {
             label_config_fingerprint: String::new(),
             train_sequences: Vec::new(),
             val_sequences: Vec::new(),
-            dataset: Default::default(),
+            extra: serde_json::Value::Null,
         };
         let net = arch.init(&plain, 0);
         Segmenter::from_net(run, net, &plain)
@@ -167,7 +139,7 @@ impl Segmenter {
         self.run_prepared(&p)
     }
 
-    fn run_prepared(&self, p: &model::Prepared) -> Vec<f32> {
+    fn run_prepared(&self, p: &arch::Prepared) -> Vec<f32> {
         let logits = self.net.forward(p, &self.device);
         let mut data = logits
             .into_data()
@@ -269,7 +241,7 @@ pub fn predict_sequence(
 ) -> Result<PredictSummary> {
     let q = labels.num_classes();
     if q != seg.q() {
-        return Err(SegError::Input(format!(
+        return Err(ModelError::Input(format!(
             "the model gives {} classes, the label config has {q}",
             seg.q()
         )));

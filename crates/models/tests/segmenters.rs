@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use p2net_kitti::{Dataset, LabelConfig, Scan, ScoreDtype, read_labels, read_scores};
-use p2net_segmenters::{
+use p2net_models::segmenters::{
     ArchConfig, Device, PointNet2Config, PointNetConfig, SaLevel, Segmenter, TrainEvent,
     TrainOptions, TrainSettings, Which, load_run_config, predict_sequence, train,
 };
@@ -179,7 +179,7 @@ fn pointnet_learns_toy_problem_and_predicts_every_point() {
     })
     .unwrap();
     assert_eq!(steps, 4 * 12);
-    assert_eq!(summary.reports.len(), 4);
+    assert_eq!(summary.run.reports.len(), 4);
     for f in [
         "config.json",
         "metrics.csv",
@@ -271,8 +271,8 @@ fn checkpoint_round_trip_and_resume() {
         opts.resume = true;
         opts.settings.epochs = 2;
         let s = train(&opts, &device, &mut |_| {}).unwrap();
-        assert_eq!(s.start_epoch, 1);
-        assert_eq!(s.reports.len(), 1);
+        assert_eq!(s.run.start_epoch, 1);
+        assert_eq!(s.run.reports.len(), 1);
         let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
         assert_eq!(metrics.lines().count(), 3, "{metrics}");
         assert_eq!(load_run_config(&run).unwrap().train.epochs, 2);

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use burn::tensor::{Tensor, TensorData};
 use p2net_kitti::Dataset;
-use p2net_segmenters::{
+use p2net_models::segmenters::{
     ArchConfig, Device, PointNet2Config, PointNetConfig, Segmenter, nets::PointNet,
 };
 
@@ -37,7 +37,7 @@ fn main() {
     ] {
         let seg = Segmenter::untrained(&arch, &device).with_points(points);
         let _ = seg.infer_frame(&scan, 0).unwrap();
-        let mut tot = p2net_segmenters::FrameTiming::default();
+        let mut tot = p2net_models::segmenters::FrameTiming::default();
         for r in 0..reps {
             let (_, t) = seg.infer_frame(&scan, r as u64).unwrap();
             tot.add(&t);
@@ -74,7 +74,7 @@ fn main() {
                 let a1 = g.clone().swap_dims(0, 1).max_dim(1);
                 let _ = a1.into_data();
                 let tb = ta.elapsed().as_secs_f64();
-                let a2 = p2net_segmenters::nets::max_rows(g.clone());
+                let a2 = p2net_models::segmenters::nets::max_rows(g.clone());
                 let _ = a2.into_data();
                 let tc = ta.elapsed().as_secs_f64() - tb;
                 println!(
@@ -83,7 +83,7 @@ fn main() {
                     1e3 * tc
                 );
                 let t2 = t.elapsed().as_secs_f64();
-                let gm = p2net_segmenters::nets::max_rows(g);
+                let gm = p2net_models::segmenters::nets::max_rows(g);
                 let _ = gm.clone().into_data();
                 let t3 = t.elapsed().as_secs_f64();
                 let hl = net.head_norm.forward(net.head_local.forward(local))

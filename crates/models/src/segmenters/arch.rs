@@ -1,28 +1,20 @@
-//! Architecture choice, frame preparation, run configuration and weights.
+//! Architecture choice, frame preparation, the network of either kind and
+//! its weights.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::store::{ModuleRecord, ModuleSnapshot, SafetensorsStore};
-
-use burn::tensor::{Bytes, Device, Gradients, Tensor, TensorData};
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, SegError};
-use crate::nets::{IN_CHANNELS, Pn2Geometry, PointNet, PointNet2, PointNet2Config, PointNetConfig};
-
-pub const CONFIG_FILE: &str = "config.json";
-pub const METRICS_FILE: &str = "metrics.csv";
-pub const LAST_WEIGHTS: &str = "last.safetensors";
-pub const BEST_WEIGHTS: &str = "best.safetensors";
-pub(crate) const STATE_DIR: &str = "state";
-pub(crate) const STATE_MODEL: &str = "model.bpk";
-pub(crate) const STATE_OPTIM: &str = "optim.bpk";
-pub(crate) const STATE_PROGRESS: &str = "progress.json";
-pub(crate) const METRICS_HEADER: &str = "epoch,loss,lr,val_miou,seconds";
+use crate::engine::rundir::{self, NetShape, RunConfig};
+use crate::error::{ModelError, Result};
+use crate::segmenters::nets::{
+    IN_CHANNELS, Pn2Geometry, PointNet, PointNet2, PointNet2Config, PointNetConfig,
+};
 
 /// Which network, with its shape.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,7 +76,7 @@ impl ArchConfig {
             ArchConfig::PointNet(c) => c.validate(),
             ArchConfig::PointNet2(c) => c.validate(),
         }
-        .map_err(SegError::Input)
+        .map_err(ModelError::Input)
     }
 
     /// The network input of the points of one frame: `[n, 4]` rows of
@@ -107,7 +99,7 @@ impl ArchConfig {
     }
 
     /// A freshly initialised network, drawn from a ChaCha8 stream seeded
-    /// with `seed` (see [`crate::nets::seeded_linear`]).
+    /// with `seed` (see [`crate::layers::seeded_linear`]).
     pub fn init(&self, device: &Device, seed: u64) -> Net {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         match self {
@@ -181,13 +173,10 @@ impl Net {
 
     /// Weights as safetensors bytes.
     pub fn to_safetensors(&self) -> std::result::Result<Vec<u8>, String> {
-        let mut store = SafetensorsStore::from_bytes(None);
         match self {
-            Net::PointNet(m) => m.save_into(&mut store),
-            Net::PointNet2(m) => m.save_into(&mut store),
+            Net::PointNet(m) => rundir::module_to_safetensors(m),
+            Net::PointNet2(m) => rundir::module_to_safetensors(m),
         }
-        .map_err(|e| e.to_string())?;
-        store.get_bytes().map_err(|e| e.to_string())
     }
 
     /// A network of shape `arch` with the weights of safetensors bytes;
@@ -198,247 +187,65 @@ impl Net {
         device: &Device,
     ) -> std::result::Result<Net, String> {
         let mut net = arch.init(device, 0);
-        let mut store = SafetensorsStore::from_bytes(Some(bytes));
-        let result = match &mut net {
-            Net::PointNet(m) => m.load_from(&mut store),
-            Net::PointNet2(m) => m.load_from(&mut store),
-        }
-        .map_err(|e| e.to_string())?;
-        if !result.errors.is_empty() || !result.missing.is_empty() {
-            return Err(format!(
-                "weights do not fit the network: errors {:?}, missing {:?}",
-                result.errors, result.missing
-            ));
+        match &mut net {
+            Net::PointNet(m) => rundir::module_from_safetensors(m, bytes)?,
+            Net::PointNet2(m) => rundir::module_from_safetensors(m, bytes)?,
         }
         Ok(net)
     }
 
     pub(crate) fn state_bytes(&self) -> std::result::Result<Vec<u8>, String> {
-        let rec = match self {
-            Net::PointNet(m) => m.clone().into_record(),
-            Net::PointNet2(m) => m.clone().into_record(),
-        };
-        rec.into_bytes()
-            .map(|b| b.to_vec())
-            .map_err(|e| format!("{e:?}"))
+        match self {
+            Net::PointNet(m) => rundir::module_state_bytes(m),
+            Net::PointNet2(m) => rundir::module_state_bytes(m),
+        }
     }
 
     pub(crate) fn load_state(self, bytes: Vec<u8>) -> std::result::Result<Net, String> {
-        let record =
-            ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format!("{e:?}"))?;
         Ok(match self {
-            Net::PointNet(m) => {
-                Net::PointNet(m.try_load_record(record).map_err(|e| format!("{e:?}"))?)
-            }
-            Net::PointNet2(m) => {
-                Net::PointNet2(m.try_load_record(record).map_err(|e| format!("{e:?}"))?)
-            }
+            Net::PointNet(m) => Net::PointNet(rundir::module_load_state(m, bytes)?),
+            Net::PointNet2(m) => Net::PointNet2(rundir::module_load_state(m, bytes)?),
         })
     }
 }
 
-/// Training settings (the paper's Table II: PointNet 50,000 points, lr
-/// 0.01; PointNet++ 45,000 points, lr 0.003; 47 epochs; lr decay 0.9 per
-/// epoch). Adam with burn's defaults.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainSettings {
-    pub epochs: usize,
-    /// Points sampled per frame and step (all of a frame if it has fewer);
-    /// also the number of points the network takes at inference.
-    pub points: usize,
-    pub lr: f64,
-    pub lr_decay: f64,
-    pub seed: u64,
-    /// Validate on every `val_stride`-th frame of the validation sequences.
-    #[serde(default = "one")]
-    pub val_stride: usize,
-    /// Frames prepared ahead of the network by the loader thread.
-    #[serde(default = "two")]
-    pub prefetch: usize,
-}
+/// A base-segmenter run's configuration (`RUN/config.json`).
+pub type SegRunConfig = RunConfig<ArchConfig>;
 
-fn one() -> usize {
-    1
-}
-fn two() -> usize {
-    2
-}
-
-impl TrainSettings {
-    /// The paper's settings for an architecture (`"pointnet"` or
-    /// `"pointnet2"`).
-    pub fn paper(arch: &str) -> TrainSettings {
-        let (points, lr) = if arch == "pointnet2" {
-            (45_000, 0.003)
-        } else {
-            (50_000, 0.01)
-        };
-        TrainSettings {
-            epochs: 47,
-            points,
-            lr,
-            lr_decay: 0.9,
-            seed: 0,
-            val_stride: 1,
-            prefetch: 2,
-        }
+impl NetShape for ArchConfig {
+    const COMMAND: &'static str = "train-base";
+    fn q(&self) -> usize {
+        ArchConfig::q(self)
     }
-
-    /// `lr * lr_decay ^ epoch` (epochs from 0).
-    pub fn lr_at(&self, epoch: usize) -> f64 {
-        self.lr * self.lr_decay.powi(epoch as i32)
+    fn check(&self) -> Result<()> {
+        self.validate()
     }
-}
-
-/// Everything that defines a run; `RUN/config.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SegRunConfig {
-    pub p2net_version: String,
-    pub net: ArchConfig,
-    pub train: TrainSettings,
-    /// `LabelConfig::fingerprint()` of the label configuration trained
-    /// under.
-    pub label_config_fingerprint: String,
-    pub train_sequences: Vec<String>,
-    pub val_sequences: Vec<String>,
-    /// The training dataset (recorded, not compared on resume).
-    #[serde(default)]
-    pub dataset: PathBuf,
-}
-
-impl SegRunConfig {
-    /// Refuses a run made for another number of classes or another label
-    /// configuration.
-    pub fn check_compatible(&self, path: &Path, q: usize, fingerprint: &str) -> Result<()> {
-        if self.net.q() != q {
-            return Err(SegError::Mismatch {
-                path: path.to_path_buf(),
-                what: "q (number of classes)".into(),
-                expected: q.to_string(),
-                found: self.net.q().to_string(),
-            });
-        }
-        if self.label_config_fingerprint != fingerprint {
-            return Err(SegError::Mismatch {
-                path: path.to_path_buf(),
-                what: "label-config fingerprint".into(),
-                expected: fingerprint.into(),
-                found: self.label_config_fingerprint.clone(),
-            });
-        }
-        Ok(())
-    }
-
-    /// What a resumed run must share with the one on disk: everything but
-    /// the number of epochs, the prefetch depth and the dataset path.
-    pub(crate) fn check_resumable(&self, path: &Path, wanted: &SegRunConfig) -> Result<()> {
-        self.check_compatible(path, wanted.net.q(), &wanted.label_config_fingerprint)?;
-        let mismatch = |what: &str, expected: String, found: String| SegError::Mismatch {
-            path: path.to_path_buf(),
-            what: what.into(),
-            expected,
-            found,
-        };
-        if self.net != wanted.net {
-            return Err(mismatch(
-                "network",
-                format!("{:?}", wanted.net),
-                format!("{:?}", self.net),
-            ));
-        }
-        let (mut a, mut b) = (self.train.clone(), wanted.train.clone());
-        (a.epochs, b.epochs, a.prefetch, b.prefetch) = (0, 0, 0, 0);
-        if a != b {
-            return Err(mismatch(
-                "training settings",
-                format!("{b:?}"),
-                format!("{a:?}"),
-            ));
-        }
-        if self.train_sequences != wanted.train_sequences
-            || self.val_sequences != wanted.val_sequences
-        {
-            return Err(mismatch(
-                "sequences (train / val)",
-                format!(
-                    "{} / {}",
-                    wanted.train_sequences.join(","),
-                    wanted.val_sequences.join(",")
-                ),
-                format!(
-                    "{} / {}",
-                    self.train_sequences.join(","),
-                    self.val_sequences.join(",")
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// Which weights of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Which {
-    /// Best validation mIoU (`best.safetensors`).
-    Best,
-    /// Last finished epoch (`last.safetensors`).
-    Last,
-}
-
-impl Which {
-    pub fn file_name(self) -> &'static str {
+    fn macs_per_point(&self) -> Option<u64> {
         match self {
-            Which::Best => BEST_WEIGHTS,
-            Which::Last => LAST_WEIGHTS,
+            ArchConfig::PointNet(c) => Some(c.macs_per_point()),
+            // Its grouped MLPs run on more rows than the frame has points.
+            ArchConfig::PointNet2(_) => None,
         }
     }
-}
-
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| SegError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| SegError::file(path, format!("bad JSON: {e}")))
-}
-
-pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value)
-        .map_err(|e| SegError::file(path, format!("cannot serialise: {e}")))?;
-    text.push('\n');
-    p2net_kitti::atomic_write_bytes(path, text.as_bytes())?;
-    Ok(())
 }
 
 /// `RUN/config.json` of a `p2net train-base` run.
 pub fn load_run_config(run_dir: &Path) -> Result<SegRunConfig> {
-    let path = run_dir.join(CONFIG_FILE);
-    if !path.is_file() {
-        return Err(SegError::file(
-            &path,
-            "not found: is this a `p2net train-base` run directory?",
-        ));
-    }
-    read_json(&path)
-}
-
-pub(crate) fn save_weights(net: &Net, path: &Path) -> Result<()> {
-    let bytes = net
-        .to_safetensors()
-        .map_err(|e| SegError::file(path, format!("cannot serialise weights: {e}")))?;
-    p2net_kitti::atomic_write_bytes(path, &bytes)?;
-    Ok(())
+    rundir::load_config::<ArchConfig>(run_dir)
 }
 
 pub(crate) fn load_weights(arch: &ArchConfig, path: &Path, device: &Device) -> Result<Net> {
     if !path.is_file() {
-        return Err(SegError::file(path, "weights not found"));
+        return Err(ModelError::file(path, "weights not found"));
     }
-    let bytes = std::fs::read(path).map_err(|e| SegError::io(path, e))?;
-    Net::from_safetensors(arch, bytes, device).map_err(|e| SegError::file(path, e))
+    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    Net::from_safetensors(arch, bytes, device).map_err(|e| ModelError::file(path, e))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nets::SaLevel;
+    use crate::segmenters::nets::SaLevel;
 
     fn host(t: Tensor<2>) -> Vec<f32> {
         t.into_data()

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use p2net_kitti::Dataset;
-use p2net_segmenters::{ArchConfig, geom, random_subset};
+use p2net_models::segmenters::{ArchConfig, geom, random_subset};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
