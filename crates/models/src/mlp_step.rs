@@ -76,37 +76,36 @@ fn matmul(
     }
 }
 
-/// Sums over the rows of `n x c` data of `f(row, column, value)` for two
-/// quantities at once, in f64, reduced in a fixed order (deterministic).
-fn column_sums2(
-    data: &[f32],
-    c: usize,
-    f: impl Fn(usize, usize, f32) -> (f64, f64) + Sync,
-) -> (Vec<f64>, Vec<f64>) {
-    let parts: Vec<(Vec<f64>, Vec<f64>)> = data
+/// Adds per-chunk column sums (f32 within a chunk of [`ROWS`] rows, so
+/// that the loops vectorise; f64 across chunks, in a fixed order, so the
+/// result does not depend on the thread count).
+fn reduce(parts: Vec<(Vec<f32>, Vec<f32>)>, c: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut s1, mut s2) = (vec![0.0f64; c], vec![0.0f64; c]);
+    for (a, b) in parts {
+        for j in 0..c {
+            s1[j] += a[j] as f64;
+            s2[j] += b[j] as f64;
+        }
+    }
+    (s1, s2)
+}
+
+/// Column sums and sums of squares of `n x c` data.
+fn column_moments(data: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
+    let parts = data
         .par_chunks(ROWS * c)
-        .enumerate()
-        .map(|(chunk, block)| {
-            let (mut s1, mut s2) = (vec![0.0f64; c], vec![0.0f64; c]);
-            for (r, row) in block.chunks_exact(c).enumerate() {
-                let i = chunk * ROWS + r;
-                for (j, &v) in row.iter().enumerate() {
-                    let (a, b) = f(i, j, v);
-                    s1[j] += a;
-                    s2[j] += b;
+        .map(|block| {
+            let (mut s1, mut s2) = (vec![0.0f32; c], vec![0.0f32; c]);
+            for row in block.chunks_exact(c) {
+                for j in 0..c {
+                    s1[j] += row[j];
+                    s2[j] += row[j] * row[j];
                 }
             }
             (s1, s2)
         })
         .collect();
-    let (mut s1, mut s2) = (vec![0.0f64; c], vec![0.0f64; c]);
-    for (a, b) in parts {
-        for j in 0..c {
-            s1[j] += a[j];
-            s2[j] += b[j];
-        }
-    }
-    (s1, s2)
+    reduce(parts, c)
 }
 
 /// What one step computed: the loss, and per parameter its gradient.
@@ -164,7 +163,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         let (w, d_in, c) = (&weights[i].0, weights[i].1, weights[i].2);
         let mut z = vec![0.0f32; n * c];
         matmul(n, c, d_in, &mut z, &acts[i], false, w, false);
-        let (s1, s2) = column_sums2(&z, c, |_, _, v| (v as f64, v as f64 * v as f64));
+        let (s1, s2) = column_moments(&z, c);
         let mean: Vec<f64> = s1.iter().map(|s| s / n as f64).collect();
         let var: Vec<f64> = s2
             .iter()
@@ -242,7 +241,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
     let mut dw = vec![0.0f32; d_last * q];
     matmul(d_last, q, n, &mut dw, &acts[last], true, &g, false);
     out.weight[last] = dw;
-    let (db, _) = column_sums2(&g, q, |_, _, v| (v as f64, 0.0));
+    let (db, _) = column_moments(&g, q);
     out.last_bias = db.iter().map(|&v| v as f32).collect();
     let mut da = vec![0.0f32; n * d_last];
     matmul(n, d_last, q, &mut da, &g, false, w_last, true);
@@ -253,21 +252,30 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         let a = acts.pop().expect("one per layer");
         let (mean, inv_std) = &norm[i];
         let gamma = host(model.norms[i].gamma.val());
-        // Masked gradient in place, with the beta and gamma sums.
-        da.par_chunks_mut(ROWS * c)
+        // The ReLU mask applied in place, with the beta and gamma sums.
+        let parts = da
+            .par_chunks_mut(ROWS * c)
             .zip(a.par_chunks(ROWS * c))
-            .for_each(|(d, a)| {
-                for (v, &av) in d.iter_mut().zip(a) {
-                    if av <= 0.0 {
-                        *v = 0.0;
+            .zip(z.par_chunks(ROWS * c))
+            .map(|((d, a), z)| {
+                let (mut sb, mut sg) = (vec![0.0f32; c], vec![0.0f32; c]);
+                for ((dr, ar), zr) in d
+                    .chunks_exact_mut(c)
+                    .zip(a.chunks_exact(c))
+                    .zip(z.chunks_exact(c))
+                {
+                    for j in 0..c {
+                        let v = if ar[j] > 0.0 { dr[j] } else { 0.0 };
+                        dr[j] = v;
+                        sb[j] += v;
+                        sg[j] += v * (zr[j] - mean[j]) * inv_std[j];
                     }
                 }
-            });
+                (sb, sg)
+            })
+            .collect();
         drop(a);
-        let (dbeta, dgamma) = column_sums2(&da, c, |r, j, v| {
-            let xhat = (z[r * c + j] - mean[j]) * inv_std[j];
-            (v as f64, v as f64 * xhat as f64)
-        });
+        let (dbeta, dgamma) = reduce(parts, c);
         let inv_n = 1.0 / n as f64;
         let k1: Vec<f32> = (0..c).map(|j| gamma[j] * inv_std[j]).collect();
         let mb: Vec<f32> = dbeta.iter().map(|&v| (v * inv_n) as f32).collect();
@@ -346,4 +354,109 @@ pub(crate) fn step(
         update(&bn.running_var, &g.var[i]);
     }
     (optim.step(lr, model, grads), g.loss)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::NetConfig;
+    use burn::nn::loss::CrossEntropyLossConfig;
+    use burn::tensor::Int;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn close(what: &str, a: &[f32], b: &[f32]) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 2e-3 * scale,
+                "{what}[{i}]: by hand {x}, burn autodiff {y} (scale {scale})"
+            );
+        }
+    }
+
+    /// The hand-written loss and gradients equal burn's autodiff of the
+    /// same network (burn BatchNorm in training mode, cross-entropy with
+    /// train id 0 ignored) on a random batch, and so do the running
+    /// statistics after the step.
+    #[test]
+    fn gradients_match_burn_autodiff() {
+        let seed = 7;
+        println!("seed {seed}");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let config = NetConfig {
+            q: 5,
+            k: 1,
+            hidden: vec![16, 24, 8],
+        };
+        let (n, cols) = (700, config.input_dim());
+        let batch = TrainFrame {
+            n,
+            cols,
+            features: (0..n * cols).map(|_| rng.random_range(-2.0..2.0)).collect(),
+            labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
+        };
+        let ad = Device::flex().autodiff();
+        let model = P2Net::new(&config, &ad, 3).unwrap();
+        let ours = gradients(&model, &batch);
+
+        let x = Tensor::<2>::from_data(TensorData::new(batch.features.clone(), [n, cols]), &ad);
+        let y = Tensor::<1, Int>::from_data(
+            TensorData::new(
+                batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
+                [n],
+            ),
+            &ad,
+        );
+        let reference = P2Net::new(&config, &ad, 3).unwrap();
+        let mut h = x;
+        let last = reference.layers.len() - 1;
+        for (i, layer) in reference.layers.iter().enumerate() {
+            h = layer.forward(h);
+            if i < last {
+                h = burn::tensor::activation::relu(reference.norms[i].forward(h));
+            }
+        }
+        let loss = CrossEntropyLossConfig::new()
+            .with_pad_tokens(Some(vec![0]))
+            .init(&ad)
+            .forward(h, y);
+        let loss_value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &reference);
+        assert!(
+            (ours.loss - loss_value).abs() < 1e-4 * loss_value,
+            "{} vs {loss_value}",
+            ours.loss
+        );
+        for (i, layer) in reference.layers.iter().enumerate() {
+            let g = host(grads.get::<2>(layer.weight.id).unwrap());
+            close(&format!("layer {i} weight"), &ours.weight[i], &g);
+        }
+        let b = reference.layers[last].bias.as_ref().unwrap();
+        close(
+            "last bias",
+            &ours.last_bias,
+            &host(grads.get::<1>(b.id).unwrap()),
+        );
+        for (i, bn) in reference.norms.iter().enumerate() {
+            close(
+                &format!("norm {i} gamma"),
+                &ours.gamma[i],
+                &host(grads.get::<1>(bn.gamma.id).unwrap()),
+            );
+            close(
+                &format!("norm {i} beta"),
+                &ours.beta[i],
+                &host(grads.get::<1>(bn.beta.id).unwrap()),
+            );
+            // burn's running mean after one step from 0: momentum x batch mean.
+            let rm = host(bn.running_mean.value_sync());
+            let want: Vec<f32> = ours.mean[i]
+                .iter()
+                .map(|m| m * bn.momentum as f32)
+                .collect();
+            close(&format!("norm {i} running mean"), &want, &rm);
+        }
+    }
 }
