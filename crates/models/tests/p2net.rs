@@ -397,3 +397,46 @@ fn resume_continues_from_the_last_epoch() {
         assert!((ra.loss - rb.loss).abs() < 1e-4 * ra.loss.max(1.0));
     }
 }
+
+/// `frames_per_step = 2`: half the steps, each of two frames' points; the
+/// warm-up estimate comes before the first step and counts those steps;
+/// the run still fits the toy problem.
+#[test]
+fn several_frames_per_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let val = toy_frame(500, 999);
+    let mut config = toy_config(6);
+    config.train.frames_per_step = 2;
+    let source = toy_source();
+    let mut events = Vec::new();
+    let summary = train(
+        dir.path(),
+        &config,
+        false,
+        &Device::flex(),
+        &source,
+        &mut |_, net: &FoldedNet| Ok(accuracy(net, &val)),
+        &mut |ev| match ev {
+            p2net_models::TrainEvent::Estimate(e) => {
+                assert!(e.seconds_per_step > 0.0 && e.matmul_gflops > 0.0, "{e:?}");
+                events.push(format!("estimate {} steps", e.steps_per_epoch));
+            }
+            p2net_models::TrainEvent::Step { steps, .. } => events.push(format!("step of {steps}")),
+            _ => {}
+        },
+    )
+    .unwrap();
+    // 6 frames of 600 points, 400 sampled each: 3 steps of 800 points.
+    assert_eq!(events[0], "estimate 3 steps");
+    assert_eq!(events.len(), 1 + 6 * 3);
+    assert!(events[1..].iter().all(|e| e == "step of 3"), "{events:?}");
+    let last = summary.reports.last().unwrap();
+    assert!(last.val_miou > 0.9, "validation accuracy {}", last.val_miou);
+    assert!(last.points_per_s > 0.0);
+    assert!(last.matmul_fraction.unwrap() > 0.0);
+    // A resume with another frames-per-step is refused: it changes training.
+    let mut other = config.clone();
+    other.train.frames_per_step = 1;
+    let err = run_toy(dir.path(), &other, true, &val, &RefCell::new(Vec::new())).unwrap_err();
+    assert!(err.to_string().contains("training settings"), "{err}");
+}
