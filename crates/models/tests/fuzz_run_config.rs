@@ -43,6 +43,8 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
                         lr_decay: decay as f64 / 1024.0,
                         seed,
                         prefetch,
+                        val_stride: 1 + seed as usize % 3,
+                        frames_per_step: 1 + prefetch % 2,
                     },
                     label_config_fingerprint: fp,
                     train_sequences: train,

@@ -5,8 +5,8 @@ use std::cell::RefCell;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use p2net_models::{
-    FoldedNet, FrameSource, ModelError, NetConfig, P2Net, PointSampler, RunConfig, SourceError,
-    TrainFrame, TrainSettings, Which, load_model, train,
+    FoldedNet, ModelError, NetConfig, P2Net, PointSampler, RunConfig, SourceError, TrainFrame,
+    TrainSettings, TrainSource, Which, load_model, train,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -166,7 +166,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
     }
 }
 
-impl FrameSource for Toy {
+impl TrainSource<TrainFrame> for Toy {
     fn num_frames(&self) -> usize {
         self.frames.len()
     }
@@ -189,7 +189,9 @@ fn toy_config(epochs: usize) -> RunConfig {
             lr: 0.01,
             lr_decay: 0.9,
             seed: 11,
+            val_stride: 1,
             prefetch: 2,
+            frames_per_step: 1,
         },
         label_config_fingerprint: "toy-fingerprint".into(),
         train_sequences: vec!["00".into()],
@@ -276,7 +278,10 @@ fn toy_training_fits_and_round_trips() {
     // metrics.csv and config.json.
     let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "epoch,loss,lr,val_miou,seconds");
+    assert_eq!(
+        lines[0],
+        "epoch,loss,lr,val_miou,seconds,points_per_s,matmul_fraction"
+    );
     assert_eq!(lines.len(), 7);
     let cfg = p2net_models::load_run_config(dir.path()).unwrap();
     assert_eq!(cfg, config);
@@ -391,4 +396,47 @@ fn resume_continues_from_the_last_epoch() {
     for (ra, rb) in a.reports.iter().zip(b1.reports.iter().chain(&b2.reports)) {
         assert!((ra.loss - rb.loss).abs() < 1e-4 * ra.loss.max(1.0));
     }
+}
+
+/// `frames_per_step = 2`: half the steps, each of two frames' points; the
+/// warm-up estimate comes before the first step and counts those steps;
+/// the run still fits the toy problem.
+#[test]
+fn several_frames_per_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let val = toy_frame(500, 999);
+    let mut config = toy_config(6);
+    config.train.frames_per_step = 2;
+    let source = toy_source();
+    let mut events = Vec::new();
+    let summary = train(
+        dir.path(),
+        &config,
+        false,
+        &Device::flex(),
+        &source,
+        &mut |_, net: &FoldedNet| Ok(accuracy(net, &val)),
+        &mut |ev| match ev {
+            p2net_models::TrainEvent::Estimate(e) => {
+                assert!(e.seconds_per_step > 0.0 && e.matmul_gflops > 0.0, "{e:?}");
+                events.push(format!("estimate {} steps", e.steps_per_epoch));
+            }
+            p2net_models::TrainEvent::Step { steps, .. } => events.push(format!("step of {steps}")),
+            _ => {}
+        },
+    )
+    .unwrap();
+    // 6 frames of 600 points, 400 sampled each: 3 steps of 800 points.
+    assert_eq!(events[0], "estimate 3 steps");
+    assert_eq!(events.len(), 1 + 6 * 3);
+    assert!(events[1..].iter().all(|e| e == "step of 3"), "{events:?}");
+    let last = summary.reports.last().unwrap();
+    assert!(last.val_miou > 0.9, "validation accuracy {}", last.val_miou);
+    assert!(last.points_per_s > 0.0);
+    assert!(last.matmul_fraction.unwrap() > 0.0);
+    // A resume with another frames-per-step is refused: it changes training.
+    let mut other = config.clone();
+    other.train.frames_per_step = 1;
+    let err = run_toy(dir.path(), &other, true, &val, &RefCell::new(Vec::new())).unwrap_err();
+    assert!(err.to_string().contains("training settings"), "{err}");
 }

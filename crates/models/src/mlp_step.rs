@@ -1,0 +1,462 @@
+//! P²Net's training step on the CPU, forward and backward by hand.
+//!
+//! P²Net is a plain per-point MLP (Linear, BatchNorm, ReLU; a last Linear),
+//! so its gradients have a closed form, and computing them directly takes
+//! each activation through memory a few times instead of the dozen-odd
+//! passes of burn's autodiff graph (broadcasts, reductions, transposes, each
+//! with its backward), which dominated the step outside the matrix
+//! products. Per BatchNorm layer: forward one pass for the column
+//! statistics and one for normalise + ReLU; backward one pass for the
+//! masked gradient with the gamma / beta sums and one for the input
+//! gradient. The matrix products are the gemm kernels burn flex itself
+//! uses, spread over the rayon threads. The Linear bias before a BatchNorm
+//! is left out of the step (the batch mean removes it exactly, so its
+//! gradient is zero) and added to the running mean, so the folded network
+//! is the same. The gradients go to burn's Adam, so optimizer state,
+//! checkpoints and resume are the engine's.
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
+
+use crate::net::{P2Net, host};
+use crate::train::TrainFrame;
+
+/// Rows per work item of the element-wise passes.
+const ROWS: usize = 256;
+
+/// `dst (m x n) = op(a) (m x k) * op(b) (k x n)`, all row-major; `a_t`:
+/// `a` holds the transpose of `op(a)` (`k x m`), `b_t` likewise (`n x k`).
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+) {
+    assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    let (a_cs, a_rs) = if a_t {
+        (m as isize, 1)
+    } else {
+        (1, k as isize)
+    };
+    let (b_cs, b_rs) = if b_t {
+        (k as isize, 1)
+    } else {
+        (1, n as isize)
+    };
+    // SAFETY: the strides describe the row-major buffers checked above;
+    // dst does not alias a or b.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::Rayon(0),
+        );
+    }
+}
+
+/// Adds per-chunk column sums (f32 within a chunk of [`ROWS`] rows, so
+/// that the loops vectorise; f64 across chunks, in a fixed order, so the
+/// result does not depend on the thread count).
+fn reduce(parts: Vec<(Vec<f32>, Vec<f32>)>, c: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut s1, mut s2) = (vec![0.0f64; c], vec![0.0f64; c]);
+    for (a, b) in parts {
+        for j in 0..c {
+            s1[j] += a[j] as f64;
+            s2[j] += b[j] as f64;
+        }
+    }
+    (s1, s2)
+}
+
+/// Column sums and sums of squares of `n x c` data.
+fn column_moments(data: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
+    let parts = data
+        .par_chunks(ROWS * c)
+        .map(|block| {
+            let (mut s1, mut s2) = (vec![0.0f32; c], vec![0.0f32; c]);
+            for row in block.chunks_exact(c) {
+                for j in 0..c {
+                    s1[j] += row[j];
+                    s2[j] += row[j] * row[j];
+                }
+            }
+            (s1, s2)
+        })
+        .collect();
+    reduce(parts, c)
+}
+
+/// What one step computed: the loss, and per parameter its gradient.
+pub(crate) struct StepGrads {
+    pub loss: f64,
+    /// Per layer: `[d_in, d_out]` weight gradient.
+    pub weight: Vec<Vec<f32>>,
+    /// The last layer's bias gradient.
+    pub last_bias: Vec<f32>,
+    /// Per BatchNorm: gamma and beta gradients.
+    pub gamma: Vec<Vec<f32>>,
+    pub beta: Vec<Vec<f32>>,
+    /// Per BatchNorm: the batch mean (bias included) and biased variance.
+    pub mean: Vec<Vec<f32>>,
+    pub var: Vec<Vec<f32>>,
+}
+
+/// Loss and gradients of `model` on `batch` (mean cross-entropy over the
+/// rows with a label other than 0, BatchNorm with batch statistics).
+pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
+    let n = batch.n;
+    let last = model.layers.len() - 1;
+    let weights: Vec<(Vec<f32>, usize, usize)> = model
+        .layers
+        .iter()
+        .map(|l| {
+            let [d_in, d_out] = l.weight.val().dims();
+            (host(l.weight.val()), d_in, d_out)
+        })
+        .collect();
+    let biases: Vec<Vec<f32>> = model
+        .layers
+        .iter()
+        .map(|l| match &l.bias {
+            Some(b) => host(b.val()),
+            None => vec![0.0; l.weight.val().dims()[1]],
+        })
+        .collect();
+
+    // Forward: acts[i] is the input of layer i; pre[i] its BatchNorm input.
+    let mut acts: Vec<Vec<f32>> = Vec::with_capacity(last + 1);
+    acts.push(batch.features.clone());
+    let mut pre: Vec<Vec<f32>> = Vec::with_capacity(last);
+    let mut norm: Vec<(Vec<f32>, Vec<f32>)> = Vec::with_capacity(last); // mean, inv_std
+    let mut out = StepGrads {
+        loss: 0.0,
+        weight: vec![Vec::new(); last + 1],
+        last_bias: Vec::new(),
+        gamma: vec![Vec::new(); last],
+        beta: vec![Vec::new(); last],
+        mean: Vec::with_capacity(last),
+        var: Vec::with_capacity(last),
+    };
+    for (i, bn) in model.norms.iter().enumerate() {
+        let (w, d_in, c) = (&weights[i].0, weights[i].1, weights[i].2);
+        let mut z = vec![0.0f32; n * c];
+        matmul(n, c, d_in, &mut z, &acts[i], false, w, false);
+        let (s1, s2) = column_moments(&z, c);
+        let mean: Vec<f64> = s1.iter().map(|s| s / n as f64).collect();
+        let var: Vec<f64> = s2
+            .iter()
+            .zip(&mean)
+            .map(|(s, m)| (s / n as f64 - m * m).max(0.0))
+            .collect();
+        let inv_std: Vec<f64> = var.iter().map(|v| 1.0 / (v + bn.epsilon).sqrt()).collect();
+        let gamma = host(bn.gamma.val());
+        let beta = host(bn.beta.val());
+        let scale: Vec<f32> = (0..c)
+            .map(|j| (gamma[j] as f64 * inv_std[j]) as f32)
+            .collect();
+        let shift: Vec<f32> = (0..c)
+            .map(|j| (beta[j] as f64 - mean[j] * gamma[j] as f64 * inv_std[j]) as f32)
+            .collect();
+        let mut a = vec![0.0f32; n * c];
+        a.par_chunks_mut(ROWS * c)
+            .zip(z.par_chunks(ROWS * c))
+            .for_each(|(a, z)| {
+                for (ar, zr) in a.chunks_exact_mut(c).zip(z.chunks_exact(c)) {
+                    for j in 0..c {
+                        ar[j] = (zr[j] * scale[j] + shift[j]).max(0.0);
+                    }
+                }
+            });
+        out.mean.push(
+            mean.iter()
+                .zip(&biases[i])
+                .map(|(m, b)| (m + *b as f64) as f32)
+                .collect(),
+        );
+        out.var.push(var.iter().map(|&v| v as f32).collect());
+        norm.push((
+            mean.iter().map(|&m| m as f32).collect(),
+            inv_std.iter().map(|&s| s as f32).collect(),
+        ));
+        pre.push(z);
+        acts.push(a);
+    }
+    let (w_last, d_last, q) = (&weights[last].0, weights[last].1, weights[last].2);
+    let mut g = vec![0.0f32; n * q];
+    matmul(n, q, d_last, &mut g, &acts[last], false, w_last, false);
+
+    // Softmax cross-entropy; g becomes d loss / d logits.
+    let labelled = batch.labels.iter().filter(|&&l| l != 0).count().max(1) as f64;
+    let nll: f64 = g
+        .par_chunks_mut(q)
+        .zip(batch.labels.par_iter())
+        .map(|(row, &label)| {
+            if label == 0 {
+                row.fill(0.0);
+                return 0.0;
+            }
+            for (v, b) in row.iter_mut().zip(&biases[last]) {
+                *v += b;
+            }
+            let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut s = 0.0f64;
+            for v in row.iter_mut() {
+                *v = (*v - m).exp();
+                s += *v as f64;
+            }
+            let p_label = row[label as usize] as f64 / s;
+            let inv = (1.0 / (s * labelled)) as f32;
+            for v in row.iter_mut() {
+                *v *= inv;
+            }
+            row[label as usize] -= (1.0 / labelled) as f32;
+            -p_label.max(f64::MIN_POSITIVE).ln()
+        })
+        .sum();
+    out.loss = nll / labelled;
+
+    // Backward.
+    let mut dw = vec![0.0f32; d_last * q];
+    matmul(d_last, q, n, &mut dw, &acts[last], true, &g, false);
+    out.weight[last] = dw;
+    let (db, _) = column_moments(&g, q);
+    out.last_bias = db.iter().map(|&v| v as f32).collect();
+    let mut da = vec![0.0f32; n * d_last];
+    matmul(n, d_last, q, &mut da, &g, false, w_last, true);
+    drop(g);
+    for i in (0..last).rev() {
+        let (w, d_in, c) = (&weights[i].0, weights[i].1, weights[i].2);
+        let z = pre.pop().expect("one per norm");
+        let a = acts.pop().expect("one per layer");
+        let (mean, inv_std) = &norm[i];
+        let gamma = host(model.norms[i].gamma.val());
+        // The ReLU mask applied in place, with the beta and gamma sums.
+        let parts = da
+            .par_chunks_mut(ROWS * c)
+            .zip(a.par_chunks(ROWS * c))
+            .zip(z.par_chunks(ROWS * c))
+            .map(|((d, a), z)| {
+                let (mut sb, mut sg) = (vec![0.0f32; c], vec![0.0f32; c]);
+                for ((dr, ar), zr) in d
+                    .chunks_exact_mut(c)
+                    .zip(a.chunks_exact(c))
+                    .zip(z.chunks_exact(c))
+                {
+                    for j in 0..c {
+                        let v = if ar[j] > 0.0 { dr[j] } else { 0.0 };
+                        dr[j] = v;
+                        sb[j] += v;
+                        sg[j] += v * (zr[j] - mean[j]) * inv_std[j];
+                    }
+                }
+                (sb, sg)
+            })
+            .collect();
+        drop(a);
+        let (dbeta, dgamma) = reduce(parts, c);
+        let inv_n = 1.0 / n as f64;
+        let k1: Vec<f32> = (0..c).map(|j| gamma[j] * inv_std[j]).collect();
+        let mb: Vec<f32> = dbeta.iter().map(|&v| (v * inv_n) as f32).collect();
+        let mg: Vec<f32> = dgamma.iter().map(|&v| (v * inv_n) as f32).collect();
+        da.par_chunks_mut(ROWS * c)
+            .zip(z.par_chunks(ROWS * c))
+            .for_each(|(d, z)| {
+                for (dr, zr) in d.chunks_exact_mut(c).zip(z.chunks_exact(c)) {
+                    for j in 0..c {
+                        let xhat = (zr[j] - mean[j]) * inv_std[j];
+                        dr[j] = k1[j] * (dr[j] - mb[j] - xhat * mg[j]);
+                    }
+                }
+            });
+        drop(z);
+        out.beta[i] = dbeta.iter().map(|&v| v as f32).collect();
+        out.gamma[i] = dgamma.iter().map(|&v| v as f32).collect();
+        let mut dwi = vec![0.0f32; d_in * c];
+        matmul(d_in, c, n, &mut dwi, &acts[i], true, &da, false);
+        out.weight[i] = dwi;
+        if i > 0 {
+            let mut next = vec![0.0f32; n * d_in];
+            matmul(n, d_in, c, &mut next, &da, false, w, true);
+            da = next;
+        }
+    }
+    out
+}
+
+/// One Adam step of `model` on `batch` with the hand-computed gradients;
+/// the BatchNorm running statistics move as burn's BatchNorm moves them.
+pub(crate) fn step(
+    model: P2Net,
+    batch: &TrainFrame,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    device: &Device,
+) -> (P2Net, f64) {
+    let g = gradients(&model, batch);
+    let plain = device.clone().inner();
+    let mut grads = GradientsParams::new();
+    let last = model.layers.len() - 1;
+    for (i, layer) in model.layers.iter().enumerate() {
+        let [d_in, d_out] = layer.weight.val().dims();
+        grads.register(
+            layer.weight.id,
+            Tensor::<2>::from_data(TensorData::new(g.weight[i].clone(), [d_in, d_out]), &plain),
+        );
+        if i == last
+            && let Some(b) = &layer.bias
+        {
+            grads.register(
+                b.id,
+                Tensor::<1>::from_data(TensorData::new(g.last_bias.clone(), [d_out]), &plain),
+            );
+        }
+    }
+    for (i, bn) in model.norms.iter().enumerate() {
+        let c = g.gamma[i].len();
+        grads.register(
+            bn.gamma.id,
+            Tensor::<1>::from_data(TensorData::new(g.gamma[i].clone(), [c]), &plain),
+        );
+        grads.register(
+            bn.beta.id,
+            Tensor::<1>::from_data(TensorData::new(g.beta[i].clone(), [c]), &plain),
+        );
+        let m = bn.momentum;
+        let update = |state: &burn::module::RunningState<Tensor<1>>, batch: &[f32]| {
+            let old = state.value_sync();
+            let dev = old.device();
+            let fresh = Tensor::<1>::from_data(TensorData::new(batch.to_vec(), [c]), &dev);
+            state.update(old.mul_scalar(1.0 - m).add(fresh.mul_scalar(m)).detach());
+        };
+        update(&bn.running_mean, &g.mean[i]);
+        update(&bn.running_var, &g.var[i]);
+    }
+    (optim.step(lr, model, grads), g.loss)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::NetConfig;
+    use burn::nn::loss::CrossEntropyLossConfig;
+    use burn::tensor::Int;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn close(what: &str, a: &[f32], b: &[f32]) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 2e-3 * scale,
+                "{what}[{i}]: by hand {x}, burn autodiff {y} (scale {scale})"
+            );
+        }
+    }
+
+    /// The hand-written loss and gradients equal burn's autodiff of the
+    /// same network (burn BatchNorm in training mode, cross-entropy with
+    /// train id 0 ignored) on a random batch, and so do the running
+    /// statistics after the step.
+    #[test]
+    fn gradients_match_burn_autodiff() {
+        let seed = 7;
+        println!("seed {seed}");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let config = NetConfig {
+            q: 5,
+            k: 1,
+            hidden: vec![16, 24, 8],
+        };
+        let (n, cols) = (700, config.input_dim());
+        let batch = TrainFrame {
+            n,
+            cols,
+            features: (0..n * cols).map(|_| rng.random_range(-2.0..2.0)).collect(),
+            labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
+        };
+        let ad = Device::flex().autodiff();
+        let model = P2Net::new(&config, &ad, 3).unwrap();
+        let ours = gradients(&model, &batch);
+
+        let x = Tensor::<2>::from_data(TensorData::new(batch.features.clone(), [n, cols]), &ad);
+        let y = Tensor::<1, Int>::from_data(
+            TensorData::new(
+                batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
+                [n],
+            ),
+            &ad,
+        );
+        let reference = P2Net::new(&config, &ad, 3).unwrap();
+        let mut h = x;
+        let last = reference.layers.len() - 1;
+        for (i, layer) in reference.layers.iter().enumerate() {
+            h = layer.forward(h);
+            if i < last {
+                h = burn::tensor::activation::relu(reference.norms[i].forward(h));
+            }
+        }
+        let loss = CrossEntropyLossConfig::new()
+            .with_pad_tokens(Some(vec![0]))
+            .init(&ad)
+            .forward(h, y);
+        let loss_value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &reference);
+        assert!(
+            (ours.loss - loss_value).abs() < 1e-4 * loss_value,
+            "{} vs {loss_value}",
+            ours.loss
+        );
+        for (i, layer) in reference.layers.iter().enumerate() {
+            let g = host(grads.get::<2>(layer.weight.id).unwrap());
+            close(&format!("layer {i} weight"), &ours.weight[i], &g);
+        }
+        let b = reference.layers[last].bias.as_ref().unwrap();
+        close(
+            "last bias",
+            &ours.last_bias,
+            &host(grads.get::<1>(b.id).unwrap()),
+        );
+        for (i, bn) in reference.norms.iter().enumerate() {
+            close(
+                &format!("norm {i} gamma"),
+                &ours.gamma[i],
+                &host(grads.get::<1>(bn.gamma.id).unwrap()),
+            );
+            close(
+                &format!("norm {i} beta"),
+                &ours.beta[i],
+                &host(grads.get::<1>(bn.beta.id).unwrap()),
+            );
+            // burn's running mean after one step from 0: momentum x batch mean.
+            let rm = host(bn.running_mean.value_sync());
+            let want: Vec<f32> = ours.mean[i]
+                .iter()
+                .map(|m| m * bn.momentum as f32)
+                .collect();
+            close(&format!("norm {i} running mean"), &want, &rm);
+        }
+    }
+}
