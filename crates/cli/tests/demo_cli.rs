@@ -45,7 +45,7 @@ fn tiny_demo_writes_the_report_and_resumes() {
         .iter()
         .map(|r| r["method"].as_str().unwrap())
         .collect();
-    assert_eq!(methods, ["none", "temporal-vote", "p2net"]);
+    assert_eq!(methods, ["none", "temporal-vote", "p2net", "p2net-fast"]);
     for r in results {
         assert_eq!(r["segmenter"], "pointnet");
         let miou = r["miou"].as_f64().unwrap();
@@ -54,7 +54,16 @@ fn tiny_demo_writes_the_report_and_resumes() {
     }
     let timing = report["timing_ms_per_frame"].as_object().unwrap();
     for k in [
-        "load", "align", "nn", "features", "pointnet", "p2net", "total",
+        "load",
+        "align",
+        "nn",
+        "features",
+        "pointnet",
+        "p2net",
+        "p2net_fast",
+        "refine_total",
+        "refine_total_fp32",
+        "total",
     ] {
         assert!(timing[k].as_f64().unwrap() > 0.0, "{k}: {timing:?}");
     }
@@ -75,6 +84,10 @@ fn tiny_demo_writes_the_report_and_resumes() {
         .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
     assert_eq!(v["miou"].as_f64(), results[2]["miou"].as_f64());
+    // The fast path ran calibrated and agrees with fp32 on most points.
+    assert!(out.join("runs/p2net-pointnet/calibration.json").is_file());
+    let agreement = report["fast"]["agreement"].as_f64().unwrap();
+    assert!((0.9..=1.0).contains(&agreement), "{}", report["fast"]);
 
     // Again: everything is skipped and the results are the same.
     let second = demo(&out, &[]);

@@ -190,8 +190,20 @@ impl Step {
     }
 }
 
-/// The methods every segmenter's scores are refined with.
-const METHODS: [&str; 3] = ["none", "temporal-vote", "p2net"];
+/// The methods every segmenter's scores are refined with; `p2net-fast` is
+/// P²Net with `--precision auto --skip auto` (AMX int8 or bf16 where the
+/// CPU has it, settled points skipped by the calibrated rule).
+const METHODS: [&str; 4] = ["none", "temporal-vote", "p2net", "p2net-fast"];
+
+/// `p2net refine` flags of a demo method.
+fn method_flags(method: &str) -> &'static [&'static str] {
+    match method {
+        "none" => &["--method", "none"],
+        "temporal-vote" => &["--method", "temporal-vote"],
+        "p2net" => &["--method", "p2net"],
+        _ => &["--method", "p2net", "--precision", "auto", "--skip", "auto"],
+    }
+}
 
 /// Where the demo's files go under `--out`.
 struct Paths {
@@ -318,6 +330,18 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
         .arg("--seed", st.seed)
         .arg("--device", &st.device)
         .resumes(&p2net_run),
+        Step::new(
+            format!("calibrate-p2net-{seg}"),
+            format!(
+                "P²Net on {seg} scores: int8 ranges and the skip rule on the validation sequence"
+            ),
+            "calibrate",
+        )
+        .arg("--model", p2net_run.display())
+        .arg("--dataset", p.data().display())
+        .arg("--scores", p.scores(seg).display())
+        .arg("--frame-stride", st.val_stride)
+        .switch("--json"),
     ];
     for method in METHODS {
         let refined = p.refined(seg, method);
@@ -330,9 +354,11 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
         .arg("--scores", p.scores(seg).display())
         .arg("--sequences", &st.test)
         .arg("--out", refined.display())
-        .arg("--method", method)
         .arg("--device", &st.device);
-        if method == "p2net" {
+        refine
+            .args
+            .extend(method_flags(method).iter().map(|s| s.to_string()));
+        if method.starts_with("p2net") {
             refine = refine.arg("--model", p2net_run.display());
         }
         steps.push(refine);
@@ -365,6 +391,8 @@ fn bench_step(st: &Settings, p: &Paths) -> Step {
         .arg("--scores", p.bench_scores(first).display())
         .arg("--model", p.run(&format!("p2net-{first}")).display())
         .arg("--device", &st.device)
+        .arg("--precision", "auto")
+        .arg("--skip", "auto")
         .switch("--json");
     for seg in &st.segmenters {
         step = step.arg("--segmenter", p.run(seg).display());

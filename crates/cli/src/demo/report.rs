@@ -22,7 +22,16 @@ impl Report<'_> {
             .iter()
             .map(|k| k.to_string())
             .chain(self.settings.segmenters.iter().cloned())
-            .chain(["p2net".to_string(), "total".to_string()])
+            .chain(
+                [
+                    "p2net",
+                    "p2net_fast",
+                    "refine_total_fp32",
+                    "refine_total",
+                    "total",
+                ]
+                .map(String::from),
+            )
             .filter_map(|k| stages[&k].as_f64().map(|v| (k, v)))
             .collect()
     }
@@ -70,8 +79,9 @@ impl Report<'_> {
         md.push_str(&format!(
             "## Results (Table III analogue)\n\nOfficial SemanticKITTI metric on the test sequences {} \
              ({} frames each), IoU in percent. `none` is the segmenter's own argmax; `temporal-vote` averages each \
-             point's scores with its nearest neighbours' in the previous {} frames; `p2net` is the trained P²Net.\n\n",
-            st.test, st.frames, st.prev
+             point's scores with its nearest neighbours' in the previous {} frames; `p2net` is the trained P²Net \
+             (float32); `p2net-fast` the same network with `--precision auto --skip auto`: {}.\n\n",
+            st.test, st.frames, st.prev, self.fast_description()
         ));
         md.push_str(&self.results_table());
         md.push_str(&format!(
@@ -87,6 +97,18 @@ impl Report<'_> {
         ));
         for (k, v) in self.timing_ms() {
             md.push_str(&format!("| {k} | {v:.1} |\n"));
+        }
+        let fast = &self.bench["fast"];
+        if fast.is_object() {
+            md.push_str(&format!(
+                "\n`p2net_fast` is {} with skip rule {}; its labels equal the fp32 network's on {:.2} % of the \
+                 benched points, {:.1} % of points skipped. `refine_total` is align + nn + features + network + \
+                 argmax with the fast setting (`refine_total_fp32`: with fp32), the median over frames.\n",
+                fast["precision"].as_str().unwrap_or("?"),
+                fast["skip_rule"],
+                100.0 * fast["agreement"].as_f64().unwrap_or(f64::NAN),
+                100.0 * fast["skipped_fraction"].as_f64().unwrap_or(f64::NAN),
+            ));
         }
         md.push_str("\n## Figures\n\nPredictions at t-2, t-1 (moved into frame t with the poses) and t, the P²Net \
                      refinement, ground truth, right (green) / wrong (red) without and with P²Net, and the points P²Net \
@@ -109,6 +131,18 @@ impl Report<'_> {
         md
     }
 
+    /// What `p2net-fast` ran as (from the bench, which loads it the same way).
+    fn fast_description(&self) -> String {
+        let fast = &self.bench["fast"];
+        match fast["precision"].as_str() {
+            Some(p) => format!(
+                "{p} on this machine, {:.1} % of benched points skipped",
+                100.0 * fast["skipped_fraction"].as_f64().unwrap_or(f64::NAN)
+            ),
+            None => "fp32 (no fast setting measured)".into(),
+        }
+    }
+
     pub(super) fn json(&self) -> serde_json::Value {
         let timing: serde_json::Map<String, serde_json::Value> = self
             .timing_ms()
@@ -119,6 +153,7 @@ impl Report<'_> {
             "results": self.rows,
             "timing_ms_per_frame": timing,
             "timing_machine": self.bench["machine"],
+            "fast": self.bench["fast"],
             "figures": self.figures,
             "settings": self.settings,
             "simulated": true,
