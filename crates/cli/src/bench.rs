@@ -12,8 +12,8 @@ use anyhow::{Context, Result};
 use crate::args;
 use p2net_kitti::Dataset;
 use p2net_kitti::LabelConfig;
+use p2net_models::segmenters::Segmenter;
 use p2net_models::{InferenceNet, InferenceOptions, load_inference};
-use p2net_segmenters::Segmenter;
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
 use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
 
@@ -138,9 +138,10 @@ fn network_stages(
 ) -> Result<Vec<Box<dyn Stage>>> {
     let mut stages = extra_stages();
     for run in &args.segmenter {
-        let device = p2net_segmenters::device_from_name(&args.device)?;
-        let segmenter = Segmenter::load(run, p2net_segmenters::Which::Best, config, &device)
-            .with_context(|| format!("--segmenter {}", run.display()))?;
+        let device = p2net_models::device_from_name(&args.device)?;
+        let segmenter =
+            Segmenter::load(run, p2net_models::segmenters::Which::Best, config, &device)
+                .with_context(|| format!("--segmenter {}", run.display()))?;
         let name = segmenter.arch().to_string();
         stages.push(Box::new(SegmenterStage {
             name,

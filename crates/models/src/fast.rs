@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::engine::rundir::{RunConfig, Which, read_json, write_json};
 use crate::error::{ModelError, Result};
 use crate::infer::FoldedNet;
 use crate::quant::{ActivationRanges, Kernel, QuantNet, Reduced};
-use crate::run::{RunConfig, Which, read_json, write_json};
 use crate::skip::SkipRule;
 
 /// The calibration file of a run directory.
