@@ -6,7 +6,6 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::error::{ModelError, Result};
 
-
 /// Sees each layer's activations of a row block (layer index, values).
 type Observer<'a> = &'a mut dyn FnMut(usize, &[f32]);
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
