@@ -1,7 +1,9 @@
 //! `p2net`: the command-line tool. Argument parsing and glue only; the work
 //! is done in the library crates.
 
+mod args;
 mod bench;
+mod calibrate;
 mod common;
 mod demo;
 mod eval;
@@ -40,6 +42,8 @@ enum Command {
     Train(train::Args),
     /// Refine the scores of sequences and write predictions
     Refine(refine::Args),
+    /// Measure what fast inference needs (int8 ranges, the skip rule) on validation sequences
+    Calibrate(calibrate::Args),
     /// Train a PointNet or PointNet++ base segmenter
     TrainBase(train_base::Args),
     /// Write per-point class scores of a trained base segmenter
@@ -62,6 +66,7 @@ fn main() {
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
         Command::Refine(a) => refine::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::TrainBase(a) => train_base::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Render(a) => render::run(a),

@@ -1,13 +1,14 @@
 //! `p2net predict`: per-point class scores (and predictions) of a trained
 //! base segmenter for every frame of the given sequences.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, ScoreDtype};
 use p2net_models::segmenters::{Segmenter, Which, device_from_name, predict_sequence};
 
-use crate::common::{ConfigArg, progress};
+use crate::common::{ConfigArg, ShardArg, progress};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dtype {
@@ -43,11 +44,13 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "best")]
     pub weights: Weights,
     /// Points the network takes per frame [default: the training --points]
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     pub points: Option<usize>,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    #[command(flatten)]
+    pub shard: ShardArg,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary at the end
@@ -58,7 +61,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let labels = args.config.load()?;
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
-    let ids = p2net_kitti::parse_sequence_list(&args.sequences)?;
+    let ids = args.shard.sequences(&args.sequences)?;
     let device = device_from_name(&args.device)?;
     let which = match args.weights {
         Weights::Best => Which::Best,

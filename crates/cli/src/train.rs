@@ -1,6 +1,7 @@
 //! `p2net train`: train P²Net on the scores of training sequences, with
 //! the official validation mIoU after every epoch.
 
+use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -10,10 +11,11 @@ use p2net_models::{
     FoldedNet, NetConfig, PointSampler, RunConfig, SourceError, TrainFrame, TrainSettings,
     TrainSource, device_from_name, train,
 };
+use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
 use p2net_temporal::{DEFAULT_PREV, features_for_frame};
 
 use crate::common::{ConfigArg, TrainProgress, epoch_reports_json};
-use crate::refine::{Producer, Work, ground_truth, preflight, refined_scores, stream_sequence};
+use crate::refine::{ground_truth, preflight};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -33,18 +35,18 @@ pub struct Args {
     #[arg(long, value_name = "RUN")]
     pub out: PathBuf,
     /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV)]
+    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// Points sampled per frame and step (all if a frame has fewer)
-    #[arg(long, value_name = "N", default_value_t = 75_000)]
+    #[arg(long, value_name = "N", default_value_t = 75_000, value_parser = args::count)]
     pub points: usize,
-    #[arg(long, value_name = "N", default_value_t = 43)]
+    #[arg(long, value_name = "N", default_value_t = 43, value_parser = args::count)]
     pub epochs: usize,
     /// Initial learning rate (Adam)
-    #[arg(long, value_name = "LR", default_value_t = 0.01)]
+    #[arg(long, value_name = "LR", default_value_t = 0.01, value_parser = args::learning_rate)]
     pub lr: f64,
     /// Learning rate multiplier per epoch: lr * lr_decay^epoch
-    #[arg(long, value_name = "F", default_value_t = 0.9)]
+    #[arg(long, value_name = "F", default_value_t = 0.9, value_parser = args::fraction)]
     pub lr_decay: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -53,7 +55,8 @@ pub struct Args {
         long,
         value_name = "LIST",
         default_value = "128,1024,512,256,128",
-        value_delimiter = ','
+        value_delimiter = ',',
+        value_parser = args::layer_width
     )]
     pub hidden: Vec<usize>,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
@@ -64,14 +67,14 @@ pub struct Args {
     pub resume: bool,
     /// Validate on every S-th frame of the validation sequences (all frames
     /// still pass through the nearest-neighbour stream); 1 = every frame
-    #[arg(long, value_name = "S", default_value_t = 1)]
+    #[arg(long, value_name = "S", default_value_t = 1, value_parser = args::count)]
     pub val_stride: usize,
     /// Training frames built ahead of the network
-    #[arg(long, value_name = "N", default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = args::int_in(1, 64))]
     pub prefetch: usize,
     /// Frames whose sampled points form one step's batch (1 = the paper);
     /// more frames per step make larger matrix products, fewer steps
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = args::int_in(1, 64))]
     pub frames_per_step: usize,
     #[command(flatten)]
     pub config: ConfigArg,
@@ -171,7 +174,6 @@ pub fn run(args: Args) -> Result<()> {
         map: config.raw_to_train(),
     };
     let frames = source.num_frames();
-    let classes = config.scored_classes();
     let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
     let map = config.raw_to_train();
 
@@ -180,28 +182,25 @@ pub fn run(args: Args) -> Result<()> {
             return Ok(f64::NAN);
         }
         let mut conf = ConfusionMatrix::new(q);
+        let options = RefinerOptions {
+            config: config.clone(),
+            ..RefinerOptions::default()
+        };
+        let mut refiner = Refiner::with_network(net.clone(), args.prev, options)
+            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
         for (seq, poses) in &val {
-            stream_sequence(
+            refine_sequence(
+                &mut refiner,
                 seq,
                 poses,
                 &scores,
-                q,
-                Producer::Features {
-                    k: args.prev,
-                    stride: args.val_stride,
-                },
-                |fw| {
-                    if matches!(fw.work, Work::Skip) {
+                args.val_stride,
+                |sf| -> Result<()> {
+                    let Some(refined) = sf.refined else {
                         return Ok(());
-                    }
-                    let refined = refined_scores(fw.work, Some(net), q)?;
-                    let pred: Vec<u32> = refined
-                        .argmax_among(&classes)
-                        .iter()
-                        .map(|&c| c as u32)
-                        .collect();
-                    let gt = ground_truth(seq, fw.frame, refined.n, &map)?;
-                    conf.add_all(&pred, &gt);
+                    };
+                    let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
+                    conf.add_all(&refined.train_ids, &gt);
                     Ok(())
                 },
             )

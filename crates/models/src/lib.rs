@@ -36,14 +36,18 @@
 //! Devices: [`device_from_name`] (`cpu` = burn flex; `cuda` with this crate's
 //! `cuda` feature).
 
+mod amx;
 pub mod engine;
 mod error;
+mod fast;
 mod infer;
 pub mod layers;
 mod mlp_step;
 mod net;
+mod quant;
 mod run;
 pub mod segmenters;
+mod skip;
 mod train;
 
 pub use engine::rundir::{
@@ -54,9 +58,15 @@ pub use engine::{
     EpochReport, Estimate, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary,
 };
 pub use error::{ModelError, Result};
+pub use fast::{
+    CALIBRATION_FILE, Calibration, InferenceNet, InferenceOptions, Precision, Refinement,
+    SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
+};
 pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
 pub use net::{NetConfig, P2Net};
+pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
 pub use run::{load_model, load_run_config};
+pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};
 pub use train::{FrameSource, TrainFrame, train};
 
 /// The version of this crate (the workspace version of p2net), written into

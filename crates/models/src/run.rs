@@ -5,7 +5,10 @@ use std::path::Path;
 
 use burn::tensor::Device;
 
-use crate::engine::rundir::{self, CONFIG_FILE, RunConfig, Which};
+use crate::engine::rundir::{self, CONFIG_FILE};
+// The run-directory items the inference code names through this module.
+pub(crate) use crate::engine::rundir::{read_json, write_json};
+pub use crate::engine::rundir::{RunConfig, Which};
 use crate::error::{ModelError, Result};
 use crate::infer::FoldedNet;
 use crate::net::{NetConfig, P2Net};
@@ -20,7 +23,8 @@ pub(crate) fn load_safetensors(config: &NetConfig, path: &Path, device: &Device)
     if !path.is_file() {
         return Err(ModelError::file(path, "weights not found"));
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes = p2net_kitti::read_file(path)?;
+    p2net_kitti::parse_safetensors_header(path, &bytes)?;
     let mut model = P2Net::new(config, device, 0)?;
     rundir::module_from_safetensors(&mut model, bytes)
         .map_err(|e| ModelError::file(path, format!("{e} ({config:?})")))?;

@@ -239,7 +239,7 @@ pub(crate) struct Progress {
 }
 
 pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| ModelError::io(path, e))?;
+    let text = p2net_kitti::read_text_file(path)?;
     serde_json::from_str(&text).map_err(|e| ModelError::file(path, format!("bad JSON: {e}")))
 }
 

@@ -238,7 +238,8 @@ pub(crate) fn load_weights(arch: &ArchConfig, path: &Path, device: &Device) -> R
     if !path.is_file() {
         return Err(ModelError::file(path, "weights not found"));
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
+    let bytes = p2net_kitti::read_file(path)?;
+    p2net_kitti::parse_safetensors_header(path, &bytes)?;
     Net::from_safetensors(arch, bytes, device).map_err(|e| ModelError::file(path, e))
 }
 

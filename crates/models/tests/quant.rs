@@ -1,0 +1,375 @@
+//! The reduced-precision forms of P²Net against the float32 network: the
+//! AMX and portable kernels (the same bits for int8, close for bf16), and
+//! int8 / bf16 logits within stated tolerances of float32.
+
+use burn::tensor::Device;
+use p2net_models::{
+    ActivationRanges, FoldedNet, Kernel, NetConfig, P2Net, QuantNet, Reduced, bf16_to_f32,
+    f32_to_bf16,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Feature rows shaped like P²Net's (offsets of a few cm to a metre,
+/// remissions in 0..1, distances, probability rows that sum to 1).
+fn features(n: usize, q: usize, k: usize, seed: u64) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let cols = k * (q + 5) + q + 1;
+    let mut x = Vec::with_capacity(n * cols);
+    let probs = |rng: &mut ChaCha8Rng, x: &mut Vec<f32>| {
+        let hot = rng.random_range(0..q);
+        let raw: Vec<f32> = (0..q)
+            .map(|c| rng.random::<f32>() * if c == hot { 8.0 } else { 1.0 })
+            .collect();
+        let s: f32 = raw.iter().sum();
+        x.extend(raw.iter().map(|v| v / s));
+    };
+    for _ in 0..n {
+        for _ in 0..k {
+            let d: [f32; 3] = std::array::from_fn(|_| rng.random_range(-0.5f32..0.5));
+            x.extend(d);
+            x.push(rng.random());
+            x.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+            probs(&mut rng, &mut x);
+        }
+        x.push(rng.random());
+        probs(&mut rng, &mut x);
+    }
+    x
+}
+
+fn net(q: usize, k: usize, hidden: &[usize], seed: u64) -> FoldedNet {
+    let device = Device::flex();
+    let config = NetConfig {
+        q,
+        k,
+        hidden: hidden.to_vec(),
+    };
+    P2Net::new(&config, &device, seed).unwrap().fold(&device)
+}
+
+fn argmax(row: &[f32]) -> usize {
+    (0..row.len()).fold(0, |b, i| if row[i] > row[b] { i } else { b })
+}
+
+/// Largest |a - b| over the largest |b|, and the fraction of rows whose
+/// argmax agrees.
+fn compare(a: &[f32], b: &[f32], q: usize) -> (f32, f64) {
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let err = a
+        .iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    let rows = a.len() / q;
+    let same = a
+        .chunks_exact(q)
+        .zip(b.chunks_exact(q))
+        .filter(|(x, y)| argmax(x) == argmax(y))
+        .count();
+    (err / scale, same as f64 / rows as f64)
+}
+
+#[test]
+fn bf16_rounding_is_nearest_even() {
+    // 1 + 2^-8 is halfway between two bf16 values: ties go to the even one.
+    assert_eq!(f32_to_bf16(1.0 + 1.0 / 256.0), f32_to_bf16(1.0));
+    assert_eq!(f32_to_bf16(1.0 + 3.0 / 256.0), 0x3f82);
+    assert_eq!(bf16_to_f32(f32_to_bf16(-2.5)), -2.5);
+    assert!(bf16_to_f32(f32_to_bf16(f32::NAN)).is_nan());
+    for v in [0.1f32, 3.7, -1e-3, 1234.5] {
+        let r = bf16_to_f32(f32_to_bf16(v));
+        assert!((r - v).abs() <= v.abs() / 256.0, "{v} -> {r}");
+    }
+}
+
+#[test]
+fn int8_amx_equals_portable_bit_for_bit() {
+    let (q, k) = (20, 2);
+    let seed = 11;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &NetConfig::PAPER_HIDDEN, seed);
+    // 1000 rows: 3 full blocks and a partial one, rows not a multiple of 32.
+    let n = 1000;
+    let x = features(n, q, k, seed);
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    let portable = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
+    let cols = fp32.input_dim();
+    let slow = portable.predict_logits(&x, n, cols).unwrap();
+    if !Kernel::amx_available(Reduced::Int8) {
+        println!("no AMX int8 on this CPU: only the portable kernel is checked");
+        return;
+    }
+    let fast = portable
+        .clone()
+        .with_kernel(Kernel::Amx)
+        .unwrap()
+        .predict_logits(&x, n, cols)
+        .unwrap();
+    assert_eq!(fast.len(), n * q);
+    let differ = fast
+        .iter()
+        .zip(&slow)
+        .filter(|(a, b)| a.to_bits() != b.to_bits())
+        .count();
+    assert_eq!(differ, 0, "{differ} of {} logits differ", fast.len());
+}
+
+#[test]
+fn bf16_amx_matches_portable() {
+    let (q, k) = (20, 2);
+    let seed = 12;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &NetConfig::PAPER_HIDDEN, seed);
+    let n = 333;
+    let x = features(n, q, k, seed);
+    let cols = fp32.input_dim();
+    let slow = QuantNet::bf16(&fp32, Kernel::Portable)
+        .predict_logits(&x, n, cols)
+        .unwrap();
+    if !Kernel::amx_available(Reduced::Bf16) {
+        println!("no AMX bf16 on this CPU: only the portable kernel is checked");
+        return;
+    }
+    let fast = QuantNet::bf16(&fp32, Kernel::Amx)
+        .predict_logits(&x, n, cols)
+        .unwrap();
+    // Both round every activation to bf16; they differ only in the order of
+    // float32 sums, which can flip a rounding to bf16 (2^-8 relative).
+    let (err, same) = compare(&fast, &slow, q);
+    println!(
+        "bf16 AMX vs portable: max error {err:.2e} of the largest logit, argmax agreement {same}"
+    );
+    assert!(err < 2e-2, "{err}");
+    assert!(same > 0.99, "{same}");
+}
+
+#[test]
+fn reduced_precision_logits_are_close_to_fp32() {
+    let (q, k) = (20, 2);
+    for (seed, hidden) in [
+        (3u64, NetConfig::PAPER_HIDDEN.to_vec()),
+        (4, vec![40, 70, 33]),
+    ] {
+        println!("seed {seed}, hidden {hidden:?}");
+        let fp32 = net(q, k, &hidden, seed);
+        let cols = fp32.input_dim();
+        let calib = features(4000, q, k, seed + 100);
+        let mut ranges = ActivationRanges::zeros(&fp32);
+        ranges.observe(&fp32, &calib, 4000).unwrap();
+        let n = 2000;
+        let x = features(n, q, k, seed);
+        let reference = fp32.predict_logits(&x, n, cols).unwrap();
+        let int8 = QuantNet::int8(&fp32, &ranges, Kernel::best(Reduced::Int8)).unwrap();
+        let bf16 = QuantNet::bf16(&fp32, Kernel::best(Reduced::Bf16));
+        let (e8, s8) = compare(&int8.predict_logits(&x, n, cols).unwrap(), &reference, q);
+        let (e16, s16) = compare(&bf16.predict_logits(&x, n, cols).unwrap(), &reference, q);
+        println!("int8: max error {e8:.3e}, argmax agreement {s8:.4}");
+        println!("bf16: max error {e16:.3e}, argmax agreement {s16:.4}");
+        // Stated tolerances (of the largest |logit|): int8 5 %, bf16 2 %.
+        assert!(e8 < 0.05, "int8 error {e8}");
+        assert!(e16 < 0.02, "bf16 error {e16}");
+        assert!(s8 > 0.95 && s16 > 0.97, "agreement int8 {s8}, bf16 {s16}");
+    }
+}
+
+#[test]
+fn ranges_of_another_shape_are_refused() {
+    let a = net(20, 2, &[32, 64], 1);
+    let b = net(20, 2, &[32, 48], 1);
+    let ranges = ActivationRanges::zeros(&a);
+    let err = QuantNet::int8(&b, &ranges, Kernel::Portable).unwrap_err();
+    assert!(err.to_string().contains("widths"), "{err}");
+    let mut bad = ActivationRanges::zeros(&a);
+    bad.max[0][3] = f32::NAN;
+    assert!(QuantNet::int8(&a, &bad, Kernel::Portable).is_err());
+}
+
+/// The skip rule against a direct reading of the feature row: it skips
+/// exactly the points whose own argmax and every neighbour's (over classes
+/// 1..q) agree, with every such maximum >= the confidence and every
+/// neighbour within the distance; never one whose argmaxes disagree.
+#[test]
+fn skip_rule_matches_brute_force_and_never_skips_disagreement() {
+    use p2net_models::{SkipRule, agreement};
+    let (q, k) = (6, 3);
+    let cols = k * (q + 5) + q + 1;
+    let seed = 21;
+    println!("seed {seed}");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let rule = SkipRule {
+        min_confidence: 0.6,
+        max_dist: 0.3,
+    };
+    let (mut skipped, mut disagreeing) = (0, 0);
+    for _ in 0..5000 {
+        // Rows where agreement is common: one class made likely everywhere.
+        let favourite = rng.random_range(1..q);
+        let mut row = vec![0.0f32; cols];
+        let mut maxima = Vec::new();
+        let mut classes = Vec::new();
+        let mut far = 0.0f32;
+        let blocks: Vec<usize> = (0..k)
+            .map(|j| j * (q + 5) + 5)
+            .chain([k * (q + 5) + 1])
+            .collect();
+        for (b, &at) in blocks.iter().enumerate() {
+            // Mostly the row's favourite class, sometimes another one.
+            let top = if rng.random_bool(0.8) {
+                favourite
+            } else {
+                rng.random_range(0..q)
+            };
+            let p: Vec<f32> = (0..q)
+                .map(|c| rng.random::<f32>() + if c == top { 6.0 } else { 0.0 })
+                .collect();
+            let s: f32 = p.iter().sum();
+            for c in 0..q {
+                row[at + c] = p[c] / s;
+            }
+            // Brute force: argmax over 1..q by a scan from the top.
+            let mut best = q - 1;
+            for c in (1..q).rev() {
+                if row[at + c] >= row[at + best] {
+                    best = c;
+                }
+            }
+            classes.push(best);
+            maxima.push(row[at + best]);
+            if b < k {
+                row[at - 1] = rng.random_range(0.0..0.5);
+                far = far.max(row[at - 1]);
+            }
+        }
+        let agree = classes.iter().all(|&c| c == classes[0]);
+        let expected =
+            agree && maxima.iter().all(|&m| m >= rule.min_confidence) && far <= rule.max_dist;
+        let got = rule.skips(agreement(&row, q, k));
+        assert_eq!(got, expected, "row {row:?}");
+        if !agree {
+            disagreeing += 1;
+            assert!(!got);
+        }
+        skipped += got as usize;
+    }
+    println!("skipped {skipped} of 5000 rows, {disagreeing} rows disagreed");
+    assert!(skipped > 100 && disagreeing > 100, "the cases must occur");
+    // The mask over a matrix is the row rule.
+    let x = features(300, q, k, seed);
+    let mask = rule.mask(&x, cols, q, k);
+    for (i, m) in mask.iter().enumerate() {
+        assert_eq!(
+            *m,
+            rule.skips(agreement(&x[i * cols..(i + 1) * cols], q, k))
+        );
+    }
+}
+
+/// InferenceNet with a skip rule: skipped rows carry the point's own scores
+/// c_t, the others exactly the network's output on them.
+#[test]
+fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
+    use p2net_models::{
+        Calibration, InferenceNet, InferenceOptions, Precision, SkipChoice, SkipMode, SkipRule,
+        agreement,
+    };
+    let (q, k) = (20, 2);
+    let seed = 31;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &[32, 64], seed);
+    let cols = fp32.input_dim();
+    let n = 700;
+    let mut x = features(n, q, k, seed);
+    // Every other row: the neighbours' scores equal the point's own, so
+    // that the rule has rows to skip.
+    let own = k * (q + 5) + 1;
+    for i in (0..n).step_by(2) {
+        let row = &mut x[i * cols..(i + 1) * cols];
+        let mine: Vec<f32> = row[own..own + q].to_vec();
+        for j in 0..k {
+            row[j * (q + 5) + 5..j * (q + 5) + 5 + q].copy_from_slice(&mine);
+        }
+    }
+    let rule = SkipRule {
+        min_confidence: 0.2,
+        max_dist: 0.6,
+    };
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    let cal = Calibration {
+        p2net_version: "test".into(),
+        weights: "best.safetensors".into(),
+        weights_checksum: "0".into(),
+        sequences: vec![],
+        frames: 0,
+        points: 0,
+        ranges,
+        skip: SkipChoice {
+            rule: Some(rule),
+            full_miou: 0.5,
+            tolerance: 0.001,
+            trials: vec![],
+        },
+    };
+    for precision in [Precision::Fp32, Precision::Bf16, Precision::Int8] {
+        let opts = InferenceOptions {
+            precision,
+            skip: SkipMode::Auto,
+        };
+        let inet = InferenceNet::new(fp32.clone(), k, Some(&cal), &opts).unwrap();
+        let plain = InferenceNet::new(
+            fp32.clone(),
+            k,
+            Some(&cal),
+            &InferenceOptions {
+                precision,
+                skip: SkipMode::Off,
+            },
+        )
+        .unwrap();
+        let r = inet.refine(&x, n, cols).unwrap();
+        let all = plain.refine(&x, n, cols).unwrap();
+        assert_eq!(all.skipped, 0);
+        let mut skipped = 0;
+        for i in 0..n {
+            let row = &x[i * cols..(i + 1) * cols];
+            let got = &r.probs[i * q..(i + 1) * q];
+            if rule.skips(agreement(row, q, k)) {
+                skipped += 1;
+                assert_eq!(got, &row[own..own + q]);
+            } else {
+                // Rows go through the network in other blocks, which must
+                // not change a row's result.
+                assert_eq!(got, &all.probs[i * q..(i + 1) * q], "row {i}");
+            }
+        }
+        assert_eq!(r.skipped, skipped);
+        println!("{}: skipped {skipped} of {n}", inet.precision_name());
+        assert!(skipped > 20 && skipped < n - 20, "{skipped}");
+    }
+    // int8 without calibration is refused; auto falls back.
+    let err = InferenceNet::new(
+        fp32.clone(),
+        k,
+        None,
+        &InferenceOptions {
+            precision: Precision::Int8,
+            skip: SkipMode::Off,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("p2net calibrate"), "{err}");
+    let auto = InferenceNet::new(
+        fp32,
+        k,
+        None,
+        &InferenceOptions {
+            precision: Precision::Auto,
+            skip: SkipMode::Auto,
+        },
+    )
+    .unwrap();
+    assert!(!auto.precision_name().starts_with("int8"));
+    assert!(auto.skip_rule().is_none());
+    println!("auto without calibration: {}", auto.precision_name());
+}
