@@ -18,6 +18,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const SEED: u64 = 15;
+
+/// Output files by path relative to the output root.
+type Files = BTreeMap<PathBuf, Vec<u8>>;
 const KILLS: usize = 5;
 
 fn p2net(args: &[&str]) -> Command {
@@ -47,8 +50,8 @@ fn is_temp(p: &Path) -> bool {
 
 /// Every output file under `dir` (relative path -> bytes), temporary files
 /// left out.
-fn tree(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
+fn tree(dir: &Path) -> Files {
+    fn walk(root: &Path, dir: &Path, out: &mut Files) {
         let Ok(entries) = std::fs::read_dir(dir) else {
             return;
         };
@@ -136,7 +139,7 @@ struct Case<'a> {
     rerun: &'a dyn Fn(&Path) -> Command,
     /// Outputs compared after the rerun (training state and timings are
     /// not outputs); `None` compares every file.
-    compare: Option<&'a dyn Fn(&BTreeMap<PathBuf, Vec<u8>>) -> BTreeMap<PathBuf, Vec<u8>>>,
+    compare: Option<&'a dyn Fn(&Files) -> Files>,
     /// Files present after a kill must already equal the reference's
     /// (true where every file is written once, with its final content).
     final_when_written: bool,
@@ -149,7 +152,7 @@ fn check(case: &Case, work: &Path, rng: &mut ChaCha8Rng) -> PathBuf {
     let took = start.elapsed();
     let want = tree(&reference);
     assert!(!want.is_empty());
-    let select = |t: &BTreeMap<PathBuf, Vec<u8>>| match case.compare {
+    let select = |t: &Files| match case.compare {
         Some(f) => f(t),
         None => t.clone(),
     };
@@ -310,7 +313,7 @@ fn sigkill_leaves_whole_files_and_a_rerun_finishes_the_same() {
         }
         cmd
     };
-    let outputs = |t: &BTreeMap<PathBuf, Vec<u8>>| {
+    let outputs = |t: &Files| {
         t.iter()
             .filter(|(rel, _)| rel.extension().is_none_or(|e| e != "bpk"))
             .map(|(rel, bytes)| {

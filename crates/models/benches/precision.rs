@@ -10,6 +10,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use p2net_models::{ActivationRanges, Kernel, NetConfig, P2Net, QuantNet, Reduced};
 use p2net_temporal::bench::process_cpu_ns;
 
+/// One network's forward pass over the bench rows.
+type Forward = Box<dyn Fn() -> Vec<f32>>;
+
 const N: usize = 104_000;
 
 fn bench(c: &mut Criterion) {
@@ -26,7 +29,7 @@ fn bench(c: &mut Criterion) {
         .unwrap();
     let gmac = config.macs_per_point() as f64 * N as f64 / 1e9;
 
-    let mut nets: Vec<(String, Box<dyn Fn() -> Vec<f32>>)> = Vec::new();
+    let mut nets: Vec<(String, Forward)> = Vec::new();
     {
         let (net, x) = (fp32.clone(), features.clone());
         nets.push((

@@ -6,6 +6,9 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::error::{ModelError, Result};
 
+/// Called with each hidden layer's index and activations (calibration).
+type Observer<'a> = &'a mut dyn FnMut(usize, &[f32]);
+
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
 /// kernels) or `cuda` (GPU 0; only when built with the `cuda` feature).
 pub fn device_from_name(name: &str) -> Result<Device> {
@@ -290,7 +293,7 @@ impl FoldedNet {
         a: &mut [f32],
         b: &mut [f32],
         out: &mut [f32],
-        mut observe: Option<&mut dyn FnMut(usize, &[f32])>,
+        mut observe: Option<Observer<'_>>,
     ) {
         let last = self.host.len() - 1;
         for (i, l) in self.host.iter().enumerate() {

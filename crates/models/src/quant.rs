@@ -836,7 +836,7 @@ fn epilogue_scalar(
             let v = acc.mul_add(layer.mul[j], layer.add[j]);
             let at = (m0 + r) * n_pad + j;
             match layer.out {
-                Out::U8 => output[at] = v.max(0.0).min(255.0).round_ties_even() as u8,
+                Out::U8 => output[at] = v.clamp(0.0, 255.0).round_ties_even() as u8,
                 Out::Bf16 => {
                     let b = f32_to_bf16(v.max(0.0)).to_le_bytes();
                     output[at * 2..at * 2 + 2].copy_from_slice(&b);

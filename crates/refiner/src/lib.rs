@@ -410,7 +410,7 @@ impl Refiner {
                 msg: "temporal-vote needs at least 1 previous frame".into(),
             });
         }
-        if !(options.max_dist >= 0.0) {
+        if options.max_dist.is_nan() || options.max_dist < 0.0 {
             return Err(RefinerError::Option {
                 what: "max_dist".into(),
                 msg: format!("{} is not a distance in metres (>= 0)", options.max_dist),
