@@ -10,8 +10,6 @@
 
 mod report;
 
-use crate::args;
-
 use std::collections::BTreeMap;
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
