@@ -3,7 +3,8 @@
 //! `RUN/calibration.json`: the activation range of every hidden channel
 //! (for `--precision int8`) and the skip rule (for `--skip auto`), the
 //! loosest of a grid that keeps validation mIoU within `--tolerance` of
-//! running every point through the float32 network.
+//! running every point through the float32 network and leaves at least
+//! `--min-agreement` of the labels as that network gives them.
 
 use std::path::PathBuf;
 
@@ -43,6 +44,9 @@ pub struct Args {
     /// The skip rule may cost at most this many mIoU points on these sequences
     #[arg(long, value_name = "POINTS", default_value_t = 0.1, value_parser = args::float_in(0.0, 100.0))]
     pub tolerance: f64,
+    /// ... and must leave at least this fraction of labels as the full network gives them
+    #[arg(long, value_name = "F", default_value_t = 0.99, value_parser = args::float_in(0.0, 1.0))]
+    pub min_agreement: f64,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print the calibration as JSON
@@ -64,12 +68,6 @@ fn rules() -> Vec<SkipRule> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    anyhow::ensure!(args.frame_stride >= 1, "--frame-stride must be at least 1");
-    anyhow::ensure!(
-        args.tolerance.is_finite() && args.tolerance >= 0.0,
-        "--tolerance must be a finite number of mIoU points >= 0, got {}",
-        args.tolerance
-    );
     let config: LabelConfig = args.config.load()?;
     let q = config.num_classes();
     let which: Which = args.weights.into();
@@ -113,6 +111,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut with_rule: Vec<ConfusionMatrix> =
         rules.iter().map(|_| ConfusionMatrix::new(q)).collect();
     let mut skipped = vec![0u64; rules.len()];
+    let mut changed = vec![0u64; rules.len()];
     let mut ranges = ActivationRanges::zeros(net);
     let (mut frames, mut points) = (0usize, 0u64);
     let total: usize = seqs
@@ -147,6 +146,7 @@ pub fn run(args: Args) -> Result<()> {
                     for (r, rule) in rules.iter().enumerate() {
                         if rule.skips(agreed) {
                             skipped[r] += 1;
+                            changed[r] += (own[i] != refined[i]) as u64;
                             with_rule[r].add(own[i], g);
                         } else {
                             with_rule[r].add(refined[i], g);
@@ -166,14 +166,20 @@ pub fn run(args: Args) -> Result<()> {
     let trials: Vec<SkipTrial> = rules
         .iter()
         .zip(&with_rule)
-        .zip(&skipped)
-        .map(|((rule, conf), &s)| SkipTrial {
+        .zip(skipped.iter().zip(&changed))
+        .map(|((rule, conf), (&s, &c))| SkipTrial {
             rule: *rule,
             miou: conf.report(&ignore).miou,
             skipped: s as f64 / points as f64,
+            agreement: 1.0 - c as f64 / points as f64,
         })
         .collect();
-    let choice = SkipChoice::choose(full_miou, args.tolerance / 100.0, trials);
+    let choice = SkipChoice::choose(
+        full_miou,
+        args.tolerance / 100.0,
+        args.min_agreement,
+        trials,
+    );
     let weights_path = args.model.join(which.file_name());
     let cal = Calibration {
         p2net_version: P2NET_VERSION.to_string(),
@@ -202,16 +208,20 @@ pub fn run(args: Args) -> Result<()> {
     );
     match cal.skip.chosen() {
         Some(t) => println!(
-            "  skip rule: {}; skips {:.1} % of points, mIoU {:.2} % vs {:.2} % with every point",
+            "  skip rule: {}; skips {:.1} % of points, {:.2} % of labels as with every point, \
+             mIoU {:.2} % vs {:.2} %",
             t.rule.describe(),
             100.0 * t.skipped,
+            100.0 * t.agreement,
             100.0 * t.miou,
             100.0 * full_miou
         ),
         None => println!(
-            "  skip rule: none keeps mIoU within {} points of {:.2} %; --skip auto skips nothing",
+            "  skip rule: none keeps mIoU within {} points of {:.2} % and {} of the labels; \
+             --skip auto skips nothing",
             args.tolerance,
-            100.0 * full_miou
+            100.0 * full_miou,
+            args.min_agreement
         ),
     }
     Ok(())

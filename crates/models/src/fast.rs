@@ -96,32 +96,46 @@ pub struct SkipTrial {
     pub miou: f64,
     /// Fraction of validation points it skips.
     pub skipped: f64,
+    /// Fraction of validation points whose label equals the one with every
+    /// point through the network.
+    pub agreement: f64,
 }
 
 /// The skip rule chosen by `p2net calibrate`: the one that skips most
 /// among those keeping validation mIoU within `tolerance` of running every
-/// point (`rule` is `None` when none does).
+/// point and at least `min_agreement` of the labels unchanged (`rule` is
+/// `None` when none does). mIoU alone is a noisy guide on a few validation
+/// frames (on the demo's simulated data a rule within 0.1 points on
+/// validation cost 0.45 on test while changing 4.5 % of labels); label
+/// agreement is the steadier one.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SkipChoice {
     pub rule: Option<SkipRule>,
     /// Validation mIoU (0..1) with every point through the network (fp32).
     pub full_miou: f64,
     pub tolerance: f64,
+    pub min_agreement: f64,
     pub trials: Vec<SkipTrial>,
 }
 
 impl SkipChoice {
     /// Picks from `trials` (validation mIoU `full_miou` without skipping).
-    pub fn choose(full_miou: f64, tolerance: f64, trials: Vec<SkipTrial>) -> SkipChoice {
+    pub fn choose(
+        full_miou: f64,
+        tolerance: f64,
+        min_agreement: f64,
+        trials: Vec<SkipTrial>,
+    ) -> SkipChoice {
         let rule = trials
             .iter()
-            .filter(|t| t.miou >= full_miou - tolerance)
+            .filter(|t| t.miou >= full_miou - tolerance && t.agreement >= min_agreement)
             .max_by(|a, b| a.skipped.total_cmp(&b.skipped))
             .map(|t| t.rule);
         SkipChoice {
             rule,
             full_miou,
             tolerance,
+            min_agreement,
             trials,
         }
     }

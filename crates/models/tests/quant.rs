@@ -308,6 +308,7 @@ fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
             rule: Some(rule),
             full_miou: 0.5,
             tolerance: 0.001,
+            min_agreement: 0.99,
             trials: vec![],
         },
     };
