@@ -19,6 +19,8 @@ fn s(p: &Path) -> &str {
 }
 
 /// Runs `cmd` to its end; returns its peak resident set size in bytes.
+// The child is reaped by wait4 (for its rusage), which clippy cannot see.
+#[allow(clippy::zombie_processes)]
 fn peak_rss(mut cmd: Command) -> u64 {
     // One malloc arena and one worker thread: fewer, steadier allocator
     // effects, so the peak reflects what the program keeps.
