@@ -179,6 +179,9 @@ fn scores_array<'py>(py: Python<'py>, s: Scores) -> Bound<'py, PyArray2<f32>> {
         .into_pyarray(py)
 }
 
+/// What `Refiner.push` returns: raw-id labels and refined probabilities.
+type LabelsAndProbs<'py> = (Bound<'py, PyArray1<u32>>, Bound<'py, PyArray2<f32>>);
+
 /// The online refiner (see `p2net.Refiner` in `__init__.pyi`).
 #[pyclass(name = "Refiner", module = "p2net")]
 struct PyRefiner {
@@ -244,7 +247,7 @@ impl PyRefiner {
         probs: &Bound<'py, PyAny>,
         pose: &Bound<'py, PyAny>,
         tr: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<(Bound<'py, PyArray1<u32>>, Bound<'py, PyArray2<f32>>)> {
+    ) -> PyResult<LabelsAndProbs<'py>> {
         let (pv, ps) = floats(points, "points")?;
         let scan = scan_from(pv, &ps, "points")?;
         let (sv, ss) = floats(probs, "probs")?;
