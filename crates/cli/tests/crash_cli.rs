@@ -128,6 +128,9 @@ fn kill_after(mut cmd: Command, delay: Duration) -> bool {
     true
 }
 
+/// Files of an output directory, relative path -> content.
+type Files = BTreeMap<PathBuf, Vec<u8>>;
+
 struct Case<'a> {
     name: &'a str,
     /// The command writing into the given output.
@@ -136,7 +139,7 @@ struct Case<'a> {
     rerun: &'a dyn Fn(&Path) -> Command,
     /// Outputs compared after the rerun (training state and timings are
     /// not outputs); `None` compares every file.
-    compare: Option<&'a dyn Fn(&BTreeMap<PathBuf, Vec<u8>>) -> BTreeMap<PathBuf, Vec<u8>>>,
+    compare: Option<&'a dyn Fn(&Files) -> Files>,
     /// Files present after a kill must already equal the reference's
     /// (true where every file is written once, with its final content).
     final_when_written: bool,
