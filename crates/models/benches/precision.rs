@@ -26,7 +26,9 @@ fn bench(c: &mut Criterion) {
         .unwrap();
     let gmac = config.macs_per_point() as f64 * N as f64 / 1e9;
 
-    let mut nets: Vec<(String, Box<dyn Fn() -> Vec<f32>>)> = Vec::new();
+    // Name and a closure that runs the network once.
+    type Run = Box<dyn Fn() -> Vec<f32>>;
+    let mut nets: Vec<(String, Run)> = Vec::new();
     {
         let (net, x) = (fp32.clone(), features.clone());
         nets.push((
