@@ -74,7 +74,7 @@ pub struct Args {
     pub prefetch: usize,
     /// Frames whose sampled points form one step's batch (1 = the paper);
     /// more frames per step make larger matrix products, fewer steps
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = args::int_in(1, 64))]
     pub frames_per_step: usize,
     #[command(flatten)]
     pub config: ConfigArg,

@@ -179,10 +179,10 @@ fn scores_array<'py>(py: Python<'py>, s: Scores) -> Bound<'py, PyArray2<f32>> {
         .into_pyarray(py)
 }
 
+/// The online refiner (see `p2net.Refiner` in `__init__.pyi`).
 /// What `Refiner.push` returns: raw-id labels and refined probabilities.
 type LabelsAndProbs<'py> = (Bound<'py, PyArray1<u32>>, Bound<'py, PyArray2<f32>>);
 
-/// The online refiner (see `p2net.Refiner` in `__init__.pyi`).
 #[pyclass(name = "Refiner", module = "p2net")]
 struct PyRefiner {
     inner: Mutex<p2net_refiner::Refiner>,
