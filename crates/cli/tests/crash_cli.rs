@@ -314,11 +314,12 @@ fn sigkill_leaves_whole_files_and_a_rerun_finishes_the_same() {
         t.iter()
             .filter(|(rel, _)| rel.extension().is_none_or(|e| e != "bpk"))
             .map(|(rel, bytes)| {
-                // metrics.csv: every column but the seconds an epoch took.
+                // metrics.csv: epoch, loss, lr, val_miou; not the timings
+                // (seconds, points_per_s, matmul_fraction).
                 let bytes = if rel.ends_with("metrics.csv") {
                     String::from_utf8_lossy(bytes)
                         .lines()
-                        .map(|l| l.rsplit_once(',').unwrap().0.to_string() + "\n")
+                        .map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",") + "\n")
                         .collect::<String>()
                         .into_bytes()
                 } else {
