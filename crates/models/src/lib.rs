@@ -25,8 +25,8 @@
 //! A run directory ([`engine::rundir`]) holds `config.json` ([`RunConfig`]),
 //! `metrics.csv` (`epoch,loss,lr,val_miou,seconds,points_per_s,matmul_fraction`),
 //! `last.safetensors`, `best.safetensors`, and `state/` for resume:
-//! `model.bpk` (burnpack, keeps burn's parameter ids), `optim.bpk` (Adam
-//! moments and step counts) and `progress.json` (written last: the commit
+//! `model.E.bpk` (burnpack, keeps burn's parameter ids), `optim.E.bpk` (Adam
+//! moments and step counts), E the epochs done, and `progress.json` (written last: the commit
 //! point of an epoch). Runs written before the engine (five-column
 //! `metrics.csv`, base-segmenter `config.json` with a top-level `dataset`)
 //! still load and resume.

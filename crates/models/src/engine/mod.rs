@@ -260,12 +260,13 @@ fn open_run<T: Trainable>(
         on_disk.check_resumable(&config_path, config)?;
         if progress_path.is_file() {
             progress = rundir::read_json(&progress_path)?;
-            let p = state_path(run_dir, STATE_MODEL);
+            let p = resume_state(run_dir, STATE_MODEL, progress.epochs_done);
             let bytes = std::fs::read(&p).map_err(|e| ModelError::io(&p, e))?;
             model = model
                 .load_state(bytes)
                 .map_err(|e| ModelError::file(&p, format!("model state does not fit: {e}")))?;
-            optim = rundir::load_optim(optim, &state_path(run_dir, STATE_OPTIM))?;
+            let p = resume_state(run_dir, STATE_OPTIM, progress.epochs_done);
+            optim = rundir::load_optim(optim, &p)?;
         }
         // The stored config takes the new number of epochs.
         rundir::write_json(&config_path, config)?;
@@ -306,14 +307,45 @@ fn commit_epoch<T: Trainable>(
     if best {
         save(valid, &run_dir.join(rundir::BEST_WEIGHTS))?;
     }
-    let sp = state_path(run_dir, STATE_MODEL);
+    let done = progress.epochs_done;
+    let sp = epoch_state(run_dir, STATE_MODEL, done);
     let bytes = model
         .state_bytes()
         .map_err(|e| ModelError::file(&sp, format!("cannot serialise model state: {e}")))?;
     p2net_kitti::atomic_write_bytes(&sp, &bytes)?;
-    rundir::save_optim(optim, &state_path(run_dir, STATE_OPTIM))?;
+    rundir::save_optim(optim, &epoch_state(run_dir, STATE_OPTIM, done))?;
     rundir::write_metrics(&run_dir.join(METRICS_FILE), rows)?;
-    rundir::write_json(&state_path(run_dir, STATE_PROGRESS), progress)
+    rundir::write_json(&state_path(run_dir, STATE_PROGRESS), progress)?;
+    // Only now is the previous epoch's state unused; a failure to remove it
+    // costs disk space, not correctness.
+    if let Some(previous) = done.checked_sub(1) {
+        for name in [STATE_MODEL, STATE_OPTIM] {
+            let _ = std::fs::remove_file(epoch_state(run_dir, name, previous));
+        }
+    }
+    Ok(())
+}
+
+/// `state/NAME` of the run after `epochs_done` epochs (`model.3.bpk`). The
+/// state files carry the epoch so that a kill between writing them and
+/// `progress.json` leaves the state that progress names intact: one
+/// unnamed file would already hold the next epoch's model beside the
+/// previous epoch's optimizer, and a resume would differ from an
+/// uninterrupted run.
+fn epoch_state(run_dir: &Path, name: &str, epochs_done: usize) -> std::path::PathBuf {
+    let (stem, ext) = name.rsplit_once('.').unwrap_or((name, ""));
+    state_path(run_dir, &format!("{stem}.{epochs_done}.{ext}"))
+}
+
+/// The state file to resume from: [`epoch_state`], or `state/NAME` in a
+/// run written before the epoch was in the name.
+fn resume_state(run_dir: &Path, name: &str, epochs_done: usize) -> std::path::PathBuf {
+    let tagged = epoch_state(run_dir, name, epochs_done);
+    let old = state_path(run_dir, name);
+    if !tagged.exists() && old.is_file() {
+        return old;
+    }
+    tagged
 }
 
 /// The batch of one step: the frames at `positions` of the epoch's order,

@@ -1,6 +1,6 @@
 //! The run directory every network trains into: `config.json`
 //! ([`RunConfig`]), `metrics.csv`, `last.safetensors`, `best.safetensors`
-//! and `state/` for resume (`model.bpk`, `optim.bpk`, `progress.json`).
+//! and `state/` for resume (`model.E.bpk`, `optim.E.bpk` after E epochs, `progress.json`).
 //! Every file is written via a temporary file and a rename.
 
 use std::fmt::Debug;
