@@ -6,9 +6,8 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::error::{ModelError, Result};
 
-/// Called with each hidden layer's index and activations (calibration).
+/// Sees each layer's activations of a row block (layer index, values).
 type Observer<'a> = &'a mut dyn FnMut(usize, &[f32]);
-
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
 /// kernels) or `cuda` (GPU 0; only when built with the `cuda` feature).
 pub fn device_from_name(name: &str) -> Result<Device> {

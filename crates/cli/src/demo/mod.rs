@@ -10,6 +10,8 @@
 
 mod report;
 
+use crate::args;
+
 use std::collections::BTreeMap;
 use std::fmt::Display;
 use std::path::{Path, PathBuf};

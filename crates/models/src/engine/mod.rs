@@ -298,7 +298,7 @@ fn commit_epoch<T: Trainable>(
         let bytes = net
             .to_safetensors()
             .map_err(|e| ModelError::file(path, format!("cannot serialise weights: {e}")))?;
-        // Same weights, same bytes: a run's checksum is reproducible.
+        // Canonical safetensors: the same weights give the same bytes.
         let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
         p2net_kitti::atomic_write_bytes(path, &bytes)?;
         Ok(())
