@@ -8,7 +8,6 @@ use burn::tensor::Device;
 use crate::engine::rundir::{self, CONFIG_FILE};
 // The run-directory items the inference code names through this module.
 pub use crate::engine::rundir::{RunConfig, Which};
-pub(crate) use crate::engine::rundir::{read_json, write_json};
 use crate::error::{ModelError, Result};
 use crate::infer::FoldedNet;
 use crate::net::{NetConfig, P2Net};

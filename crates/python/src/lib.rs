@@ -22,6 +22,9 @@ use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+/// One refined frame for Python: raw label ids and refined probabilities.
+type Refined<'py> = (Bound<'py, PyArray1<u32>>, Bound<'py, PyArray2<f32>>);
+
 fn value_error(msg: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(msg.to_string())
 }
@@ -244,7 +247,7 @@ impl PyRefiner {
         probs: &Bound<'py, PyAny>,
         pose: &Bound<'py, PyAny>,
         tr: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<(Bound<'py, PyArray1<u32>>, Bound<'py, PyArray2<f32>>)> {
+    ) -> PyResult<Refined<'py>> {
         let (pv, ps) = floats(points, "points")?;
         let scan = scan_from(pv, &ps, "points")?;
         let (sv, ss) = floats(probs, "probs")?;
