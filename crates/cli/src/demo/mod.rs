@@ -21,6 +21,7 @@ use p2net_kitti::{Dataset, LabelConfig, atomic_write_bytes, parse_sequence_list}
 use p2net_viz::BevView;
 use serde::{Deserialize, Serialize};
 
+use crate::args;
 use crate::render::{figure_image, load_figure_data};
 use report::Report;
 
