@@ -200,7 +200,7 @@ impl PyRefiner {
     #[new]
     // The keyword arguments of the Python constructor, one per option.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (run_dir=None, method="p2net", device="cpu", weights="best", prev=2, max_dist=0.5, config=None))]
+    #[pyo3(signature = (run_dir=None, method="p2net", device="cpu", weights="best", prev=2, max_dist=0.5, config=None, precision="fp32", skip="off"))]
     fn new(
         py: Python<'_>,
         run_dir: Option<PathBuf>,
@@ -210,8 +210,16 @@ impl PyRefiner {
         prev: usize,
         max_dist: f32,
         config: Option<PathBuf>,
+        precision: &str,
+        skip: &str,
     ) -> PyResult<PyRefiner> {
         let method: Method = method.parse().map_err(refiner_error)?;
+        let fast = p2net_models::InferenceOptions {
+            precision: precision
+                .parse()
+                .map_err(|e| value_error(format!("precision: {e}")))?,
+            skip: skip.parse().map_err(|e| value_error(format!("skip: {e}")))?,
+        };
         let weights = match weights {
             "best" => p2net_models::Which::Best,
             "last" => p2net_models::Which::Last,
@@ -228,6 +236,7 @@ impl PyRefiner {
             prev,
             max_dist,
             config: label_config(config)?,
+            fast,
             ..RefinerOptions::default()
         };
         let refiner = py

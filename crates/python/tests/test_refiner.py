@@ -107,6 +107,26 @@ def test_construction_errors(sim, tmp_path):
     with pytest.raises(ValueError, match="fingerprint"):
         p2net.Refiner(sim.run_dir, config=str(other))
     assert "temporal-vote" in repr(p2net.Refiner(method="temporal-vote"))
+    # The fast path's options: int8 needs `p2net calibrate` (this run has none).
+    with pytest.raises(ValueError, match="p2net calibrate"):
+        p2net.Refiner(sim.run_dir, precision="int8")
+    with pytest.raises(ValueError, match="precision"):
+        p2net.Refiner(sim.run_dir, precision="fp16")
+    with pytest.raises(ValueError, match="skip"):
+        p2net.Refiner(sim.run_dir, skip="sometimes")
+
+
+def test_bf16_labels_are_close_to_fp32(sim):
+    sequence = SEQUENCES[0]
+    refiner = p2net.Refiner(sim.run_dir, precision="bf16", skip="auto")
+    same = total = 0
+    for frame, _, labels, _ in online.refine_sequence(
+        refiner, sim.dataset, sequence, lambda f, pts: sim.probs(sequence, f)
+    ):
+        cli = sim.cli_labels("p2net", sequence, frame)
+        same += int((labels == cli).sum())
+        total += len(cli)
+    assert total > 0 and same / total >= 0.99, same / total
 
 
 def test_the_gil_is_released_while_it_computes():

@@ -36,7 +36,14 @@ class Refiner:
         prev: int = 2,
         max_dist: float = 0.5,
         config: Optional[_Path] = None,
-    ) -> None: ...
+        precision: Literal["fp32", "bf16", "int8", "auto"] = "fp32",
+        skip: Literal["off", "auto"] = "off",
+    ) -> None:
+        """``precision`` and ``skip`` are ``p2net refine``'s ``--precision`` /
+        ``--skip`` (P²Net only): int8 and ``skip="auto"`` use the run's
+        ``calibration.json`` from ``p2net calibrate``; ``"auto"`` picks int8
+        or bf16 on Intel AMX, else fp32."""
+        ...
     def push(
         self,
         points: _Floats,
