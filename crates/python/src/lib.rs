@@ -218,7 +218,9 @@ impl PyRefiner {
             precision: precision
                 .parse()
                 .map_err(|e| value_error(format!("precision: {e}")))?,
-            skip: skip.parse().map_err(|e| value_error(format!("skip: {e}")))?,
+            skip: skip
+                .parse()
+                .map_err(|e| value_error(format!("skip: {e}")))?,
         };
         let weights = match weights {
             "best" => p2net_models::Which::Best,
