@@ -41,6 +41,47 @@ pub struct FoldedLayer {
     pub bias: Vec<f32>,
 }
 
+impl FoldedLayer {
+    /// `dst = input W + b` for `rows` rows (row-major), one single-threaded
+    /// gemm into `dst` pre-filled with the bias.
+    ///
+    /// # Panics
+    /// When `input` holds fewer than `rows x d_in` or `dst` other than
+    /// `rows x d_out` values.
+    pub(crate) fn affine_into(&self, input: &[f32], rows: usize, dst: &mut [f32]) {
+        assert!(input.len() >= rows * self.d_in && dst.len() == rows * self.d_out);
+        for row in dst.chunks_exact_mut(self.d_out) {
+            row.copy_from_slice(&self.bias);
+        }
+        // SAFETY: dst is rows x d_out, input at least rows x d_in (asserted),
+        // weight d_in x d_out, all row-major; dst and input are distinct
+        // (one is borrowed mutably).
+        unsafe {
+            gemm::gemm(
+                rows,
+                self.d_out,
+                self.d_in,
+                dst.as_mut_ptr(),
+                1,
+                self.d_out as isize,
+                true,
+                input.as_ptr(),
+                1,
+                self.d_in as isize,
+                self.weight.as_ptr(),
+                1,
+                self.d_out as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
+}
+
 /// P²Net in eval form: BatchNorm folded into the preceding Linear, so a
 /// forward pass is `Linear, ReLU, ..., Linear` with no normalisation and no
 /// autodiff. Works in batches of [`FoldedNet::batch_rows`] points.
@@ -304,40 +345,11 @@ impl FoldedNet {
                 (false, false) => (&*b, &mut *a),
             };
             let dst: &mut [f32] = if i == last {
-                &mut *out
+                &mut out[..rows * l.d_out]
             } else {
                 &mut scratch[..rows * l.d_out]
             };
-            for row in dst.chunks_exact_mut(l.d_out) {
-                row.copy_from_slice(&l.bias);
-            }
-            debug_assert!(input.len() >= rows * l.d_in);
-            // SAFETY: dst is rows x d_out, input at least rows x d_in,
-            // weight d_in x d_out, all row-major and in bounds; dst and
-            // input are different buffers.
-            unsafe {
-                gemm::gemm(
-                    rows,
-                    l.d_out,
-                    l.d_in,
-                    dst.as_mut_ptr(),
-                    1,
-                    l.d_out as isize,
-                    true,
-                    input.as_ptr(),
-                    1,
-                    l.d_in as isize,
-                    l.weight.as_ptr(),
-                    1,
-                    l.d_out as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            l.affine_into(input, rows, dst);
             if i < last {
                 for v in dst.iter_mut() {
                     *v = v.max(0.0);

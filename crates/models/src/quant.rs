@@ -666,34 +666,7 @@ fn first_layer_u8(
 ) {
     let l = &first.layer;
     let y = &mut y[..rows * l.d_out];
-    for row in y.chunks_exact_mut(l.d_out) {
-        row.copy_from_slice(&l.bias);
-    }
-    // SAFETY: y is rows x d_out, x rows x d_in, weight d_in x d_out, all
-    // row-major, in bounds and distinct.
-    unsafe {
-        gemm::gemm(
-            rows,
-            l.d_out,
-            l.d_in,
-            y.as_mut_ptr(),
-            1,
-            l.d_out as isize,
-            true,
-            x.as_ptr(),
-            1,
-            l.d_in as isize,
-            l.weight.as_ptr(),
-            1,
-            l.d_out as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    l.affine_into(x, rows, y);
     let n_pad = first.n_pad;
     out[..rows_pad * n_pad].fill(0);
     for r in 0..rows {
