@@ -95,7 +95,7 @@ mod imp {
     };
 
     /// Loads the tile configuration on this thread. Must precede
-    /// [`block_32x32`] on every thread (cheap; done once per row block).
+    /// [`compute_32x32`] on every thread (cheap; done once per row block).
     ///
     /// # Safety
     /// [`support`] must have reported AMX.
@@ -113,9 +113,11 @@ mod imp {
         unsafe { asm!("tilerelease", options(nostack)) };
     }
 
-    /// One 32 x 32 block of `C = A B` (i32 from u8 x i8 when `INT8`, f32
-    /// from bf16 x bf16 otherwise), stored row-major into `c` (32 x 32, 4
-    /// bytes each).
+    /// Starts one 32 x 32 block of `C = A B` in tmm0..tmm3 (i32 from u8 x
+    /// i8 when `INT8`, f32 from bf16 x bf16 otherwise); [`store_32x32`]
+    /// writes it out. The two are separate so that a caller can run the
+    /// previous block's epilogue (ordinary vector code) in between, while
+    /// the tile unit works through this block's dot products.
     ///
     /// `a` points at row 0, byte 0 of the block's 32 rows of A, `lda` bytes
     /// apart; `b0` and `b1` at the packed weight tiles of the block's two
@@ -123,16 +125,14 @@ mod imp {
     ///
     /// # Safety
     /// [`configure`] ran on this thread; `a` is readable for 32 rows x
-    /// `64 * k_tiles` bytes, `b0`/`b1` for `1024 * k_tiles` bytes, `c` is
-    /// writable for 4096 bytes.
+    /// `64 * k_tiles` bytes, `b0`/`b1` for `1024 * k_tiles` bytes.
     #[inline(always)]
-    pub unsafe fn block_32x32<const INT8: bool>(
+    pub unsafe fn compute_32x32<const INT8: bool>(
         a: *const u8,
         lda: usize,
         b0: *const u8,
         b1: *const u8,
         k_tiles: usize,
-        c: *mut u8,
     ) {
         unsafe {
             asm!(
@@ -143,40 +143,66 @@ mod imp {
                 options(nostack)
             );
             let a1 = a.add(16 * lda);
+            // Tiles are not renamed: a load into a tile waits until the
+            // dot products reading its old contents are done. So each tile
+            // is loaded right before its first use, in the order the
+            // previous step frees them (A0 after the 2nd product, B0 after
+            // the 3rd, ...), instead of all four loads up front, which kept
+            // the tile unit waiting on every step (perf: half the samples
+            // on the loads).
             for kt in 0..k_tiles {
                 let off = kt * 64;
                 let boff = kt * 1024;
-                asm!(
-                    "tileloadd tmm4, [{a0} + {lda}*1]",
-                    "tileloadd tmm5, [{a1} + {lda}*1]",
-                    "tileloadd tmm6, [{b0} + {s64}*1]",
-                    "tileloadd tmm7, [{b1} + {s64}*1]",
-                    a0 = in(reg) a.add(off),
-                    a1 = in(reg) a1.add(off),
-                    b0 = in(reg) b0.add(boff),
-                    b1 = in(reg) b1.add(boff),
-                    lda = in(reg) lda,
-                    s64 = in(reg) 64usize,
-                    options(nostack, readonly)
-                );
                 if INT8 {
                     asm!(
+                        "tileloadd tmm4, [{a0} + {lda}*1]",
+                        "tileloadd tmm6, [{b0} + {s64}*1]",
                         "tdpbusd tmm0, tmm4, tmm6",
+                        "tileloadd tmm7, [{b1} + {s64}*1]",
                         "tdpbusd tmm1, tmm4, tmm7",
+                        "tileloadd tmm5, [{a1} + {lda}*1]",
                         "tdpbusd tmm2, tmm5, tmm6",
                         "tdpbusd tmm3, tmm5, tmm7",
-                        options(nostack, nomem)
+                        a0 = in(reg) a.add(off),
+                        a1 = in(reg) a1.add(off),
+                        b0 = in(reg) b0.add(boff),
+                        b1 = in(reg) b1.add(boff),
+                        lda = in(reg) lda,
+                        s64 = in(reg) 64usize,
+                        options(nostack, readonly)
                     );
                 } else {
                     asm!(
+                        "tileloadd tmm4, [{a0} + {lda}*1]",
+                        "tileloadd tmm6, [{b0} + {s64}*1]",
                         "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tileloadd tmm7, [{b1} + {s64}*1]",
                         "tdpbf16ps tmm1, tmm4, tmm7",
+                        "tileloadd tmm5, [{a1} + {lda}*1]",
                         "tdpbf16ps tmm2, tmm5, tmm6",
                         "tdpbf16ps tmm3, tmm5, tmm7",
-                        options(nostack, nomem)
+                        a0 = in(reg) a.add(off),
+                        a1 = in(reg) a1.add(off),
+                        b0 = in(reg) b0.add(boff),
+                        b1 = in(reg) b1.add(boff),
+                        lda = in(reg) lda,
+                        s64 = in(reg) 64usize,
+                        options(nostack, readonly)
                     );
                 }
             }
+        }
+    }
+
+    /// Stores the block that [`compute_32x32`] made into `c`, row-major
+    /// 32 x 32, 4 bytes each.
+    ///
+    /// # Safety
+    /// [`compute_32x32`] ran last on this thread's tiles; `c` is writable
+    /// for 4096 bytes.
+    #[inline(always)]
+    pub unsafe fn store_32x32(c: *mut u8) {
+        unsafe {
             asm!(
                 "tilestored [{c} + {s}*1], tmm0",
                 "tilestored [{c1} + {s}*1], tmm1",

@@ -412,12 +412,19 @@ impl InferenceNet {
         }
         let q = self.q;
         let mask = rule.mask(features, cols, q, self.k);
-        let keep: Vec<usize> = (0..n).filter(|&i| !mask[i]).collect();
-        let mut packed = Vec::with_capacity(keep.len() * cols);
-        for &i in &keep {
-            packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
-        }
-        let net = self.network_proba(&packed, keep.len(), cols)?;
+        let keep: Vec<u32> = (0..n as u32).filter(|&i| !mask[i as usize]).collect();
+        let net = match &self.quant {
+            // The reduced-precision net reads the kept rows in place.
+            Some(quant) => quant.predict_proba_rows(features, n, cols, &keep)?,
+            None => {
+                let mut packed = Vec::with_capacity(keep.len() * cols);
+                for &i in &keep {
+                    let i = i as usize;
+                    packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
+                }
+                self.fp32.predict_proba(&packed, keep.len(), cols)?
+            }
+        };
         let own = self.k * (q + 5) + 1;
         let mut probs = vec![0.0f32; n * q];
         for (i, skipped) in mask.iter().enumerate() {
@@ -426,6 +433,7 @@ impl InferenceNet {
             }
         }
         for (r, &i) in keep.iter().enumerate() {
+            let i = i as usize;
             probs[i * q..(i + 1) * q].copy_from_slice(&net[r * q..(r + 1) * q]);
         }
         Ok(Refinement {

@@ -2,20 +2,24 @@
 //! [`FoldedNet`], run with Intel AMX tiles where the CPU has them and with a
 //! portable (slow, same arithmetic) kernel elsewhere.
 //!
-//! **int8.** The first layer stays float32 (1 % of the multiply-adds, and
-//! its inputs are signed offsets and distances of very different ranges);
-//! its ReLU output is quantised to u8. Every later layer multiplies u8
-//! activations by i8 weights into i32 (exact), then requantises in one
-//! fused step: `u8 = clamp(round(acc * mul[j] + add[j]), 0, 255)`, which is
-//! bias, ReLU and the next layer's scale together. Activations get one scale
-//! per channel, from the channel's largest value on calibration features
-//! ([`ActivationRanges`], made by `p2net calibrate`); the input scales are
-//! folded into the next layer's weights before those are quantised with one
-//! scale per output column, so per-channel activation scales cost nothing
-//! at run time. The last layer dequantises to float32 logits. Integer
-//! products are exact and the epilogue is one fused multiply-add and a
-//! round-to-nearest-even, so the AMX and the portable kernels give the same
-//! bits (tested).
+//! **int8.** The first layer runs in bf16 with float32 sums (1 % of the
+//! multiply-adds; its inputs are signed offsets and distances of very
+//! different ranges, which bf16's relative precision keeps and a single
+//! int8 scale would not); its epilogue writes u8 activations. Every later
+//! layer multiplies u8 activations by i8 weights into i32 (exact), then
+//! requantises in one fused step: `u8 = clamp(round(acc * mul[j] +
+//! add[j]), 0, 255)`, which is bias, ReLU and the next layer's scale
+//! together. Activations get one scale per channel, from the channel's
+//! largest value on calibration features ([`ActivationRanges`], made by
+//! `p2net calibrate`); the input scales are folded into the next layer's
+//! weights before those are quantised with one scale per output column, so
+//! per-channel activation scales cost nothing at run time. The last layer
+//! dequantises to float32 logits. Integer products are exact and the
+//! epilogue is one fused multiply-add and a round-to-nearest-even, so the
+//! AMX and the portable kernels differ only where the bf16 first layer's
+//! float32 sums (added in another order) round to another u8 (tested).
+//! The first layer was float32 (`gemm`) before: 15 % of the int8 network's
+//! time (perf), for 1 % of its work.
 //!
 //! **bf16.** Every layer takes bf16 activations and weights with float32
 //! accumulation; bias and ReLU in float32, then rounded to bf16 (nearest
@@ -178,6 +182,8 @@ enum Out {
 /// `out = acc * mul[j] + add[j]` (then ReLU / rounding by `out`).
 #[derive(Clone, Debug)]
 struct TileLayer {
+    /// The element type of the layer's input and weights.
+    kind: Reduced,
     /// Input width padded to whole 64-byte tiles (in elements).
     k_pad: usize,
     /// Output width padded to 32 (a pair of 16-column tiles) or to 64 for
@@ -194,21 +200,11 @@ struct TileLayer {
     out: Out,
 }
 
-/// The float32 first layer of the int8 form, with the u8 output scale.
-#[derive(Clone, Debug)]
-struct FirstLayer {
-    layer: FoldedLayer,
-    /// 1 / scale per output channel, padded to `n_pad` with zeros.
-    inv_scale: Vec<f32>,
-    n_pad: usize,
-}
-
 /// P²Net in int8 or bf16.
 #[derive(Clone, Debug)]
 pub struct QuantNet {
     precision: Reduced,
     kernel: Kernel,
-    first: Option<FirstLayer>,
     layers: Vec<TileLayer>,
     input_dim: usize,
     q: usize,
@@ -221,11 +217,15 @@ fn elem_bytes(p: Reduced) -> usize {
     }
 }
 
-/// float32 to bf16, rounding to nearest even (NaN stays NaN).
+/// float32 to bf16, rounding to nearest even (NaN stays NaN), subnormals
+/// flushed to (signed) zero, as `vcvtneps2bf16` does.
 pub fn f32_to_bf16(v: f32) -> u16 {
     let bits = v.to_bits();
     if v.is_nan() {
         return ((bits >> 16) | 0x40) as u16;
+    }
+    if v.is_subnormal() {
+        return ((bits >> 16) & 0x8000) as u16;
     }
     let round = 0x7fff + ((bits >> 16) & 1);
     (bits.wrapping_add(round) >> 16) as u16
@@ -261,6 +261,40 @@ fn pack_tiles(plain: &[u8], k_pad: usize, n_pad: usize, e: usize) -> Vec<u8> {
     packed
 }
 
+/// A layer in bf16 with the epilogue `acc * mul[j] + add[j]` (`mul`, `add`
+/// of the layer's `d_out`). The input of a later layer is the previous
+/// one's output, padded to 64 columns; the `first` layer's features only to
+/// whole bf16 tile rows (32).
+fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: Out) -> TileLayer {
+    let k_pad = round_up(layer.d_in, if first { 32 } else { 64 });
+    let n_pad = match out {
+        Out::F32 => round_up(layer.d_out, 32),
+        Out::U8 | Out::Bf16 => round_up(layer.d_out, 64),
+    };
+    let mut plain = vec![0u16; k_pad * n_pad];
+    for c in 0..layer.d_in {
+        for j in 0..layer.d_out {
+            plain[c * n_pad + j] = f32_to_bf16(layer.weight[c * layer.d_out + j]);
+        }
+    }
+    let mut mul_pad = vec![0.0f32; n_pad];
+    mul_pad[..layer.d_out].copy_from_slice(mul);
+    let mut add_pad = vec![0.0f32; n_pad];
+    add_pad[..layer.d_out].copy_from_slice(add);
+    let bytes: Vec<u8> = plain.iter().flat_map(|v| v.to_le_bytes()).collect();
+    TileLayer {
+        kind: Reduced::Bf16,
+        k_pad,
+        n_pad,
+        packed: pack_tiles(&bytes, k_pad, n_pad, 2),
+        plain_i8: Vec::new(),
+        plain_bf16: plain,
+        mul: mul_pad,
+        add: add_pad,
+        out,
+    }
+}
+
 impl QuantNet {
     /// Rows per block (a multiple of 32).
     pub const BLOCK_ROWS: usize = 256;
@@ -276,17 +310,10 @@ impl QuantNet {
             ));
         }
         let scales: Vec<Vec<f32>> = ranges.max.iter().map(|m| channel_scales(m)).collect();
-        let first_pad = round_up(layers[0].d_out, 64);
-        let mut inv_scale = vec![0.0f32; first_pad];
-        for (j, s) in scales[0].iter().enumerate() {
-            inv_scale[j] = 1.0 / s;
-        }
-        let first = FirstLayer {
-            layer: layers[0].clone(),
-            inv_scale,
-            n_pad: first_pad,
-        };
-        let mut tiles = Vec::with_capacity(last);
+        let first = &layers[0];
+        let inv: Vec<f32> = scales[0].iter().map(|s| 1.0 / s).collect();
+        let bias: Vec<f32> = first.bias.iter().zip(&inv).map(|(b, i)| b * i).collect();
+        let mut tiles = vec![bf16_layer(first, true, &inv, &bias, Out::U8)];
         for (l, layer) in layers.iter().enumerate().skip(1) {
             let s_in = &scales[l - 1];
             let k_pad = round_up(layer.d_in, 64);
@@ -319,6 +346,7 @@ impl QuantNet {
             }
             let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
             tiles.push(TileLayer {
+                kind: Reduced::Int8,
                 k_pad,
                 n_pad,
                 packed: pack_tiles(&bytes, k_pad, n_pad, 1),
@@ -332,7 +360,6 @@ impl QuantNet {
         Ok(QuantNet {
             precision: Reduced::Int8,
             kernel,
-            first: Some(first),
             layers: tiles,
             input_dim: net.input_dim(),
             q: net.num_classes(),
@@ -347,40 +374,13 @@ impl QuantNet {
             .iter()
             .enumerate()
             .map(|(l, layer)| {
-                // The input of a later layer is the previous one's output,
-                // padded to 64 columns; the features only to whole tiles.
-                let k_pad = round_up(layer.d_in, if l == 0 { 32 } else { 64 });
-                let hidden = l < last;
-                let n_pad = if hidden {
-                    round_up(layer.d_out, 64)
-                } else {
-                    round_up(layer.d_out, 32)
-                };
-                let mut plain = vec![0u16; k_pad * n_pad];
-                for c in 0..layer.d_in {
-                    for j in 0..layer.d_out {
-                        plain[c * n_pad + j] = f32_to_bf16(layer.weight[c * layer.d_out + j]);
-                    }
-                }
-                let mut add = vec![0.0f32; n_pad];
-                add[..layer.d_out].copy_from_slice(&layer.bias);
-                let bytes: Vec<u8> = plain.iter().flat_map(|v| v.to_le_bytes()).collect();
-                TileLayer {
-                    k_pad,
-                    n_pad,
-                    packed: pack_tiles(&bytes, k_pad, n_pad, 2),
-                    plain_i8: Vec::new(),
-                    plain_bf16: plain,
-                    mul: vec![1.0; n_pad],
-                    add,
-                    out: if hidden { Out::Bf16 } else { Out::F32 },
-                }
+                let out = if l < last { Out::Bf16 } else { Out::F32 };
+                bf16_layer(layer, l == 0, &vec![1.0; layer.d_out], &layer.bias, out)
             })
             .collect();
         QuantNet {
             precision: Reduced::Bf16,
             kernel,
-            first: None,
             layers: tiles,
             input_dim: net.input_dim(),
             q: net.num_classes(),
@@ -417,15 +417,40 @@ impl QuantNet {
 
     /// Raw logits, row-major `n x q`.
     pub fn predict_logits(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        self.run(features, n, cols, false)
+        self.run(features, n, cols, None, false)
     }
 
     /// Softmax probabilities, row-major `n x q`.
     pub fn predict_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        self.run(features, n, cols, true)
+        self.run(features, n, cols, None, true)
     }
 
-    fn run(&self, features: &[f32], n: usize, cols: usize, probs: bool) -> Result<Vec<f32>> {
+    /// Softmax probabilities of the listed rows of the `n x cols` feature
+    /// matrix only, `rows.len() x q` in the order given. The rows are read
+    /// in place, block by block (no packed copy of the selection).
+    pub fn predict_proba_rows(
+        &self,
+        features: &[f32],
+        n: usize,
+        cols: usize,
+        rows: &[u32],
+    ) -> Result<Vec<f32>> {
+        if let Some(&bad) = rows.iter().find(|&&r| r as usize >= n) {
+            return Err(ModelError::Input(format!(
+                "row {bad} selected from a feature matrix of {n} rows"
+            )));
+        }
+        self.run(features, n, cols, Some(rows), true)
+    }
+
+    fn run(
+        &self,
+        features: &[f32],
+        n: usize,
+        cols: usize,
+        rows: Option<&[u32]>,
+        probs: bool,
+    ) -> Result<Vec<f32>> {
         if cols != self.input_dim || features.len() != n * cols {
             return Err(ModelError::Input(format!(
                 "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
@@ -435,62 +460,60 @@ impl QuantNet {
         }
         let q = self.q;
         let block = Self::BLOCK_ROWS;
-        let e = elem_bytes(self.precision);
+        // Activations are at most 2 bytes wide (bf16).
         let widest = self
             .layers
             .iter()
             .map(|l| l.k_pad.max(l.n_pad))
-            .chain(self.first.iter().map(|f| f.n_pad))
             .max()
             .unwrap_or(64);
-        let first_width = self.first.as_ref().map_or(0, |f| f.layer.d_out);
-        let mut out = vec![0.0f32; n * q];
-        out.par_chunks_mut(block * q)
-            .zip(features.par_chunks(block * cols))
-            .for_each_init(
-                || Scratch::new(block, widest * e, first_width),
-                |s, (out, x)| {
-                    let rows = x.len() / cols;
-                    self.block_forward(x, rows, s, out);
-                    if probs {
-                        for row in out.chunks_exact_mut(q) {
-                            crate::infer::softmax_row(row);
-                        }
+        let m = rows.map_or(n, |r| r.len());
+        let mut out = vec![0.0f32; m * q];
+        out.par_chunks_mut(block * q).enumerate().for_each_init(
+            || Scratch::new(block, widest * 2),
+            |s, (b, out)| {
+                let count = out.len() / q;
+                let start = b * block;
+                match rows {
+                    None => self.input_bf16(&features[start * cols..], count, |r| r, s),
+                    Some(rows) => {
+                        let rows = &rows[start..start + count];
+                        self.input_bf16(features, count, |r| rows[r] as usize, s)
                     }
-                },
-            );
+                }
+                self.block_forward(count, s, out);
+                if probs {
+                    for row in out.chunks_exact_mut(q) {
+                        crate::infer::softmax_row(row);
+                    }
+                }
+            },
+        );
         Ok(out)
     }
 
-    /// All layers of one block of `rows <= BLOCK_ROWS` rows.
-    fn block_forward(&self, x: &[f32], rows: usize, s: &mut Scratch, out: &mut [f32]) {
+    /// The first layer's input: feature rows `row(0..count)` of `x`
+    /// (`cols` floats each) as bf16 into `s.a`, padded with zeros to the
+    /// layer's `k_pad` columns and to whole 32-row tile pairs.
+    fn input_bf16(&self, x: &[f32], count: usize, row: impl Fn(usize) -> usize, s: &mut Scratch) {
         let cols = self.input_dim;
-        // Rows rounded up to whole 32-row tile pairs; the extra rows are zeros.
-        let rows_pad = round_up(rows, 32);
-        let e = elem_bytes(self.precision);
-        let (mut src, mut dst) = (&mut s.a, &mut s.b);
-        match &self.first {
-            Some(first) => first_layer_u8(
-                first,
-                x,
-                rows,
-                rows_pad,
-                &mut s.f32_scratch,
-                src,
-                self.kernel,
-            ),
-            None => {
-                let k_pad = self.layers[0].k_pad;
-                src[..rows_pad * k_pad * e].fill(0);
-                for r in 0..rows {
-                    let row = &mut src[r * k_pad * 2..(r + 1) * k_pad * 2];
-                    for c in 0..cols {
-                        let v = f32_to_bf16(x[r * cols + c]).to_le_bytes();
-                        row[2 * c..2 * c + 2].copy_from_slice(&v);
-                    }
-                }
-            }
+        let k_pad = self.layers[0].k_pad;
+        let rows_pad = round_up(count, 32);
+        let dst = &mut s.a[..rows_pad * k_pad * 2];
+        dst[count * k_pad * 2..].fill(0);
+        for r in 0..count {
+            let src = &x[row(r) * cols..][..cols];
+            let out = &mut dst[r * k_pad * 2..(r + 1) * k_pad * 2];
+            to_bf16_row(src, out, self.kernel);
         }
+    }
+
+    /// All layers of one block of `count <= BLOCK_ROWS` rows whose input
+    /// [`QuantNet::input_bf16`] put in `s.a`; the logits into `out`.
+    fn block_forward(&self, count: usize, s: &mut Scratch, out: &mut [f32]) {
+        // Rows rounded up to whole 32-row tile pairs; the extra rows are zeros.
+        let rows_pad = round_up(count, 32);
+        let (mut src, mut dst) = (&mut s.a, &mut s.b);
         #[cfg(target_arch = "x86_64")]
         if self.kernel == Kernel::Amx {
             // SAFETY: Kernel::Amx is only set after amx_available().
@@ -504,8 +527,8 @@ impl QuantNet {
                 &mut dst[..]
             };
             match self.kernel {
-                Kernel::Amx => self.layer_amx(layer, src, rows_pad, target, &mut s.c),
-                Kernel::Portable => self.layer_portable(layer, src, rows_pad, target),
+                Kernel::Amx => layer_amx(layer, src, rows_pad, target, &mut s.c),
+                Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
             std::mem::swap(&mut src, &mut dst);
         }
@@ -515,7 +538,7 @@ impl QuantNet {
             unsafe { amx::release() };
         }
         let last = &self.layers[last];
-        for r in 0..rows {
+        for r in 0..count {
             for j in 0..self.q {
                 let at = (r * last.n_pad + j) * 4;
                 out[r * self.q + j] =
@@ -523,111 +546,126 @@ impl QuantNet {
             }
         }
     }
+}
 
-    /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
-    /// gets `rows_pad x n_pad` elements of the layer's output kind.
-    fn layer_amx(
-        &self,
-        layer: &TileLayer,
-        input: &[u8],
-        rows_pad: usize,
-        output: &mut [u8],
-        c: &mut [u8; 4096],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let e = elem_bytes(self.precision);
-            let lda = layer.k_pad * e;
-            let k_tiles = lda / 64;
-            assert!(input.len() >= rows_pad * lda);
-            let out_e = match layer.out {
-                Out::U8 => 1,
-                Out::Bf16 => 2,
-                Out::F32 => 4,
-            };
-            assert!(output.len() >= rows_pad * layer.n_pad * out_e);
-            for n0 in (0..layer.n_pad).step_by(32) {
-                let b0 = layer.packed[(n0 / 16) * k_tiles * 1024..].as_ptr();
-                let b1 = layer.packed[(n0 / 16 + 1) * k_tiles * 1024..].as_ptr();
-                for m0 in (0..rows_pad).step_by(32) {
-                    // SAFETY: bounds asserted above: 32 rows of lda bytes
-                    // from row m0, two column groups of k_tiles tiles.
-                    unsafe {
-                        let a = input.as_ptr().add(m0 * lda);
-                        if self.precision == Reduced::Int8 {
-                            amx::block_32x32::<true>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
-                        } else {
-                            amx::block_32x32::<false>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
-                        }
+/// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
+/// gets `rows_pad x n_pad` elements of the layer's output kind.
+fn layer_amx(
+    layer: &TileLayer,
+    input: &[u8],
+    rows_pad: usize,
+    output: &mut [u8],
+    c: &mut [[u8; 4096]; 2],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let e = elem_bytes(layer.kind);
+        let lda = layer.k_pad * e;
+        let k_tiles = lda / 64;
+        assert!(input.len() >= rows_pad * lda);
+        let out_e = match layer.out {
+            Out::U8 => 1,
+            Out::Bf16 => 2,
+            Out::F32 => 4,
+        };
+        assert!(output.len() >= rows_pad * layer.n_pad * out_e);
+        // Software pipeline: block i's dot products are issued, then
+        // block i-1's epilogue runs on the vector units while the tile
+        // unit works, then block i is stored, so that neither waits for
+        // the other (the epilogue is ~10 % of the int8 network's samples
+        // in perf).
+        let mut pending: Option<(usize, usize, usize)> = None;
+        let mut slot = 0;
+        for n0 in (0..layer.n_pad).step_by(32) {
+            let b0 = layer.packed[(n0 / 16) * k_tiles * 1024..].as_ptr();
+            let b1 = layer.packed[(n0 / 16 + 1) * k_tiles * 1024..].as_ptr();
+            for m0 in (0..rows_pad).step_by(32) {
+                // SAFETY: bounds asserted above: 32 rows of lda bytes
+                // from row m0, two column groups of k_tiles tiles.
+                unsafe {
+                    let a = input.as_ptr().add(m0 * lda);
+                    if layer.kind == Reduced::Int8 {
+                        amx::compute_32x32::<true>(a, lda, b0, b1, k_tiles);
+                    } else {
+                        amx::compute_32x32::<false>(a, lda, b0, b1, k_tiles);
                     }
-                    epilogue(layer, self.precision, c, m0, n0, output);
                 }
+                if let Some((pm, pn, ps)) = pending {
+                    epilogue(layer, &c[ps], pm, pn, output);
+                }
+                // SAFETY: c[slot] is 4096 writable bytes.
+                unsafe { amx::store_32x32(c[slot].as_mut_ptr()) };
+                pending = Some((m0, n0, slot));
+                slot ^= 1;
             }
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (layer, input, rows_pad, output, c);
-            unreachable!("Kernel::Amx exists only on x86_64");
+        if let Some((pm, pn, ps)) = pending {
+            epilogue(layer, &c[ps], pm, pn, output);
         }
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (layer, input, rows_pad, output, c);
+        unreachable!("Kernel::Amx exists only on x86_64");
+    }
+}
 
-    /// One layer in plain Rust: the accumulators of each 32 x 32 block are
-    /// computed exactly as AMX does for int8 (i32) and in float32 for bf16,
-    /// then the same epilogue runs.
-    fn layer_portable(&self, layer: &TileLayer, input: &[u8], rows_pad: usize, output: &mut [u8]) {
-        let e = elem_bytes(self.precision);
-        let k = layer.k_pad;
-        let mut c = [0u8; 4096];
-        let mut acc_i = vec![0i32; 32 * layer.n_pad];
-        let mut acc_f = vec![0.0f32; 32 * layer.n_pad];
-        for m0 in (0..rows_pad).step_by(32) {
-            match self.precision {
-                Reduced::Int8 => {
-                    acc_i.fill(0);
-                    for r in 0..32 {
-                        let row = &input[(m0 + r) * k..(m0 + r + 1) * k];
-                        let acc = &mut acc_i[r * layer.n_pad..(r + 1) * layer.n_pad];
-                        for (kk, &a) in row.iter().enumerate() {
-                            if a == 0 {
-                                continue;
-                            }
-                            let w = &layer.plain_i8[kk * layer.n_pad..(kk + 1) * layer.n_pad];
-                            for (s, &wv) in acc.iter_mut().zip(w) {
-                                *s += a as i32 * wv as i32;
-                            }
-                        }
-                    }
-                }
-                Reduced::Bf16 => {
-                    acc_f.fill(0.0);
-                    for r in 0..32 {
-                        let row = &input[(m0 + r) * k * e..(m0 + r + 1) * k * e];
-                        let acc = &mut acc_f[r * layer.n_pad..(r + 1) * layer.n_pad];
-                        for kk in 0..k {
-                            let a = bf16_to_f32(u16::from_le_bytes([row[2 * kk], row[2 * kk + 1]]));
-                            if a == 0.0 {
-                                continue;
-                            }
-                            let w = &layer.plain_bf16[kk * layer.n_pad..(kk + 1) * layer.n_pad];
-                            for (s, &wv) in acc.iter_mut().zip(w) {
-                                *s += a * bf16_to_f32(wv);
-                            }
-                        }
-                    }
-                }
-            }
-            for n0 in (0..layer.n_pad).step_by(32) {
+/// One layer in plain Rust: the accumulators of each 32 x 32 block are
+/// computed exactly as AMX does for int8 (i32) and in float32 for bf16,
+/// then the same epilogue runs.
+fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, output: &mut [u8]) {
+    let e = elem_bytes(layer.kind);
+    let k = layer.k_pad;
+    let mut c = [0u8; 4096];
+    let mut acc_i = vec![0i32; 32 * layer.n_pad];
+    let mut acc_f = vec![0.0f32; 32 * layer.n_pad];
+    for m0 in (0..rows_pad).step_by(32) {
+        match layer.kind {
+            Reduced::Int8 => {
+                acc_i.fill(0);
                 for r in 0..32 {
-                    for j in 0..32 {
-                        let v = match self.precision {
-                            Reduced::Int8 => acc_i[r * layer.n_pad + n0 + j].to_le_bytes(),
-                            Reduced::Bf16 => acc_f[r * layer.n_pad + n0 + j].to_le_bytes(),
-                        };
-                        c[(r * 32 + j) * 4..(r * 32 + j) * 4 + 4].copy_from_slice(&v);
+                    let row = &input[(m0 + r) * k..(m0 + r + 1) * k];
+                    let acc = &mut acc_i[r * layer.n_pad..(r + 1) * layer.n_pad];
+                    for (kk, &a) in row.iter().enumerate() {
+                        if a == 0 {
+                            continue;
+                        }
+                        let w = &layer.plain_i8[kk * layer.n_pad..(kk + 1) * layer.n_pad];
+                        for (s, &wv) in acc.iter_mut().zip(w) {
+                            *s += a as i32 * wv as i32;
+                        }
                     }
                 }
-                epilogue_scalar(layer, self.precision, &c, m0, n0, output);
             }
+            Reduced::Bf16 => {
+                acc_f.fill(0.0);
+                for r in 0..32 {
+                    let row = &input[(m0 + r) * k * e..(m0 + r + 1) * k * e];
+                    let acc = &mut acc_f[r * layer.n_pad..(r + 1) * layer.n_pad];
+                    for kk in 0..k {
+                        let a = bf16_to_f32(u16::from_le_bytes([row[2 * kk], row[2 * kk + 1]]));
+                        if a == 0.0 {
+                            continue;
+                        }
+                        let w = &layer.plain_bf16[kk * layer.n_pad..(kk + 1) * layer.n_pad];
+                        for (s, &wv) in acc.iter_mut().zip(w) {
+                            *s += a * bf16_to_f32(wv);
+                        }
+                    }
+                }
+            }
+        }
+        for n0 in (0..layer.n_pad).step_by(32) {
+            for r in 0..32 {
+                for j in 0..32 {
+                    let v = match layer.kind {
+                        Reduced::Int8 => acc_i[r * layer.n_pad + n0 + j].to_le_bytes(),
+                        Reduced::Bf16 => acc_f[r * layer.n_pad + n0 + j].to_le_bytes(),
+                    };
+                    c[(r * 32 + j) * 4..(r * 32 + j) * 4 + 4].copy_from_slice(&v);
+                }
+            }
+            epilogue_scalar(layer, &c, m0, n0, output);
         }
     }
 }
@@ -637,78 +675,50 @@ struct Scratch {
     a: Vec<u8>,
     b: Vec<u8>,
     logits: Vec<u8>,
-    f32_scratch: Vec<f32>,
-    c: Box<[u8; 4096]>,
+    c: Box<[[u8; 4096]; 2]>,
 }
 
 impl Scratch {
-    fn new(block: usize, widest_bytes: usize, first_width: usize) -> Scratch {
+    fn new(block: usize, widest_bytes: usize) -> Scratch {
         Scratch {
             a: vec![0; block * widest_bytes],
             b: vec![0; block * widest_bytes],
             logits: vec![0; block * widest_bytes.max(64) * 4],
-            f32_scratch: vec![0.0; block * first_width.max(1)],
-            c: Box::new([0; 4096]),
+            c: Box::new([[0; 4096]; 2]),
         }
     }
 }
 
-/// The float32 first layer of the int8 form: gemm into a buffer holding the
-/// bias, then `u8 = clamp(round(y / scale), 0, 255)` (ReLU included).
-fn first_layer_u8(
-    first: &FirstLayer,
-    x: &[f32],
-    rows: usize,
-    rows_pad: usize,
-    y: &mut [f32],
-    out: &mut [u8],
-    kernel: Kernel,
-) {
-    let l = &first.layer;
-    let y = &mut y[..rows * l.d_out];
-    l.affine_into(x, rows, y);
-    let n_pad = first.n_pad;
-    out[..rows_pad * n_pad].fill(0);
-    for r in 0..rows {
-        let src = &y[r * l.d_out..(r + 1) * l.d_out];
-        let dst = &mut out[r * n_pad..r * n_pad + l.d_out];
-        quantize_u8(src, &first.inv_scale[..l.d_out], dst, kernel);
-    }
-}
-
-/// `dst = clamp(round(src * inv), 0, 255)` (nearest even): the first
-/// layer's ReLU output to u8.
-fn quantize_u8(src: &[f32], inv: &[f32], dst: &mut [u8], kernel: Kernel) {
+/// One feature row as bf16 (little-endian bytes) into `out`, zero-padded
+/// to `out`'s width.
+fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
     if kernel == Kernel::Amx {
-        // SAFETY: Kernel::Amx implies AVX-512 (amx::support()).
-        done = unsafe { quantize_u8_avx512(src, inv, dst) };
+        // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL/BF16 (amx::support()).
+        done = unsafe { to_bf16_avx512(src, out) };
     }
     let _ = kernel;
-    for ((d, &v), &s) in dst[done..].iter_mut().zip(&src[done..]).zip(&inv[done..]) {
-        *d = (v * s).clamp(0.0, 255.0).round_ties_even() as u8;
+    for (c, &v) in src.iter().enumerate().skip(done) {
+        out[2 * c..2 * c + 2].copy_from_slice(&f32_to_bf16(v).to_le_bytes());
     }
+    out[2 * src.len()..].fill(0);
 }
 
-/// The whole 16-lane part of [`quantize_u8`]; returns how many it did.
+/// The whole 16-lane part of [`to_bf16_row`]; returns how many it did.
+/// `vcvtneps2bf16` rounds to nearest even and flushes subnormals to zero,
+/// as [`f32_to_bf16`] does.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
-unsafe fn quantize_u8_avx512(src: &[f32], inv: &[f32], dst: &mut [u8]) -> usize {
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
+unsafe fn to_bf16_avx512(src: &[f32], out: &mut [u8]) -> usize {
     use std::arch::x86_64::*;
-    let n = src.len().min(inv.len()).min(dst.len()) / 16 * 16;
-    // SAFETY: every access is below n, within all three slices.
+    let n = src.len().min(out.len() / 2) / 16 * 16;
+    // SAFETY: every access is below n floats of src and 2n bytes of out.
     unsafe {
-        let zero = _mm512_setzero_ps();
-        let top = _mm512_set1_ps(255.0);
         for i in (0..n).step_by(16) {
-            let v = _mm512_mul_ps(
-                _mm512_loadu_ps(src.as_ptr().add(i)),
-                _mm512_loadu_ps(inv.as_ptr().add(i)),
-            );
-            let v = _mm512_min_ps(_mm512_max_ps(v, zero), top);
-            let b = _mm512_cvtepi32_epi8(_mm512_cvtps_epi32(v));
-            _mm_storeu_si128(dst.as_mut_ptr().add(i) as *mut __m128i, b);
+            let v = _mm512_loadu_ps(src.as_ptr().add(i));
+            let b: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(v));
+            _mm256_storeu_si256(out.as_mut_ptr().add(2 * i) as *mut __m256i, b);
         }
     }
     n
@@ -716,29 +726,21 @@ unsafe fn quantize_u8_avx512(src: &[f32], inv: &[f32], dst: &mut [u8]) -> usize 
 
 /// Writes one 32 x 32 block of accumulators `c` (row-major, 4 bytes each)
 /// at rows `m0..m0+32`, columns `n0..n0+32` of `output`.
-fn epilogue(
-    layer: &TileLayer,
-    precision: Reduced,
-    c: &[u8; 4096],
-    m0: usize,
-    n0: usize,
-    output: &mut [u8],
-) {
+fn epilogue(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, output: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL (and BF16 for bf16),
         // checked by amx::support().
-        unsafe { epilogue_avx512(layer, precision, c, m0, n0, output) }
+        unsafe { epilogue_avx512(layer, c, m0, n0, output) }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    epilogue_scalar(layer, precision, c, m0, n0, output)
+    epilogue_scalar(layer, c, m0, n0, output)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
 unsafe fn epilogue_avx512(
     layer: &TileLayer,
-    precision: Reduced,
     c: &[u8; 4096],
     m0: usize,
     n0: usize,
@@ -758,7 +760,7 @@ unsafe fn epilogue_avx512(
             let add = _mm512_loadu_ps(layer.add.as_ptr().add(j));
             for r in 0..32 {
                 let src = c.as_ptr().add((r * 32 + 16 * half) * 4);
-                let acc = match precision {
+                let acc = match layer.kind {
                     Reduced::Int8 => _mm512_cvtepi32_ps(_mm512_loadu_si512(src as *const _)),
                     Reduced::Bf16 => _mm512_loadu_ps(src as *const f32),
                 };
@@ -787,14 +789,7 @@ unsafe fn epilogue_avx512(
 
 /// The epilogue in plain Rust: the same operations as the AVX-512 one
 /// (fused multiply-add, round to nearest even, clamp), so the same bits.
-fn epilogue_scalar(
-    layer: &TileLayer,
-    precision: Reduced,
-    c: &[u8; 4096],
-    m0: usize,
-    n0: usize,
-    output: &mut [u8],
-) {
+fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, output: &mut [u8]) {
     let n_pad = layer.n_pad;
     for r in 0..32 {
         for jj in 0..32 {
@@ -802,7 +797,7 @@ fn epilogue_scalar(
             let raw: [u8; 4] = c[(r * 32 + jj) * 4..(r * 32 + jj) * 4 + 4]
                 .try_into()
                 .expect("4 bytes");
-            let acc = match precision {
+            let acc = match layer.kind {
                 Reduced::Int8 => i32::from_le_bytes(raw) as f32,
                 Reduced::Bf16 => f32::from_le_bytes(raw),
             };
@@ -817,5 +812,36 @@ fn epilogue_scalar(
                 Out::F32 => output[at * 4..at * 4 + 4].copy_from_slice(&v.to_le_bytes()),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX-512 conversion of a feature row gives the scalar bits,
+    /// subnormals, ties and signed zeros included.
+    #[test]
+    fn bf16_rows_vectorized_equal_scalar() {
+        if !Kernel::amx_available(Reduced::Bf16) {
+            println!("no AMX bf16 on this CPU: nothing to compare");
+            return;
+        }
+        let mut src: Vec<f32> = vec![
+            f32::from_bits(1),
+            -f32::from_bits(0x7fffff),
+            f32::MIN_POSITIVE,
+            -0.0,
+            1.0 + 1.0 / 256.0,
+            1.0 + 3.0 / 256.0,
+            f32::MAX,
+            -1e-30,
+        ];
+        src.extend((0..63).map(|i| (i as f32 - 31.0) * 0.173_f32.powi(i % 7)));
+        let width = 2 * 96;
+        let (mut fast, mut slow) = (vec![0xaau8; width], vec![0x55u8; width]);
+        to_bf16_row(&src, &mut fast, Kernel::Amx);
+        to_bf16_row(&src, &mut slow, Kernel::Portable);
+        assert_eq!(fast, slow);
     }
 }

@@ -1,6 +1,7 @@
 //! The reduced-precision forms of P²Net against the float32 network: the
-//! AMX and portable kernels (the same bits for int8, close for bf16), and
-//! int8 / bf16 logits within stated tolerances of float32.
+//! AMX and portable kernels (close: both round the same values, they add
+//! float32 sums in other orders), int8 / bf16 logits within stated
+//! tolerances of float32, and the row selection of the skip path.
 
 use burn::tensor::Device;
 use p2net_models::{
@@ -76,6 +77,13 @@ fn bf16_rounding_is_nearest_even() {
     assert_eq!(f32_to_bf16(1.0 + 3.0 / 256.0), 0x3f82);
     assert_eq!(bf16_to_f32(f32_to_bf16(-2.5)), -2.5);
     assert!(bf16_to_f32(f32_to_bf16(f32::NAN)).is_nan());
+    // Subnormals flush to signed zero, as vcvtneps2bf16 does.
+    assert_eq!(f32_to_bf16(f32::from_bits(1)), 0);
+    assert_eq!(f32_to_bf16(-f32::MIN_POSITIVE / 2.0), 0x8000);
+    assert_eq!(
+        bf16_to_f32(f32_to_bf16(f32::MIN_POSITIVE)),
+        f32::MIN_POSITIVE
+    );
     for v in [0.1f32, 3.7, -1e-3, 1234.5] {
         let r = bf16_to_f32(f32_to_bf16(v));
         assert!((r - v).abs() <= v.abs() / 256.0, "{v} -> {r}");
@@ -83,7 +91,7 @@ fn bf16_rounding_is_nearest_even() {
 }
 
 #[test]
-fn int8_amx_equals_portable_bit_for_bit() {
+fn int8_amx_matches_portable() {
     let (q, k) = (20, 2);
     let seed = 11;
     println!("seed {seed}");
@@ -107,12 +115,65 @@ fn int8_amx_equals_portable_bit_for_bit() {
         .predict_logits(&x, n, cols)
         .unwrap();
     assert_eq!(fast.len(), n * q);
-    let differ = fast
+    // The int8 layers are exact and share one epilogue; only the bf16 first
+    // layer's float32 sums can round a first activation to the next u8.
+    let (err, same) = compare(&fast, &slow, q);
+    let exact = fast
         .iter()
         .zip(&slow)
-        .filter(|(a, b)| a.to_bits() != b.to_bits())
-        .count();
-    assert_eq!(differ, 0, "{differ} of {} logits differ", fast.len());
+        .filter(|(a, b)| a.to_bits() == b.to_bits())
+        .count() as f64
+        / fast.len() as f64;
+    println!("int8 AMX vs portable: max error {err:.2e}, argmax agreement {same}, exact {exact}");
+    assert!(err < 1e-2, "{err}");
+    assert!(same > 0.995, "{same}");
+    assert!(exact > 0.9, "{exact}");
+}
+
+/// The skip path runs only the kept rows, read in place: their
+/// probabilities must be those of the same rows run as a packed matrix.
+#[test]
+fn selected_rows_equal_packed_rows() {
+    let (q, k) = (20, 2);
+    let seed = 13;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &NetConfig::PAPER_HIDDEN, seed);
+    let n = 700;
+    let cols = fp32.input_dim();
+    let x = features(n, q, k, seed);
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let rows: Vec<u32> = (0..n as u32)
+        .filter(|_| rng.random::<f32>() < 0.6)
+        .collect();
+    let packed: Vec<f32> = rows
+        .iter()
+        .flat_map(|&r| x[r as usize * cols..(r as usize + 1) * cols].to_vec())
+        .collect();
+    for kernel in [Kernel::Portable, Kernel::best(Reduced::Int8)] {
+        for net in [
+            QuantNet::int8(&fp32, &ranges, kernel).unwrap(),
+            QuantNet::bf16(&fp32, kernel),
+        ] {
+            let whole = net.predict_proba(&packed, rows.len(), cols).unwrap();
+            let picked = net.predict_proba_rows(&x, n, cols, &rows).unwrap();
+            assert_eq!(whole.len(), rows.len() * q);
+            assert!(
+                whole
+                    .iter()
+                    .zip(&picked)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{kernel:?} {:?}",
+                net.precision()
+            );
+        }
+    }
+    let net = QuantNet::bf16(&fp32, Kernel::Portable);
+    let err = net
+        .predict_proba_rows(&x, n, cols, &[3, n as u32])
+        .unwrap_err();
+    assert!(err.to_string().contains("row 700"), "{err}");
 }
 
 #[test]
