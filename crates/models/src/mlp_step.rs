@@ -25,6 +25,35 @@ use crate::train::TrainFrame;
 /// Rows per work item of the element-wise passes.
 const ROWS: usize = 256;
 
+/// Activation buffers kept from one step to the next. A step needs about
+/// `n x 4,000` floats of activations and gradients (~260 MB at 16,000
+/// rows); allocated fresh, buffers that large are new memory maps whose
+/// page faults and zeroing by the kernel come back every step.
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// A buffer of `len` floats from [`POOL`] (the smallest that fits), holding
+/// whatever it held before: only for buffers the caller overwrites whole.
+fn take(len: usize) -> Vec<f32> {
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let fit = (0..pool.len())
+        .filter(|&i| pool[i].capacity() >= len)
+        .min_by_key(|&i| pool[i].capacity());
+    let mut v = fit.map(|i| pool.swap_remove(i)).unwrap_or_default();
+    drop(pool);
+    if v.len() >= len {
+        v.truncate(len);
+    } else {
+        // Within the capacity when one fitted: no new memory.
+        v.resize(len, 0.0);
+    }
+    v
+}
+
+/// Gives a buffer back to [`POOL`].
+fn give(v: Vec<f32>) {
+    POOL.lock().unwrap_or_else(|e| e.into_inner()).push(v);
+}
+
 /// `dst (m x n) = op(a) (m x k) * op(b) (k x n)`, all row-major; `a_t`:
 /// `a` holds the transpose of `op(a)` (`k x m`), `b_t` likewise (`n x k`).
 #[allow(clippy::too_many_arguments)]
@@ -161,7 +190,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
     };
     for (i, bn) in model.norms.iter().enumerate() {
         let (w, d_in, c) = (&weights[i].0, weights[i].1, weights[i].2);
-        let mut z = vec![0.0f32; n * c];
+        let mut z = take(n * c);
         matmul(n, c, d_in, &mut z, &acts[i], false, w, false);
         let (s1, s2) = column_moments(&z, c);
         let mean: Vec<f64> = s1.iter().map(|s| s / n as f64).collect();
@@ -179,7 +208,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         let shift: Vec<f32> = (0..c)
             .map(|j| (beta[j] as f64 - mean[j] * gamma[j] as f64 * inv_std[j]) as f32)
             .collect();
-        let mut a = vec![0.0f32; n * c];
+        let mut a = take(n * c);
         a.par_chunks_mut(ROWS * c)
             .zip(z.par_chunks(ROWS * c))
             .for_each(|(a, z)| {
@@ -204,7 +233,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         acts.push(a);
     }
     let (w_last, d_last, q) = (&weights[last].0, weights[last].1, weights[last].2);
-    let mut g = vec![0.0f32; n * q];
+    let mut g = take(n * q);
     matmul(n, q, d_last, &mut g, &acts[last], false, w_last, false);
 
     // Softmax cross-entropy; g becomes d loss / d logits.
@@ -243,9 +272,9 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
     out.weight[last] = dw;
     let (db, _) = column_moments(&g, q);
     out.last_bias = db.iter().map(|&v| v as f32).collect();
-    let mut da = vec![0.0f32; n * d_last];
+    let mut da = take(n * d_last);
     matmul(n, d_last, q, &mut da, &g, false, w_last, true);
-    drop(g);
+    give(g);
     for i in (0..last).rev() {
         let (w, d_in, c) = (&weights[i].0, weights[i].1, weights[i].2);
         let z = pre.pop().expect("one per norm");
@@ -274,7 +303,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 (sb, sg)
             })
             .collect();
-        drop(a);
+        give(a);
         let (dbeta, dgamma) = reduce(parts, c);
         let inv_n = 1.0 / n as f64;
         let k1: Vec<f32> = (0..c).map(|j| gamma[j] * inv_std[j]).collect();
@@ -290,18 +319,19 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                     }
                 }
             });
-        drop(z);
+        give(z);
         out.beta[i] = dbeta.iter().map(|&v| v as f32).collect();
         out.gamma[i] = dgamma.iter().map(|&v| v as f32).collect();
         let mut dwi = vec![0.0f32; d_in * c];
         matmul(d_in, c, n, &mut dwi, &acts[i], true, &da, false);
         out.weight[i] = dwi;
         if i > 0 {
-            let mut next = vec![0.0f32; n * d_in];
+            let mut next = take(n * d_in);
             matmul(n, d_in, c, &mut next, &da, false, w, true);
-            da = next;
+            give(std::mem::replace(&mut da, next));
         }
     }
+    give(da);
     out
 }
 
@@ -314,7 +344,7 @@ pub(crate) fn step(
     lr: f64,
     device: &Device,
 ) -> (P2Net, f64) {
-    let g = gradients(&model, batch);
+    let mut g = gradients(&model, batch);
     let plain = device.clone().inner();
     let mut grads = GradientsParams::new();
     let last = model.layers.len() - 1;
@@ -322,14 +352,20 @@ pub(crate) fn step(
         let [d_in, d_out] = layer.weight.val().dims();
         grads.register(
             layer.weight.id,
-            Tensor::<2>::from_data(TensorData::new(g.weight[i].clone(), [d_in, d_out]), &plain),
+            Tensor::<2>::from_data(
+                TensorData::new(std::mem::take(&mut g.weight[i]), [d_in, d_out]),
+                &plain,
+            ),
         );
         if i == last
             && let Some(b) = &layer.bias
         {
             grads.register(
                 b.id,
-                Tensor::<1>::from_data(TensorData::new(g.last_bias.clone(), [d_out]), &plain),
+                Tensor::<1>::from_data(
+                    TensorData::new(std::mem::take(&mut g.last_bias), [d_out]),
+                    &plain,
+                ),
             );
         }
     }
@@ -337,11 +373,14 @@ pub(crate) fn step(
         let c = g.gamma[i].len();
         grads.register(
             bn.gamma.id,
-            Tensor::<1>::from_data(TensorData::new(g.gamma[i].clone(), [c]), &plain),
+            Tensor::<1>::from_data(
+                TensorData::new(std::mem::take(&mut g.gamma[i]), [c]),
+                &plain,
+            ),
         );
         grads.register(
             bn.beta.id,
-            Tensor::<1>::from_data(TensorData::new(g.beta[i].clone(), [c]), &plain),
+            Tensor::<1>::from_data(TensorData::new(std::mem::take(&mut g.beta[i]), [c]), &plain),
         );
         let m = bn.momentum;
         let update = |state: &burn::module::RunningState<Tensor<1>>, batch: &[f32]| {
@@ -400,6 +439,25 @@ mod tests {
         let ad = Device::flex().autodiff();
         let model = P2Net::new(&config, &ad, 3).unwrap();
         let ours = gradients(&model, &batch);
+        // Buffers come back from the pool holding an earlier step's values:
+        // a step of another size in between, then this one again, must
+        // give the same bits (every pooled buffer is overwritten whole).
+        let other = TrainFrame {
+            n: n + 37,
+            cols,
+            features: (0..(n + 37) * cols)
+                .map(|_| rng.random_range(-9.0..9.0))
+                .collect(),
+            labels: (0..n + 37).map(|_| rng.random_range(0..5u32)).collect(),
+        };
+        let _ = gradients(&model, &other);
+        let again = gradients(&model, &batch);
+        assert_eq!(again.loss.to_bits(), ours.loss.to_bits());
+        for (a, b) in again.weight.iter().zip(&ours.weight) {
+            assert!(a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+        assert_eq!(again.gamma, ours.gamma);
+        assert_eq!(again.beta, ours.beta);
 
         let x = Tensor::<2>::from_data(TensorData::new(batch.features.clone(), [n, cols]), &ad);
         let y = Tensor::<1, Int>::from_data(
