@@ -45,7 +45,7 @@ pub struct Args {
     #[arg(long, value_name = "POINTS", default_value_t = 0.1, value_parser = args::float_in(0.0, 100.0))]
     pub tolerance: f64,
     /// ... and must leave at least this fraction of labels as the full network gives them
-    #[arg(long, value_name = "F", default_value_t = 0.995, value_parser = args::float_in(0.0, 1.0))]
+    #[arg(long, value_name = "F", default_value_t = 0.997, value_parser = args::float_in(0.0, 1.0))]
     pub min_agreement: f64,
     #[command(flatten)]
     pub config: ConfigArg,
