@@ -95,7 +95,7 @@ mod imp {
     };
 
     /// Loads the tile configuration on this thread. Must precede
-    /// [`compute_32x32`] on every thread (cheap; done once per row block).
+    /// [`block_32x32`] on every thread (cheap; done once per row block).
     ///
     /// # Safety
     /// [`support`] must have reported AMX.
@@ -113,11 +113,9 @@ mod imp {
         unsafe { asm!("tilerelease", options(nostack)) };
     }
 
-    /// Starts one 32 x 32 block of `C = A B` in tmm0..tmm3 (i32 from u8 x
-    /// i8 when `INT8`, f32 from bf16 x bf16 otherwise); [`store_32x32`]
-    /// writes it out. The two are separate so that a caller can run the
-    /// previous block's epilogue (ordinary vector code) in between, while
-    /// the tile unit works through this block's dot products.
+    /// One 32 x 32 block of `C = A B` (i32 from u8 x i8 when `INT8`, f32
+    /// from bf16 x bf16 otherwise), stored row-major into `c` (32 x 32, 4
+    /// bytes each).
     ///
     /// `a` points at row 0, byte 0 of the block's 32 rows of A, `lda` bytes
     /// apart; `b0` and `b1` at the packed weight tiles of the block's two
@@ -125,9 +123,26 @@ mod imp {
     ///
     /// # Safety
     /// [`configure`] ran on this thread; `a` is readable for 32 rows x
-    /// `64 * k_tiles` bytes, `b0`/`b1` for `1024 * k_tiles` bytes.
+    /// `64 * k_tiles` bytes, `b0`/`b1` for `1024 * k_tiles` bytes, `c` is
+    /// writable for 4096 bytes.
     #[inline(always)]
-    pub unsafe fn compute_32x32<const INT8: bool>(
+    pub unsafe fn block_32x32<const INT8: bool>(
+        a: *const u8,
+        lda: usize,
+        b0: *const u8,
+        b1: *const u8,
+        k_tiles: usize,
+        c: *mut u8,
+    ) {
+        unsafe {
+            compute_32x32::<INT8>(a, lda, b0, b1, k_tiles);
+            store_32x32(c);
+        }
+    }
+
+    /// The products of [`block_32x32`] into tmm0..tmm3.
+    #[inline(always)]
+    unsafe fn compute_32x32<const INT8: bool>(
         a: *const u8,
         lda: usize,
         b0: *const u8,
@@ -194,14 +209,9 @@ mod imp {
         }
     }
 
-    /// Stores the block that [`compute_32x32`] made into `c`, row-major
-    /// 32 x 32, 4 bytes each.
-    ///
-    /// # Safety
-    /// [`compute_32x32`] ran last on this thread's tiles; `c` is writable
-    /// for 4096 bytes.
+    /// tmm0..tmm3 into `c`, row-major 32 x 32, 4 bytes each.
     #[inline(always)]
-    pub unsafe fn store_32x32(c: *mut u8) {
+    unsafe fn store_32x32(c: *mut u8) {
         unsafe {
             asm!(
                 "tilestored [{c} + {s}*1], tmm0",

@@ -555,7 +555,7 @@ fn layer_amx(
     input: &[u8],
     rows_pad: usize,
     output: &mut [u8],
-    c: &mut [[u8; 4096]; 2],
+    c: &mut [u8; 4096],
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -569,38 +569,26 @@ fn layer_amx(
             Out::F32 => 4,
         };
         assert!(output.len() >= rows_pad * layer.n_pad * out_e);
-        // Software pipeline: block i's dot products are issued, then
-        // block i-1's epilogue runs on the vector units while the tile
-        // unit works, then block i is stored, so that neither waits for
-        // the other (the epilogue is ~10 % of the int8 network's samples
-        // in perf).
-        let mut pending: Option<(usize, usize, usize)> = None;
-        let mut slot = 0;
-        for n0 in (0..layer.n_pad).step_by(32) {
-            let b0 = layer.packed[(n0 / 16) * k_tiles * 1024..].as_ptr();
-            let b1 = layer.packed[(n0 / 16 + 1) * k_tiles * 1024..].as_ptr();
-            for m0 in (0..rows_pad).step_by(32) {
+        // Rows outside, columns inside: the block's 32 rows of A stay in L1
+        // while the weights stream from L2 (4-5 % faster than the other
+        // order, A/B in one run).
+        for m0 in (0..rows_pad).step_by(32) {
+            for n0 in (0..layer.n_pad).step_by(32) {
+                let b0 = layer.packed[(n0 / 16) * k_tiles * 1024..].as_ptr();
+                let b1 = layer.packed[(n0 / 16 + 1) * k_tiles * 1024..].as_ptr();
                 // SAFETY: bounds asserted above: 32 rows of lda bytes
-                // from row m0, two column groups of k_tiles tiles.
+                // from row m0, two column groups of k_tiles tiles; c is
+                // 4096 writable bytes.
                 unsafe {
                     let a = input.as_ptr().add(m0 * lda);
                     if layer.kind == Reduced::Int8 {
-                        amx::compute_32x32::<true>(a, lda, b0, b1, k_tiles);
+                        amx::block_32x32::<true>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
                     } else {
-                        amx::compute_32x32::<false>(a, lda, b0, b1, k_tiles);
+                        amx::block_32x32::<false>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
                     }
                 }
-                if let Some((pm, pn, ps)) = pending {
-                    epilogue(layer, &c[ps], pm, pn, output);
-                }
-                // SAFETY: c[slot] is 4096 writable bytes.
-                unsafe { amx::store_32x32(c[slot].as_mut_ptr()) };
-                pending = Some((m0, n0, slot));
-                slot ^= 1;
+                epilogue(layer, c, m0, n0, output);
             }
-        }
-        if let Some((pm, pn, ps)) = pending {
-            epilogue(layer, &c[ps], pm, pn, output);
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -675,7 +663,7 @@ struct Scratch {
     a: Vec<u8>,
     b: Vec<u8>,
     logits: Vec<u8>,
-    c: Box<[[u8; 4096]; 2]>,
+    c: Box<[u8; 4096]>,
 }
 
 impl Scratch {
@@ -684,7 +672,7 @@ impl Scratch {
             a: vec![0; block * widest_bytes],
             b: vec![0; block * widest_bytes],
             logits: vec![0; block * widest_bytes.max(64) * 4],
-            c: Box::new([[0; 4096]; 2]),
+            c: Box::new([0; 4096]),
         }
     }
 }
