@@ -19,7 +19,7 @@
 //! Speed: kiddo splits the axes in turn, which suits LiDAR badly (ground
 //! and walls are axis-aligned planes); trees and queries therefore live in
 //! coordinates turned by [`tree_rotation`], which made queries about 3.5x
-//! faster on 64 x 2048 frames (`examples/probe.rs`, `benches/nn.rs`). The
+//! faster on 64 x 2048 frames (`benches/nn.rs`; measured with a one-off single-thread probe). The
 //! tree of frame t is built while its queries run (`rayon::join`).
 //! Measured on `p2net simulate` output (64 x 2048, ~103k points, K = 2) on
 //! a 2-vCPU Xeon shared with other builds: ~65 ms CPU for align + nn and

@@ -12,7 +12,7 @@ use crate::{Result, TemporalError};
 /// one (longer) leaf when they cannot be split, so any input builds. On
 /// 64-beam frames 16 and 32 query about equally fast (32 a little faster
 /// for frame t-2, and builds faster); 8 and 64+ are slower
-/// (`examples/probe_rot.rs`).
+/// (measured with a one-off single-thread probe, since removed).
 pub const LEAF_BUCKET: usize = 32;
 
 /// kiddo's `ImmutableKdTree<f32, 3>`: Eytzinger stems, arena leaves of
