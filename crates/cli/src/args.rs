@@ -14,6 +14,8 @@
 //! |---|---|---|
 //! | a count: points, epochs, frames, batch, stride, threads | [`count`] | integer >= 1 |
 //! | previous frames K | [`prev_frames`] | 1..=[`MAX_PREV`] |
+//! | neighbours per previous frame (`--neighbours`) | [`neighbours`] | 1..=`p2net_temporal::MAX_NEIGHBOURS` |
+//! | spatial neighbours (`--spatial`) | [`spatial`] | 0..=`p2net_temporal::MAX_SPATIAL` |
 //! | learning rate | [`learning_rate`] | finite, > 0 |
 //! | per-epoch decay, other fractions | [`fraction`] | finite, in (0, 1] |
 //! | distance, range, extent in metres | [`distance`] | finite, > 0 (f32) |
@@ -110,6 +112,16 @@ pub fn prev_frames(s: &str) -> Result<usize, String> {
     int_in(1, MAX_PREV)(s)
 }
 
+/// Neighbours per previous frame in the P²Net feature (1 = the paper).
+pub fn neighbours(s: &str) -> Result<usize, String> {
+    int_in(1, p2net_temporal::MAX_NEIGHBOURS)(s)
+}
+
+/// Nearest other points of the current frame in the feature (0 = the paper).
+pub fn spatial(s: &str) -> Result<usize, String> {
+    int_in(0, p2net_temporal::MAX_SPATIAL)(s)
+}
+
 /// A learning rate: finite, > 0.
 pub fn learning_rate(s: &str) -> Result<f64, String> {
     positive_up_to(s, f64::MAX)
@@ -152,6 +164,13 @@ mod tests {
         let e = prev_frames("17").unwrap_err();
         assert!(e.contains("1..=16"), "{e}");
         assert!(prev_frames("0").is_err());
+        assert_eq!(neighbours("1"), Ok(1));
+        assert_eq!(neighbours("16"), Ok(16));
+        assert_eq!(neighbours("0").unwrap_err(), "must be an integer in 1..=16");
+        assert!(neighbours("17").is_err() && neighbours("-1").is_err());
+        assert_eq!(spatial("0"), Ok(0));
+        assert_eq!(spatial("32"), Ok(32));
+        assert_eq!(spatial("33").unwrap_err(), "must be an integer in 0..=32");
 
         assert_eq!(learning_rate("0.01"), Ok(0.01));
         assert_eq!(learning_rate("1e3"), Ok(1000.0));

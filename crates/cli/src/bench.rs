@@ -15,7 +15,7 @@ use p2net_kitti::LabelConfig;
 use p2net_models::segmenters::Segmenter;
 use p2net_models::{InferenceNet, InferenceOptions, load_inference};
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
-use p2net_temporal::{DEFAULT_PREV, Features, StreamStep};
+use p2net_temporal::{DEFAULT_PREV, FeatureLayout, Features, StreamStep};
 
 use crate::common::{ConfigArg, one_sequence, progress};
 use crate::refine::FastArgs;
@@ -34,9 +34,10 @@ pub struct Args {
     /// Time only the first N frames [default: all]
     #[arg(long, value_name = "N", value_parser = args::count)]
     pub frames: Option<usize>,
-    /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
-    pub prev: usize,
+    /// Number of previous frames K [default: the --model run's, else 2];
+    /// with --model the run's feature (K and any variant neighbours) is timed
+    #[arg(long, value_name = "K", value_parser = args::prev_frames)]
+    pub prev: Option<usize>,
     /// Worker threads [default: all logical CPUs]
     #[arg(long, value_name = "T", value_parser = args::count)]
     pub threads: Option<usize>,
@@ -75,12 +76,25 @@ struct Agreement {
 
 /// The P²Net network on the frame's features, then the labels (argmax over
 /// the scored classes): the reference (fp32, every point) or a fast setting.
-struct P2netStage {
+pub(crate) struct P2netStage {
     name: &'static str,
     net: InferenceNet,
     classes: Vec<usize>,
     reference: bool,
     seen: Rc<RefCell<Agreement>>,
+}
+
+impl P2netStage {
+    /// The fp32 reference stage named `p2net` (what [`refine_total`] adds).
+    pub(crate) fn reference(net: InferenceNet, config: &LabelConfig) -> P2netStage {
+        P2netStage {
+            name: "p2net",
+            net,
+            classes: config.scored_classes(),
+            reference: true,
+            seen: Rc::default(),
+        }
+    }
 }
 
 impl Stage for P2netStage {
@@ -164,11 +178,11 @@ fn network_stages(
         };
         let (run_config, reference) = load(&InferenceOptions::default())?;
         anyhow::ensure!(
-            run_config.net.k == args.prev,
+            args.prev.is_none_or(|k| k == run_config.net.k),
             "--model {} uses K = {} previous frames, but --prev is {}",
             run.display(),
             run_config.net.k,
-            args.prev
+            args.prev.unwrap_or_default()
         );
         let classes = config.scored_classes();
         stages.push(Box::new(P2netStage {
@@ -231,9 +245,21 @@ fn fast_report(args: &Args, config: &LabelConfig, seen: &Agreement) -> Result<Op
     }))
 }
 
+/// The feature timed: the --model run's (read from its config), else the
+/// paper's with --prev previous frames.
+fn layout(args: &Args) -> Result<FeatureLayout> {
+    Ok(match &args.model {
+        Some(run) => p2net_models::load_run_config(run)
+            .with_context(|| format!("--model {}", run.display()))?
+            .net
+            .layout(),
+        None => FeatureLayout::paper(args.prev.unwrap_or(DEFAULT_PREV)),
+    })
+}
+
 /// Median over frames of align + nn + features + the named network stage:
 /// everything from a loaded frame to its labels.
-fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
+pub(crate) fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
     let at = |name: &str| r.stages.iter().position(|s| s == name);
     let (a, n, f, p) = (at("align")?, at("nn")?, at("features")?, at(network)?);
     let per_frame: Vec<f64> = r
@@ -268,9 +294,10 @@ pub fn run(args: Args) -> Result<()> {
     let bar = progress(count as u64, "bench");
     let seen = Rc::new(RefCell::new(Agreement::default()));
     let mut extra = network_stages(&args, &config, &seen)?;
+    let layout = layout(&args)?;
     let opts = BenchOptions {
         q,
-        k: args.prev,
+        layout,
         max_frames: Some(count),
     };
     let report = bench_sequence(&seq, &poses, scores.as_ref(), opts, &mut extra, |_| {
@@ -291,13 +318,13 @@ pub fn run(args: Args) -> Result<()> {
                 &report,
                 &m,
                 &seq.id,
-                args.prev,
+                &layout,
                 &scores_desc,
                 fast.as_ref()
             ))?
         );
     } else {
-        print_table(&report, &m, &seq.id, args.prev, &scores_desc, fast.as_ref());
+        print_table(&report, &m, &seq.id, &layout, &scores_desc, fast.as_ref());
     }
     Ok(())
 }
@@ -306,7 +333,7 @@ fn to_json(
     r: &BenchReport,
     m: &Machine,
     seq: &str,
-    k: usize,
+    layout: &FeatureLayout,
     scores: &str,
     fast: Option<&FastReport>,
 ) -> serde_json::Value {
@@ -343,7 +370,9 @@ fn to_json(
         "sequence": seq,
         "frames": r.frames,
         "points_mean": r.points_mean,
-        "prev": k,
+        "prev": layout.prev,
+        "neighbours": layout.neighbours,
+        "spatial": layout.spatial,
         "scores": scores,
         "stages_ms": stages,
         "fast": fast,
@@ -365,13 +394,23 @@ fn print_table(
     r: &BenchReport,
     m: &Machine,
     seq: &str,
-    k: usize,
+    layout: &FeatureLayout,
     scores: &str,
     fast: Option<&FastReport>,
 ) {
     println!(
-        "sequence {seq}: {} frames, {:.0} points per frame on average, K = {k}",
-        r.frames, r.points_mean
+        "sequence {seq}: {} frames, {:.0} points per frame on average, K = {}{}",
+        r.frames,
+        r.points_mean,
+        layout.prev,
+        if layout.is_paper() {
+            String::new()
+        } else {
+            format!(
+                ", {} neighbours per previous frame, {} spatial",
+                layout.neighbours, layout.spatial
+            )
+        }
     );
     println!("scores: {scores}");
     println!("machine: {m}");
@@ -448,13 +487,13 @@ mod tests {
         let poses = s.poses().unwrap();
         let opts = BenchOptions {
             q: 20,
-            k: 2,
+            layout: FeatureLayout::paper(2),
             max_frames: None,
         };
         let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
-        let v = to_json(&r, &machine(), "00", 2, "uniform", None);
+        let v = to_json(&r, &machine(), "00", &FeatureLayout::paper(2), "uniform", None);
         for k in ["load", "align", "nn", "features", "total"] {
             assert!(v["stages_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
         }
@@ -466,7 +505,7 @@ mod tests {
             sequence: "00".into(),
             scores: None,
             frames: Some(2),
-            prev: 2,
+            prev: Some(2),
             threads: None,
             config: ConfigArg { config: None },
             model: None,

@@ -29,6 +29,33 @@ impl ConfigArg {
     }
 }
 
+/// `--prev`, `--neighbours`, `--spatial`: which neighbours the P²Net
+/// feature holds (`p2net_temporal::FeatureLayout`; the defaults are the
+/// paper's), shared by `train`, `features` and `ablate`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct LayoutArgs {
+    /// Number of previous frames K
+    #[arg(long, value_name = "K", default_value_t = p2net_temporal::DEFAULT_PREV, value_parser = crate::args::prev_frames)]
+    pub prev: usize,
+    /// Nearest points taken in each previous frame, nearest first (1 = the paper)
+    #[arg(long, value_name = "k", default_value_t = 1, value_parser = crate::args::neighbours)]
+    pub neighbours: usize,
+    /// Nearest other points of the current frame taken too, with their
+    /// offsets and scores (0 = the paper)
+    #[arg(long, value_name = "k", default_value_t = 0, value_parser = crate::args::spatial)]
+    pub spatial: usize,
+}
+
+impl LayoutArgs {
+    pub fn layout(&self) -> p2net_temporal::FeatureLayout {
+        p2net_temporal::FeatureLayout {
+            prev: self.prev,
+            neighbours: self.neighbours,
+            spatial: self.spatial,
+        }
+    }
+}
+
 /// `--shard I/N`: this job's part of `--sequences` (job arrays: SLURM,
 /// Kubernetes jobs).
 #[derive(clap::Args, Debug, Clone)]

@@ -1,13 +1,12 @@
 //! `p2net features`: dump the P²Net input feature matrix of one frame.
 
-use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, ScoreDtype, write_scores};
-use p2net_temporal::{DEFAULT_PREV, feature_column_names, step_for_frame};
+use p2net_temporal::step_for_frame;
 
-use crate::common::{ConfigArg, one_sequence};
+use crate::common::{ConfigArg, LayoutArgs, one_sequence};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -23,12 +22,14 @@ pub struct Args {
     /// Frame number
     #[arg(long, value_name = "N")]
     pub frame: u32,
-    /// Output .npy: N x (K*(q+5)+q+1) float32, written atomically
+    /// Output .npy: N x ((K*k+s)*(q+5)+q+1) float32 (K*(q+5)+q+1 for the
+    /// paper's feature), written atomically
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
-    /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
-    pub prev: usize,
+    /// The feature: previous frames, neighbours in each, spatial neighbours
+    /// (as given to `p2net train`)
+    #[command(flatten)]
+    pub layout: LayoutArgs,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary instead of text
@@ -43,7 +44,8 @@ pub fn run(args: Args) -> Result<()> {
     let seq = one_sequence(&ds, &args.sequence)?;
     let poses = seq.poses()?;
     let scores = Dataset::open(&args.scores).context("--scores")?;
-    let step = step_for_frame(&seq, &poses, Some(&scores), args.frame, args.prev, q)?;
+    let layout = args.layout.layout();
+    let step = step_for_frame(&seq, &poses, Some(&scores), args.frame, &layout, q)?;
     let features = step.features();
     let (n, cols) = (features.n, features.cols);
     write_scores(&args.out, &features.into_matrix(), ScoreDtype::F32)?;
@@ -60,19 +62,24 @@ pub fn run(args: Args) -> Result<()> {
             "frame": args.frame,
             "points": n,
             "columns": cols,
-            "prev": args.prev,
+            "prev": layout.prev,
+            "neighbours": layout.neighbours,
+            "spatial": layout.spatial,
             "classes": q,
             "previous_frames": used,
-            "column_names": feature_column_names(q, args.prev),
+            "layout": layout.describe(q),
+            "column_names": layout.column_names(q),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "wrote {}: {n} x {cols} float32 (sequence {}, frame {}, K = {}, q = {q})",
+            "wrote {}: {n} x {cols} float32 (sequence {}, frame {}, K = {}, k = {}, s = {}, q = {q})",
             args.out.display(),
             seq.id,
             args.frame,
-            args.prev
+            layout.prev,
+            layout.neighbours,
+            layout.spatial
         );
         for (j, s) in step.correspondences.slots.iter().enumerate() {
             println!(
@@ -82,7 +89,7 @@ pub fn run(args: Args) -> Result<()> {
                 s.frames_back
             );
         }
-        println!("  columns: for u = t-1..t-K: dx dy dz r_nn d c_nn[0..{q}], then r_t c_t[0..{q}]");
+        println!("  columns: {}", layout.describe(q));
     }
     Ok(())
 }
@@ -91,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
 mod tests {
     use super::*;
     use p2net_kitti::{Calib, Scores, read_matrix, write_calib, write_poses, write_scan};
-    use p2net_temporal::{features_for_frame, synthetic};
+    use p2net_temporal::{FeatureLayout, features_for_frame, synthetic};
 
     /// A small synthetic sequence (16 beams x 256) with random scores.
     fn dataset(dir: &std::path::Path, q: usize) -> (PathBuf, PathBuf) {
@@ -127,7 +134,7 @@ mod tests {
         scores: &std::path::Path,
         frame: u32,
         out: PathBuf,
-        prev: usize,
+        layout: FeatureLayout,
     ) -> Args {
         Args {
             dataset: root.to_path_buf(),
@@ -135,7 +142,11 @@ mod tests {
             sequence: "00".into(),
             frame,
             out,
-            prev,
+            layout: LayoutArgs {
+                prev: layout.prev,
+                neighbours: layout.neighbours,
+                spatial: layout.spatial,
+            },
             config: ConfigArg { config: None },
             json: false,
         }
@@ -149,13 +160,26 @@ mod tests {
         let seq = ds.sequence("00").unwrap();
         let poses = seq.poses().unwrap();
         let sd = Dataset::open(&scores).unwrap();
-        for (frame, prev) in [(0, 2), (1, 2), (3, 2), (3, 3)] {
-            let out = tmp.path().join(format!("f{frame}_{prev}.npy"));
-            run(args(&root, &scores, frame, out.clone(), prev)).unwrap();
+        let variant = |prev, neighbours, spatial| FeatureLayout {
+            prev,
+            neighbours,
+            spatial,
+        };
+        for (frame, layout, cols) in [
+            (0, FeatureLayout::paper(2), 2 * 25 + 21),
+            (1, FeatureLayout::paper(2), 2 * 25 + 21),
+            (3, FeatureLayout::paper(2), 2 * 25 + 21),
+            (3, FeatureLayout::paper(3), 3 * 25 + 21),
+            (3, variant(2, 3, 0), 6 * 25 + 21),
+            (2, variant(1, 1, 4), 5 * 25 + 21),
+            (3, variant(2, 2, 2), 6 * 25 + 21),
+        ] {
+            let out = tmp.path().join(format!("f{frame}_{layout:?}.npy"));
+            run(args(&root, &scores, frame, out.clone(), layout)).unwrap();
             let m = read_matrix(&out, None, None).unwrap();
-            let want = features_for_frame(&seq, &poses, Some(&sd), frame, prev, 20).unwrap();
-            assert_eq!((m.n, m.q), (want.n, prev * 25 + 21));
-            assert_eq!(m.data, want.data, "frame {frame}, K = {prev}");
+            let want = features_for_frame(&seq, &poses, Some(&sd), frame, &layout, 20).unwrap();
+            assert_eq!((m.n, m.q), (want.n, cols), "{layout:?}");
+            assert_eq!(m.data, want.data, "frame {frame}, {layout:?}");
         }
     }
 
@@ -166,7 +190,7 @@ mod tests {
         let bad = scores.join("sequences/00/scores/000002.npy");
         write_scores(&bad, &Scores::new(3, 20, vec![0.05; 60]), ScoreDtype::F32).unwrap();
         let out = tmp.path().join("f.npy");
-        let e = run(args(&root, &scores, 3, out.clone(), 2)).unwrap_err();
+        let e = run(args(&root, &scores, 3, out.clone(), FeatureLayout::paper(2))).unwrap_err();
         let msg = format!("{e:#}");
         assert!(
             msg.contains(&bad.display().to_string()) && msg.contains("3 rows"),
@@ -175,7 +199,7 @@ mod tests {
         assert!(!out.exists(), "nothing written on error");
         // q of the scores differs from the label config's.
         let (root, scores) = dataset(&tmp.path().join("q5"), 5);
-        let e = run(args(&root, &scores, 1, out, 2)).unwrap_err();
+        let e = run(args(&root, &scores, 1, out, FeatureLayout::paper(2))).unwrap_err();
         assert!(format!("{e:#}").contains("20 train ids"), "{e:#}");
     }
 }

@@ -1,6 +1,7 @@
 //! `p2net`: the command-line tool. Argument parsing and glue only; the work
 //! is done in the library crates.
 
+mod ablate;
 mod args;
 mod bench;
 mod calibrate;
@@ -54,6 +55,8 @@ enum Command {
     Export(export::Args),
     /// The whole paper in miniature on a simulated dataset
     Demo(demo::Args),
+    /// Train and score P²Net variants (previous frames, neighbours, spatial) beside the baselines: one table
+    Ablate(ablate::Args),
 }
 
 fn main() {
@@ -72,6 +75,7 @@ fn main() {
         Command::Render(a) => render::run(a),
         Command::Export(a) => export::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Ablate(a) => ablate::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

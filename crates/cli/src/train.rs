@@ -12,9 +12,9 @@ use p2net_models::{
     TrainSource, device_from_name, train,
 };
 use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
-use p2net_temporal::{DEFAULT_PREV, features_for_frame};
+use p2net_temporal::{FeatureLayout, features_for_frame};
 
-use crate::common::{ConfigArg, TrainProgress, epoch_reports_json};
+use crate::common::{ConfigArg, LayoutArgs, TrainProgress, epoch_reports_json};
 use crate::refine::{ground_truth, preflight};
 
 #[derive(clap::Args)]
@@ -34,9 +34,9 @@ pub struct Args {
     /// Run directory: config.json, metrics.csv, last/best.safetensors, state/
     #[arg(long, value_name = "RUN")]
     pub out: PathBuf,
-    /// Number of previous frames K
-    #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
-    pub prev: usize,
+    /// The feature: previous frames, neighbours in each, spatial neighbours
+    #[command(flatten)]
+    pub layout: LayoutArgs,
     /// Points sampled per frame and step (all if a frame has fewer)
     #[arg(long, value_name = "N", default_value_t = 75_000, value_parser = args::count)]
     pub points: usize,
@@ -87,7 +87,7 @@ struct KittiFrames {
     seqs: Vec<(Sequence, SequencePoses)>,
     items: Vec<(usize, u32)>,
     scores: Dataset,
-    k: usize,
+    layout: FeatureLayout,
     q: usize,
     map: RawToTrain,
 }
@@ -100,7 +100,7 @@ impl TrainSource<TrainFrame> for KittiFrames {
     fn load(&self, index: usize, sampler: &PointSampler) -> Result<TrainFrame, SourceError> {
         let (s, frame) = self.items[index];
         let (seq, poses) = &self.seqs[s];
-        let f = features_for_frame(seq, poses, Some(&self.scores), frame, self.k, self.q)?;
+        let f = features_for_frame(seq, poses, Some(&self.scores), frame, &self.layout, self.q)?;
         let labels = ground_truth(seq, frame, f.n, &self.map)
             .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
         Ok(sampler.apply(TrainFrame {
@@ -124,6 +124,7 @@ pub fn run(args: Args) -> Result<()> {
         p2net_kitti::parse_sequence_list(&args.val)?
     };
     let device = device_from_name(&args.device)?;
+    let layout = args.layout.layout();
 
     // Everything checked before any work: sequences, labels, poses, q.
     let mut seqs = Vec::new();
@@ -142,8 +143,10 @@ pub fn run(args: Args) -> Result<()> {
         p2net_version: p2net_models::P2NET_VERSION.into(),
         net: NetConfig {
             q,
-            k: args.prev,
+            k: layout.prev,
             hidden: args.hidden.clone(),
+            neighbours: layout.neighbours,
+            spatial: layout.spatial,
         },
         train: TrainSettings {
             epochs: args.epochs,
@@ -169,7 +172,7 @@ pub fn run(args: Args) -> Result<()> {
         seqs,
         items,
         scores: Dataset::open(&args.scores)?,
-        k: args.prev,
+        layout,
         q,
         map: config.raw_to_train(),
     };
@@ -186,7 +189,7 @@ pub fn run(args: Args) -> Result<()> {
             config: config.clone(),
             ..RefinerOptions::default()
         };
-        let mut refiner = Refiner::with_network(net.clone(), args.prev, options)
+        let mut refiner = Refiner::with_network(net.clone(), layout, options)
             .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
         for (seq, poses) in &val {
             refine_sequence(

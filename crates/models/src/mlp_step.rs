@@ -389,6 +389,8 @@ mod tests {
             q: 5,
             k: 1,
             hidden: vec![16, 24, 8],
+            neighbours: 1,
+            spatial: 0,
         };
         let (n, cols) = (700, config.input_dim());
         let batch = TrainFrame {

@@ -6,19 +6,41 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use p2net_temporal::FeatureLayout;
+
 use crate::engine::rundir::NetShape;
 use crate::error::{ModelError, Result};
 use crate::infer::{FoldedLayer, FoldedNet};
 use crate::layers::norm_train;
 
 /// The shape of a P²Net: number of classes `q`, number of previous frames
-/// `k`, and the hidden widths (the paper's `128, 1024, 512, 256, 128` by
-/// default). The input width is `k * (q + 5) + q + 1`.
+/// `k`, the hidden widths (the paper's `128, 1024, 512, 256, 128` by
+/// default), and the feature variant: `neighbours` nearest points per
+/// previous frame (1, the paper) and `spatial` nearest other points of the
+/// current frame (0, the paper); see [`FeatureLayout`]. The input width is
+/// `(k * neighbours + spatial) * (q + 5) + q + 1` (`k * (q + 5) + q + 1` for
+/// the paper). The two variant fields are left out of `config.json` when
+/// they have the paper's values, so a paper run's config is what it was
+/// before they existed, and such a config reads as the paper's feature.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct NetConfig {
     pub q: usize,
     pub k: usize,
     pub hidden: Vec<usize>,
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub neighbours: usize,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub spatial: usize,
+}
+
+fn one() -> usize {
+    1
+}
+fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl NetConfig {
@@ -31,12 +53,24 @@ impl NetConfig {
             q,
             k,
             hidden: Self::PAPER_HIDDEN.to_vec(),
+            neighbours: 1,
+            spatial: 0,
         }
     }
 
-    /// `F = k * (q + 5) + q + 1` (71 for q = 20, k = 2).
+    /// The feature the network takes.
+    pub fn layout(&self) -> FeatureLayout {
+        FeatureLayout {
+            prev: self.k,
+            neighbours: self.neighbours,
+            spatial: self.spatial,
+        }
+    }
+
+    /// `F`, the columns of [`NetConfig::layout`] (71 for the paper's q = 20,
+    /// k = 2).
     pub fn input_dim(&self) -> usize {
-        self.k * (self.q + 5) + self.q + 1
+        self.layout().columns(self.q)
     }
 
     /// All layer widths, input first, output (`q`) last.
@@ -53,6 +87,15 @@ impl NetConfig {
         self.widths().windows(2).map(|w| (w[0] * w[1]) as u64).sum()
     }
 
+    /// Trainable parameters: every Linear's weights and biases and every
+    /// BatchNorm's scale and shift (its running statistics are not trained).
+    pub fn parameters(&self) -> u64 {
+        let w = self.widths();
+        let linear: u64 = w.windows(2).map(|p| (p[0] * p[1] + p[1]) as u64).sum();
+        let norms: u64 = self.hidden.iter().map(|&h| 2 * h as u64).sum();
+        linear + norms
+    }
+
     pub fn validate(&self) -> Result<()> {
         if self.q < 2 {
             return Err(ModelError::Input(format!(
@@ -60,6 +103,9 @@ impl NetConfig {
                 self.q
             )));
         }
+        self.layout()
+            .validate()
+            .map_err(|e| ModelError::Input(e.to_string()))?;
         if self.hidden.contains(&0) {
             return Err(ModelError::Input(format!(
                 "hidden widths {:?} contain 0",

@@ -15,6 +15,8 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
             2usize..30,
             1usize..17,
             prop::collection::vec(1usize..2048, 0..6),
+            // The feature variants: neighbours per previous frame, spatial.
+            (1usize..17, 0usize..33),
         ),
         // Learning rates with an exact binary form, so equality is exact.
         (
@@ -29,13 +31,19 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
     )
         .prop_map(
             |(
-                (q, k, hidden),
+                (q, k, hidden, (neighbours, spatial)),
                 (epochs, points, lr, decay, seed, prefetch),
                 (fp, train, val, note),
             )| {
                 RunConfig {
                     p2net_version: "0.1.0".into(),
-                    net: NetConfig { q, k, hidden },
+                    net: NetConfig {
+                        q,
+                        k,
+                        hidden,
+                        neighbours,
+                        spatial,
+                    },
                     train: TrainSettings {
                         epochs,
                         points,

@@ -17,6 +17,70 @@ fn paper_shape() {
     assert_eq!(c.input_dim(), 71);
     assert_eq!(c.widths(), vec![71, 128, 1024, 512, 256, 128, 20]);
     assert_eq!(c.macs_per_point(), 830_848);
+    // Linear weights and biases plus BatchNorm gamma and beta, by hand.
+    let linear = (71 * 128 + 128)
+        + (128 * 1024 + 1024)
+        + (1024 * 512 + 512)
+        + (512 * 256 + 256)
+        + (256 * 128 + 128)
+        + (128 * 20 + 20);
+    assert_eq!(c.parameters(), linear + 2 * (128 + 1024 + 512 + 256 + 128));
+    assert_eq!(c.parameters(), 837_012);
+}
+
+#[test]
+fn variant_shapes() {
+    // K = 2 previous frames, 3 neighbours in each, 8 spatial: 14 blocks of
+    // q + 5 = 25 columns, then r_t and the own 20 scores.
+    let c = NetConfig {
+        neighbours: 3,
+        spatial: 8,
+        ..NetConfig::paper(20, 2)
+    };
+    assert_eq!(c.input_dim(), 14 * 25 + 21);
+    assert_eq!(c.widths()[0], 371);
+    let k5 = NetConfig::paper(20, 5);
+    assert_eq!(k5.input_dim(), 5 * 25 + 21);
+    for bad in [
+        NetConfig {
+            neighbours: 0,
+            ..NetConfig::paper(20, 2)
+        },
+        NetConfig {
+            spatial: 33,
+            ..NetConfig::paper(20, 2)
+        },
+        NetConfig::paper(20, 0),
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("neighbours") || e.contains("previous frames"),
+            "{bad:?}: {e}"
+        );
+    }
+}
+
+/// A paper config.json has no variant fields (the file is what it was
+/// before they existed) and reads back as the paper's feature; a variant
+/// round-trips with its fields.
+#[test]
+fn variant_fields_in_config_json() {
+    let paper = serde_json::to_value(NetConfig::paper(20, 2)).unwrap();
+    assert_eq!(
+        paper,
+        serde_json::json!({"q": 20, "k": 2, "hidden": [128, 1024, 512, 256, 128]})
+    );
+    let old: NetConfig = serde_json::from_str(r#"{"q": 20, "k": 3, "hidden": [8]}"#).unwrap();
+    assert_eq!((old.neighbours, old.spatial), (1, 0));
+    assert!(old.layout().is_paper());
+    let v = NetConfig {
+        neighbours: 4,
+        spatial: 2,
+        ..NetConfig::paper(20, 5)
+    };
+    let text = serde_json::to_string(&v).unwrap();
+    assert!(text.contains(r#""neighbours":4"#) && text.contains(r#""spatial":2"#), "{text}");
+    assert_eq!(serde_json::from_str::<NetConfig>(&text).unwrap(), v);
 }
 
 fn random_features(n: usize, cols: usize, seed: u64) -> Vec<f32> {
@@ -97,6 +161,8 @@ fn wrong_feature_width_is_refused() {
         q: 4,
         k: 1,
         hidden: vec![8],
+        neighbours: 1,
+        spatial: 0,
     };
     let net = P2Net::new(&config, &Device::flex(), 0)
         .unwrap()
@@ -182,6 +248,8 @@ fn toy_config(epochs: usize) -> RunConfig {
             q: Q,
             k: K,
             hidden: vec![32, 32],
+            neighbours: 1,
+            spatial: 0,
         },
         train: TrainSettings {
             epochs,

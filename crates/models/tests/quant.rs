@@ -44,6 +44,8 @@ fn net(q: usize, k: usize, hidden: &[usize], seed: u64) -> FoldedNet {
         q,
         k,
         hidden: hidden.to_vec(),
+        neighbours: 1,
+        spatial: 0,
     };
     P2Net::new(&config, &device, seed).unwrap().fold(&device)
 }

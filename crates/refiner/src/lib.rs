@@ -40,7 +40,8 @@ use p2net_models::{
     load_inference,
 };
 use p2net_temporal::{
-    CorrespondenceStream, DEFAULT_PREV, Features, Frame, KnnVote, TemporalError, knn_vote,
+    CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, TemporalError,
+    knn_vote,
 };
 
 pub use sequence::{SequenceFrame, prepare_sequence, refine_sequence};
@@ -358,6 +359,9 @@ pub struct Refiner {
     q: usize,
     /// Previous frames considered (P²Net: the model's K).
     k: usize,
+    /// The correspondences kept and the feature built (P²Net: the model's
+    /// layout, read from its run's config; temporal-vote: the paper's).
+    layout: FeatureLayout,
     /// The K previous frames (temporal-vote, P²Net).
     stream: Option<CorrespondenceStream>,
     scorer: Scorer,
@@ -378,9 +382,15 @@ impl Refiner {
         Refiner::build(options, net)
     }
 
-    /// A P²Net refiner around a network in memory (e.g. during training);
-    /// `k` previous frames.
-    pub fn with_network(net: FoldedNet, k: usize, options: RefinerOptions) -> Result<Refiner> {
+    /// A P²Net refiner around a network in memory (e.g. during training)
+    /// that takes the feature of `layout`.
+    pub fn with_network(
+        net: FoldedNet,
+        layout: FeatureLayout,
+        options: RefinerOptions,
+    ) -> Result<Refiner> {
+        layout.validate()?;
+        let k = layout.prev;
         let batch = options.batch;
         let mut refiner = Refiner::build(
             RefinerOptions {
@@ -390,6 +400,7 @@ impl Refiner {
             None,
         )?;
         refiner.k = k;
+        refiner.layout = layout;
         refiner.scorer.net = Some(Arc::new(
             InferenceNet::from_fp32(net, k).with_batch_rows(batch),
         ));
@@ -399,11 +410,12 @@ impl Refiner {
 
     fn build(options: RefinerOptions, net: Option<(RunConfig, InferenceNet)>) -> Result<Refiner> {
         let q = options.config.num_classes();
-        let k = match (&net, options.method) {
-            (Some((rc, _)), _) => rc.net.k,
-            (None, Method::TemporalVote) => options.prev,
-            _ => 0,
+        let layout = match (&net, options.method) {
+            (Some((rc, _)), _) => rc.net.layout(),
+            (None, Method::TemporalVote) => FeatureLayout::paper(options.prev),
+            _ => FeatureLayout::paper(0),
         };
+        let k = layout.prev;
         if options.method == Method::TemporalVote && k == 0 {
             return Err(RefinerError::Option {
                 what: "prev".into(),
@@ -431,6 +443,7 @@ impl Refiner {
             options,
             q,
             k,
+            layout,
             stream: None,
             scorer,
             run_config,
@@ -454,6 +467,12 @@ impl Refiner {
         self.k
     }
 
+    /// The feature P²Net takes (its run's layout); the paper's for the
+    /// baselines.
+    pub fn layout(&self) -> FeatureLayout {
+        self.layout
+    }
+
     pub fn options(&self) -> &RefinerOptions {
         &self.options
     }
@@ -475,7 +494,8 @@ impl Refiner {
 
     /// Forgets the previous frames: the next push starts a new sequence.
     pub fn reset(&mut self) {
-        self.stream = (self.k > 0).then(|| CorrespondenceStream::new(self.k).expect("k >= 1"));
+        self.stream = (self.k > 0)
+            .then(|| CorrespondenceStream::with_layout(self.layout).expect("a checked layout"));
         self.pushed = 0;
     }
 

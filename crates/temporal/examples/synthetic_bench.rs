@@ -22,7 +22,12 @@ fn main() {
             }
         })
         .collect();
-    let report = bench_frames(data.into_iter().map(Ok), k, &mut [], |_| {}).unwrap();
+    let report = bench_frames(
+        data.into_iter().map(Ok),
+        p2net_temporal::FeatureLayout::paper(k),
+        &mut [],
+        |_| {},
+    ).unwrap();
     println!("machine: {}", machine());
     println!(
         "frames {} points_mean {:.0}, K = {k}",

@@ -11,7 +11,7 @@ use std::time::Instant;
 use glam::DMat4;
 use p2net_kitti::{Dataset, Scan, Scores, Sequence, SequencePoses};
 
-use crate::features::Features;
+use crate::features::{FeatureLayout, Features};
 use crate::io::load_frame;
 use crate::stream::{CorrespondenceStream, StreamStep};
 use crate::{Result, TemporalError};
@@ -93,15 +93,16 @@ pub fn median(values: &[f64]) -> f64 {
 }
 
 /// Runs the pipeline over `frames` (loaded lazily: the time to produce each
-/// item is the `load` stage) with `k` previous frames, plus `extra` stages.
-/// `on_frame` is called after each frame (progress).
+/// item is the `load` stage) with the correspondences and features of
+/// `layout`, plus `extra` stages. `on_frame` is called after each frame
+/// (progress).
 pub fn bench_frames(
     frames: impl Iterator<Item = Result<BenchFrame>>,
-    k: usize,
+    layout: FeatureLayout,
     extra: &mut [Box<dyn Stage>],
     mut on_frame: impl FnMut(&FrameTiming),
 ) -> Result<BenchReport> {
-    let mut stream = CorrespondenceStream::new(k)?;
+    let mut stream = CorrespondenceStream::with_layout(layout)?;
     let mut stages: Vec<String> = ["load", "align", "nn", "features"]
         .map(String::from)
         .to_vec();
@@ -202,8 +203,8 @@ pub fn bench_frames(
 pub struct BenchOptions {
     /// Classes per point (the label config's q).
     pub q: usize,
-    /// Previous frames K.
-    pub k: usize,
+    /// Previous frames K and a variant's further neighbours.
+    pub layout: FeatureLayout,
     /// Only the first this many frames (all when `None`).
     pub max_frames: Option<usize>,
 }
@@ -228,7 +229,7 @@ pub fn bench_sequence(
             scores: sc,
         })
     });
-    bench_frames(frames, opts.k, extra, on_frame)
+    bench_frames(frames, opts.layout, extra, on_frame)
 }
 
 fn ms(d: std::time::Duration) -> f64 {

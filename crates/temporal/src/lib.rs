@@ -16,6 +16,31 @@
 //! earliest frame that exists: frame 0 uses itself, its neighbours are its
 //! own points at distance 0.
 //!
+//! ## Feature layouts ([`FeatureLayout`]: `p2net train --prev K --neighbours k --spatial s`)
+//!
+//! Every neighbour is one block of `q + 5` columns, `dx, dy, dz, r_nn, d,
+//! c_nn[0..q]` (offset `x_nb - x_t` in frame t coordinates, the neighbour's
+//! remission, its distance, its class scores). A row of the feature is:
+//!
+//! | columns | what | paper (k = 1, s = 0) |
+//! |---|---|---|
+//! | `j (q+5) .. (j+1) (q+5)`, j = 0..K | the nearest point of frame t-1-j | yes |
+//! | `K (q+5)`, then `q` | `r_t`, `c_t[0..q]`: the point's own remission and scores | yes |
+//! | then `K (k-1)` blocks | for u = t-1 .. t-K: its 2nd .. k-th nearest points, nearest first | k > 1 |
+//! | then `s` blocks | the s nearest other points of frame t, nearest first | s > 0 |
+//!
+//! `(K k + s)(q + 5) + q + 1` columns (`K (q + 5) + q + 1` for the paper's:
+//! 71 for K = 2, q = 20). The paper's feature is the prefix of every
+//! variant's, so the skip rule and the reduced-precision paths, which read
+//! the paper's blocks, need nothing else; a run's `config.json` records
+//! `k`, and `neighbours` / `spatial` where they differ from the paper
+//! (`p2net refine`, `bench`, `calibrate` and the `Refiner` read it from
+//! there). Where a frame has fewer points than asked for, the last
+//! neighbour found repeats; at frame 0 the "previous" frame is frame 0
+//! itself (nearest = the point, then its nearest other points).
+//! `p2net features --prev K --neighbours k --spatial s --json` lists the
+//! column names (`u1.dx` .. `r_t`, `c0` .., `u1.n2.dx` .., `s1.dx` ..).
+//!
 //! Speed: kiddo splits the axes in turn, which suits LiDAR badly (ground
 //! and walls are axis-aligned planes); trees and queries therefore live in
 //! coordinates turned by [`tree_rotation`], which made queries about 3.5x
@@ -34,15 +59,20 @@ mod error;
 mod features;
 mod io;
 mod nn;
+mod ranked;
 mod stream;
 pub mod synthetic;
 
 pub use align::{transform_points, transform_points_into};
 pub use baselines::{KnnVote, KnnVoteMode, knn_vote, knn_vote_points, temporal_vote};
 pub use error::TemporalError;
-pub use features::{Features, feature_column_names, feature_columns};
+pub use features::{
+    FeatureLayout, Features, MAX_NEIGHBOURS, MAX_SPATIAL, block_columns, feature_column_names,
+    feature_columns,
+};
 pub use io::{load_frame, uniform_scores, validate_scan, validate_scores};
 pub use nn::{FrameTree, LEAF_BUCKET, Neighbours, brute_force_nearest, tree_rotation};
+pub use ranked::{RankedNeighbours, nearest_excluding};
 pub use stream::{
     CorrespondenceStream, Correspondences, FeatureStream, Frame, Slot, StageTimes, StreamStep,
     correspond, features_for_frame, step_for_frame,

@@ -5,9 +5,10 @@ use std::time::{Duration, Instant};
 use glam::DMat4;
 use p2net_kitti::{Dataset, Scan, Scores, Sequence, SequencePoses};
 
-use crate::features::{Features, build_features};
+use crate::features::{FeatureLayout, Features, build_features};
 use crate::io::{load_frame, validate_scan, validate_scores};
 use crate::nn::{FrameTree, Neighbours};
+use crate::ranked::{RankedNeighbours, nearest_excluding};
 use crate::{Result, TemporalError, transform_points};
 
 /// One frame, ready to be searched: its points (own Velodyne coordinates),
@@ -67,12 +68,30 @@ pub struct Slot {
     pub t_from_u: DMat4,
     /// For every point of frame t, its nearest point in `frame`.
     pub neighbours: Arc<Neighbours>,
+    /// With [`FeatureLayout::neighbours`] = k > 1: the 2nd .. k-th nearest
+    /// points in `frame`, nearest first.
+    pub more: Option<Arc<RankedNeighbours>>,
 }
 
 /// Frame t's correspondences: `slots[j - 1]` is previous frame t-j.
 #[derive(Debug, Clone)]
 pub struct Correspondences {
     pub slots: Vec<Slot>,
+    /// With [`FeatureLayout::spatial`] = s > 0: the s nearest other points
+    /// of frame t itself, nearest first.
+    pub spatial: Option<Arc<RankedNeighbours>>,
+}
+
+impl Correspondences {
+    /// The feature layout these correspondences fill.
+    pub fn layout(&self) -> FeatureLayout {
+        let per = |r: &Option<Arc<RankedNeighbours>>| r.as_ref().map_or(0, |r| r.per_point);
+        FeatureLayout {
+            prev: self.slots.len(),
+            neighbours: 1 + self.slots.first().map_or(0, |s| per(&s.more)),
+            spatial: per(&self.spatial),
+        }
+    }
 }
 
 /// Wall time of each stage for one frame.
@@ -122,11 +141,15 @@ impl StreamStep {
 /// Finds frame t's neighbours in its previous frames (`(frame, frames_back)`
 /// for t-1 .. t-K). A frame that appears in several slots is searched once;
 /// the current frame in a slot (frame 0) gives every point itself.
+/// With a variant `layout` (more neighbours, spatial ones) these are
+/// searched too; `layout.prev` must be `previous.len()`.
 pub fn correspond(
     current: &Arc<Frame>,
     previous: &[(Arc<Frame>, usize)],
+    layout: &FeatureLayout,
     times: &mut StageTimes,
 ) -> Correspondences {
+    assert_eq!(layout.prev, previous.len(), "one slot per previous frame");
     let sources: Vec<Option<(Arc<Frame>, usize)>> = previous
         .iter()
         .map(|(f, b)| (!Arc::ptr_eq(f, current)).then(|| (f.clone(), *b)))
@@ -138,7 +161,61 @@ pub fn correspond(
         None,
         times,
     );
-    assemble(current, &sources, found)
+    let mut corr = assemble(current, &sources, found);
+    add_variant_neighbours(current, &mut corr, layout, times);
+    corr
+}
+
+/// The further neighbours of a variant layout (nothing for the paper's):
+/// per distinct searched frame its 2nd .. k-th nearest points, and frame
+/// t's own nearest other points. Counted in the nn stage's time.
+fn add_variant_neighbours(
+    current: &Arc<Frame>,
+    corr: &mut Correspondences,
+    layout: &FeatureLayout,
+    times: &mut StageTimes,
+) {
+    if layout.is_paper() {
+        return;
+    }
+    let t0 = Instant::now();
+    let more = layout.neighbours - 1;
+    let mut done: Vec<(Arc<Frame>, Arc<RankedNeighbours>)> = Vec::new();
+    let mut identity: Option<Arc<Neighbours>> = None;
+    for slot in &mut corr.slots {
+        if more == 0 {
+            break;
+        }
+        if let Some((_, r)) = done.iter().find(|(f, _)| Arc::ptr_eq(f, &slot.frame)) {
+            slot.more = Some(r.clone());
+            continue;
+        }
+        let tree = &slot.frame.tree;
+        let ranked = if Arc::ptr_eq(&slot.frame, current) {
+            // Frame 0 as its own previous frame: the nearest is the point
+            // itself, the next ones its nearest other points.
+            let id = identity.get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())));
+            nearest_excluding(tree, tree.points(), &id.index, more)
+        } else {
+            let to_u = tree.rotation() * slot.frame.velo_from_world * current.world_from_velo;
+            let queries = transform_points(to_u, &current.scan.xyz);
+            nearest_excluding(tree, &queries, &slot.neighbours.index, more)
+        };
+        let ranked = Arc::new(ranked);
+        done.push((slot.frame.clone(), ranked.clone()));
+        slot.more = Some(ranked);
+    }
+    if layout.spatial > 0 {
+        let tree = &current.tree;
+        let id = identity.get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())));
+        corr.spatial = Some(Arc::new(nearest_excluding(
+            tree,
+            tree.points(),
+            &id.index,
+            layout.spatial,
+        )));
+    }
+    times.nn += t0.elapsed();
 }
 
 /// Per distinct searched frame, its neighbours.
@@ -223,6 +300,7 @@ fn assemble(
                     .unwrap()
                     .1
                     .clone(),
+                more: None,
             },
             None => Slot {
                 frame: current.clone(),
@@ -231,10 +309,14 @@ fn assemble(
                 neighbours: identity
                     .get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())))
                     .clone(),
+                more: None,
             },
         })
         .collect();
-    Correspondences { slots }
+    Correspondences {
+        slots,
+        spatial: None,
+    }
 }
 
 /// Frames of a sequence pushed in order; each frame's kd-tree is built once
@@ -242,6 +324,7 @@ fn assemble(
 #[derive(Debug)]
 pub struct CorrespondenceStream {
     k: usize,
+    layout: FeatureLayout,
     /// Most recent first, at most K.
     ring: VecDeque<Arc<Frame>>,
     q: Option<usize>,
@@ -249,12 +332,19 @@ pub struct CorrespondenceStream {
 }
 
 impl CorrespondenceStream {
+    /// The paper's correspondences with `k` previous frames.
     pub fn new(k: usize) -> Result<CorrespondenceStream> {
-        if k == 0 {
-            return Err(TemporalError::BadPrev(k));
-        }
+        CorrespondenceStream::with_layout(FeatureLayout::paper(k))
+    }
+
+    /// The correspondences of a feature `layout` (its K previous frames,
+    /// and a variant's further neighbours).
+    pub fn with_layout(layout: FeatureLayout) -> Result<CorrespondenceStream> {
+        layout.validate()?;
+        let k = layout.prev;
         Ok(CorrespondenceStream {
             k,
+            layout,
             ring: VecDeque::with_capacity(k + 1),
             q: None,
             pushed: 0,
@@ -263,6 +353,10 @@ impl CorrespondenceStream {
 
     pub fn k(&self) -> usize {
         self.k
+    }
+
+    pub fn layout(&self) -> FeatureLayout {
+        self.layout
     }
 
     /// Frames pushed so far.
@@ -317,7 +411,8 @@ impl CorrespondenceStream {
             scores,
             tree,
         });
-        let correspondences = assemble(&current, &sources, found);
+        let mut correspondences = assemble(&current, &sources, found);
+        add_variant_neighbours(&current, &mut correspondences, &self.layout, &mut times);
         self.q = Some(current.scores.q);
         self.ring.push_front(current.clone());
         self.ring.truncate(self.k);
@@ -346,8 +441,13 @@ impl FeatureStream {
     }
 
     pub fn try_new(k: usize) -> Result<FeatureStream> {
+        FeatureStream::with_layout(FeatureLayout::paper(k))
+    }
+
+    /// The features of `layout` (the paper's or a variant's).
+    pub fn with_layout(layout: FeatureLayout) -> Result<FeatureStream> {
         Ok(FeatureStream {
-            inner: CorrespondenceStream::new(k)?,
+            inner: CorrespondenceStream::with_layout(layout)?,
             last: None,
         })
     }
@@ -424,17 +524,17 @@ impl FeatureStream {
 /// come from `scores` (`SCORES/sequences/XX/scores/NNNNNN.npy`), or are
 /// uniform when `None`. "Previous" means the previous scans in the
 /// sequence's frame list (frame numbers t-1, t-2 in SemanticKITTI).
+/// `layout`: the K previous frames and a variant's further neighbours.
 pub fn step_for_frame(
     seq: &Sequence,
     poses: &SequencePoses,
     scores: Option<&Dataset>,
     frame: u32,
-    k: usize,
+    layout: &FeatureLayout,
     q: usize,
 ) -> Result<StreamStep> {
-    if k == 0 {
-        return Err(TemporalError::BadPrev(k));
-    }
+    layout.validate()?;
+    let k = layout.prev;
     let pos =
         seq.frames
             .iter()
@@ -470,7 +570,7 @@ pub fn step_for_frame(
         let p = pos.saturating_sub(j);
         previous.push((get(p, &mut times)?, pos - p));
     }
-    let correspondences = correspond(&current, &previous, &mut times);
+    let correspondences = correspond(&current, &previous, layout, &mut times);
     Ok(StreamStep {
         current,
         correspondences,
@@ -485,8 +585,8 @@ pub fn features_for_frame(
     poses: &SequencePoses,
     scores: Option<&Dataset>,
     frame: u32,
-    k: usize,
+    layout: &FeatureLayout,
     q: usize,
 ) -> Result<Features> {
-    Ok(step_for_frame(seq, poses, scores, frame, k, q)?.features())
+    Ok(step_for_frame(seq, poses, scores, frame, layout, q)?.features())
 }

@@ -11,7 +11,9 @@ use glam::{DMat4, DVec3, DVec4};
 use p2net_kitti::{
     Calib, Dataset, ScoreDtype, Scores, write_calib, write_poses, write_scan, write_scores,
 };
-use p2net_temporal::{FeatureStream, TemporalError, features_for_frame, step_for_frame};
+use p2net_temporal::{
+    FeatureLayout, FeatureStream, TemporalError, features_for_frame, step_for_frame,
+};
 
 /// KITTI's Velodyne-to-camera axes (x_cam = -y_velo, y_cam = -z_velo,
 /// z_cam = x_velo) with a small offset, as in calib.txt.
@@ -73,7 +75,7 @@ fn features_from_files_match_reference_and_stream() {
     for k in [2, 3] {
         let mut stream = FeatureStream::new(k);
         for t in 0..frames.len() {
-            let one_off = features_for_frame(&seq, &poses, Some(&scores), t as u32, k, q).unwrap();
+            let one_off = features_for_frame(&seq, &poses, Some(&scores), t as u32, &FeatureLayout::paper(k), q).unwrap();
             let f = &frames[t];
             let streamed = stream.push(f.world_from_velo, &f.scan, &f.scores).unwrap();
             assert_eq!(
@@ -101,7 +103,7 @@ fn features_from_files_match_reference_and_stream() {
     let w = DVec3::new(5.0, 3.0, 1.0);
     let in_u = poses.world_from_velo(1).inverse().transform_point3(w);
     let in_t = poses.world_from_velo(3).inverse().transform_point3(w);
-    let step = step_for_frame(&seq, &poses, Some(&scores), 3, 2, q).unwrap();
+    let step = step_for_frame(&seq, &poses, Some(&scores), 3, &FeatureLayout::paper(2), q).unwrap();
     let slot = &step.correspondences.slots[1]; // t-2 = frame 1
     assert_eq!(slot.frames_back, 2);
     assert!((slot.t_from_u.transform_point3(in_u) - in_t).length() < 1e-9);
@@ -128,7 +130,7 @@ fn bad_score_files_are_refused_naming_the_file() {
     let f1 = scores.frame_path("00", "scores", 1, "npy");
 
     // q from the label config differs from the file's.
-    let e = features_for_frame(&seq, &poses, Some(&scores), 2, 2, 20)
+    let e = features_for_frame(&seq, &poses, Some(&scores), 2, &FeatureLayout::paper(2), 20)
         .unwrap_err()
         .to_string();
     assert!(
@@ -143,7 +145,7 @@ fn bad_score_files_are_refused_naming_the_file() {
         ScoreDtype::F32,
     )
     .unwrap();
-    let e = features_for_frame(&seq, &poses, Some(&scores), 2, 2, q)
+    let e = features_for_frame(&seq, &poses, Some(&scores), 2, &FeatureLayout::paper(2), q)
         .unwrap_err()
         .to_string();
     assert!(
@@ -155,7 +157,7 @@ fn bad_score_files_are_refused_naming_the_file() {
     let mut bad = frames[1].scores.clone();
     bad.data[17] = f32::INFINITY;
     write_scores(&f1, &bad, ScoreDtype::F32).unwrap();
-    let e = features_for_frame(&seq, &poses, Some(&scores), 1, 2, q)
+    let e = features_for_frame(&seq, &poses, Some(&scores), 1, &FeatureLayout::paper(2), q)
         .unwrap_err()
         .to_string();
     assert!(
@@ -165,23 +167,23 @@ fn bad_score_files_are_refused_naming_the_file() {
 
     // A missing file.
     std::fs::remove_file(&f1).unwrap();
-    let e = features_for_frame(&seq, &poses, Some(&scores), 1, 2, q)
+    let e = features_for_frame(&seq, &poses, Some(&scores), 1, &FeatureLayout::paper(2), q)
         .unwrap_err()
         .to_string();
     assert!(e.contains(&f1.display().to_string()), "{e}");
 
     // Frame 0 only needs frame 0.
-    features_for_frame(&seq, &poses, Some(&scores), 0, 2, q).unwrap();
+    features_for_frame(&seq, &poses, Some(&scores), 0, &FeatureLayout::paper(2), q).unwrap();
 
     // An empty scan is a clear error naming the file.
     let empty = seq.scan_path(0);
     std::fs::write(&empty, b"").unwrap();
-    let e = features_for_frame(&seq, &poses, None, 0, 2, q).unwrap_err();
+    let e = features_for_frame(&seq, &poses, None, 0, &FeatureLayout::paper(2), q).unwrap_err();
     assert!(matches!(e, TemporalError::EmptyFrame { .. }), "{e}");
     assert!(e.to_string().contains(&empty.display().to_string()), "{e}");
 
     // A frame that does not exist.
-    let e = features_for_frame(&seq, &poses, None, 9, 2, q)
+    let e = features_for_frame(&seq, &poses, None, 9, &FeatureLayout::paper(2), q)
         .unwrap_err()
         .to_string();
     assert!(e.contains("frame 9"), "{e}");

@@ -5,7 +5,10 @@ mod common;
 use common::*;
 use glam::DMat4;
 use p2net_kitti::{Scan, Scores};
-use p2net_temporal::{FeatureStream, TemporalError, feature_column_names, feature_columns};
+use glam::DVec3;
+use p2net_temporal::{
+    FeatureLayout, FeatureStream, Features, TemporalError, feature_column_names, feature_columns,
+};
 use rand::Rng;
 
 fn frames(seed: u64, count: usize, q: usize, n: impl Fn(usize) -> usize) -> Vec<TestFrame> {
@@ -164,4 +167,173 @@ fn bad_input_is_an_error_not_a_panic() {
     assert!(e.to_string().contains("point 3 has a non-finite"), "{e}");
     assert!(FeatureStream::try_new(0).is_err());
     let _ = r.random::<u8>();
+}
+
+/// Indices of `cloud` by distance to `p` (float64), lowest index on ties,
+/// leaving out `exclude` (at squared distance `d_exclude`); `take` of them,
+/// the last repeated (or `exclude` when none is left) where the cloud has
+/// too few: the definition of a variant's further neighbours, written out
+/// directly. Also, per entry, whether it is a near tie with the entry
+/// before or after it (another point as close within rounding, which the
+/// search may take instead).
+fn brute_ranked(
+    cloud: &[DVec3],
+    p: DVec3,
+    exclude: usize,
+    d_exclude: f64,
+    take: usize,
+) -> (Vec<usize>, Vec<bool>) {
+    let mut all: Vec<(f64, usize)> = cloud
+        .iter()
+        .enumerate()
+        .filter(|(m, _)| *m != exclude)
+        .map(|(m, c)| ((*c - p).length_squared(), m))
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let near = |a: f64, b: f64| (b - a).abs() < 1e-6 * (1.0 + a);
+    let real = take.min(all.len());
+    let mut idx = Vec::with_capacity(take);
+    let mut tie = Vec::with_capacity(take);
+    for r in 0..real {
+        let before = if r == 0 { d_exclude } else { all[r - 1].0 };
+        let after = all.get(r + 1).map_or(f64::INFINITY, |x| x.0);
+        idx.push(all[r].1);
+        tie.push(near(before, all[r].0) || near(all[r].0, after));
+    }
+    let (pad, pad_tie) = match idx.last() {
+        Some(&m) => (m, *tie.last().unwrap()),
+        None => (exclude, false),
+    };
+    while idx.len() < take {
+        idx.push(pad);
+        tie.push(pad_tie);
+    }
+    (idx, tie)
+}
+
+fn to_d(p: &[f32; 3]) -> DVec3 {
+    DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
+/// Every column of a variant layout (further neighbours per previous frame,
+/// spatial neighbours) against brute force; the paper's columns, which
+/// come first, against the reference of the paper's feature.
+fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
+    let q = frames[0].scores.q;
+    let bc = q + 5;
+    let mut stream = FeatureStream::with_layout(layout).unwrap();
+    let mut checked = 0usize;
+    let mut tied = 0usize;
+    for t in 0..frames.len() {
+        let f = &frames[t];
+        let got = stream.push(f.world_from_velo, &f.scan, &f.scores).unwrap();
+        assert_eq!(got.cols, layout.columns(q), "{what}: columns");
+        assert_eq!(got.layout, layout);
+        assert_eq!(layout.column_names(q).len(), got.cols);
+        // The paper's feature is the prefix of every row.
+        let (want, cols, ties) = reference_features(frames, t, layout.prev);
+        let prefix = Features {
+            n: got.n,
+            cols,
+            k: layout.prev,
+            q,
+            layout: FeatureLayout::paper(layout.prev),
+            data: (0..got.n).flat_map(|i| got.row(i)[..cols].to_vec()).collect(),
+        };
+        assert_features_match(&prefix, &want, cols, layout.prev, q, &ties, what);
+        let cur = &frames[t];
+        let cur_pts: Vec<DVec3> = cur.scan.xyz.iter().map(to_d).collect();
+        let mut check_block = |row: &[f32], at: usize, pt: DVec3, src: &TestFrame, moved: &[DVec3], m: usize, tie: bool, ctx: &str| {
+            let b = &row[at..at + bc];
+            let dv = moved[m] - pt;
+            let d = dv.length() as f32;
+            assert!((b[4] - d).abs() <= 1e-5 * (1.0 + d), "{ctx}: d {} vs {d}", b[4]);
+            checked += 1;
+            if tie {
+                tied += 1;
+                return;
+            }
+            let want = [dv.x as f32, dv.y as f32, dv.z as f32, src.scan.remission[m]];
+            for c in 0..4 {
+                assert!((b[c] - want[c]).abs() <= 2e-6 * (1.0 + want[c].abs()), "{ctx}: col {c}: {} vs {}", b[c], want[c]);
+            }
+            assert_eq!(&b[5..], src.scores.row(m), "{ctx}: scores");
+        };
+        for j in 1..=layout.prev {
+            let u = t.saturating_sub(j);
+            let prev = &frames[u];
+            let t_from_u = cur.world_from_velo.inverse() * prev.world_from_velo;
+            let moved: Vec<DVec3> = prev.scan.xyz.iter().map(|p| t_from_u.transform_point3(to_d(p))).collect();
+            for i in 0..got.n {
+                let pt = cur_pts[i];
+                // Rank 1: the point itself at frame 0, else the nearest.
+                let first = if u == t { i } else { brute_nn(&moved, pt).0 };
+                let d_first = (moved[first] - pt).length_squared();
+                let (idx, ties) = brute_ranked(&moved, pt, first, d_first, layout.neighbours - 1);
+                for (r, (&m, &tie)) in idx.iter().zip(&ties).enumerate() {
+                    let rank = r + 2;
+                    let at = layout.prev_block(q, j, rank);
+                    check_block(got.row(i), at, pt, prev, &moved, m, tie, &format!("{what}, frame {t}, point {i}, t-{j} rank {rank}"));
+                }
+            }
+        }
+        for i in 0..got.n {
+            let pt = cur_pts[i];
+            let (idx, ties) = brute_ranked(&cur_pts, pt, i, 0.0, layout.spatial);
+            for (r, (&m, &tie)) in idx.iter().zip(&ties).enumerate() {
+                let at = layout.spatial_block(q, r + 1);
+                check_block(got.row(i), at, pt, cur, &cur_pts, m, tie, &format!("{what}, frame {t}, point {i}, spatial {}", r + 1));
+            }
+        }
+    }
+    println!("{what}, {layout:?}: {checked} further neighbour blocks checked ({tied} near ties: distance only)");
+    assert!(checked > 0);
+}
+
+#[test]
+fn variant_columns_match_brute_force() {
+    for (seed, layout) in [
+        (200, FeatureLayout { prev: 2, neighbours: 3, spatial: 0 }),
+        (201, FeatureLayout { prev: 1, neighbours: 1, spatial: 4 }),
+        (202, FeatureLayout { prev: 3, neighbours: 2, spatial: 3 }),
+    ] {
+        let f = frames(seed, 4, 4, |i| 500 + 31 * i);
+        run_variant(&f, layout, "random frames");
+    }
+}
+
+#[test]
+fn variant_with_fewer_points_than_neighbours() {
+    // Frame 0 has 2 points and frame 1 has 3: fewer than the 4 further
+    // neighbours asked for, so the last one found repeats.
+    let f = frames(210, 4, 3, |i| [2, 3, 300, 300][i]);
+    run_variant(&f, FeatureLayout { prev: 2, neighbours: 5, spatial: 4 }, "tiny frames");
+}
+
+#[test]
+fn k5_matches_reference() {
+    let f = frames(105, 7, 5, |i| 900 + 13 * i);
+    run(&f, 5, "random frames");
+}
+
+#[test]
+fn variant_column_names_and_offsets() {
+    let l = FeatureLayout { prev: 2, neighbours: 3, spatial: 2 };
+    let q = 3;
+    let names = l.column_names(q);
+    assert_eq!(names.len(), (2 * 3 + 2) * 8 + 4);
+    assert_eq!(names.len(), l.columns(q));
+    // The paper's columns first, unchanged.
+    assert_eq!(&names[..feature_columns(q, 2)], &feature_column_names(q, 2)[..]);
+    assert_eq!(names[l.prev_block(q, 1, 2)], "u1.n2.dx");
+    assert_eq!(names[l.prev_block(q, 1, 3) + 4], "u1.n3.d");
+    assert_eq!(names[l.prev_block(q, 2, 2) + 5], "u2.n2.c0");
+    assert_eq!(names[l.prev_block(q, 2, 1)], "u2.dx");
+    assert_eq!(names[l.spatial_block(q, 1)], "s1.dx");
+    assert_eq!(names[l.spatial_block(q, 2) + 3], "s2.r_nn");
+    assert_eq!(names.last().unwrap(), "s2.c2");
+    assert!(FeatureLayout { prev: 2, neighbours: 0, spatial: 0 }.validate().is_err());
+    assert!(FeatureLayout { prev: 2, neighbours: 1, spatial: 33 }.validate().is_err());
+    assert!(FeatureLayout::paper(0).validate().is_err());
+    assert!(FeatureStream::with_layout(FeatureLayout { prev: 1, neighbours: 17, spatial: 0 }).is_err());
 }

@@ -142,7 +142,8 @@ pub(crate) struct ResultRow {
 }
 
 /// One stage of the demo: `p2net COMMAND ARGS`, its stdout kept under `key`.
-struct Step {
+/// (`p2net ablate` runs its steps the same way.)
+pub(crate) struct Step {
     /// Names the step's `.done/` marker and its output for the report.
     key: String,
     title: String,
@@ -153,7 +154,7 @@ struct Step {
 }
 
 impl Step {
-    fn new(key: impl Into<String>, title: impl Into<String>, command: &str) -> Step {
+    pub(crate) fn new(key: impl Into<String>, title: impl Into<String>, command: &str) -> Step {
         Step {
             key: key.into(),
             title: title.into(),
@@ -162,24 +163,30 @@ impl Step {
         }
     }
 
-    fn arg(mut self, flag: &str, value: impl Display) -> Step {
+    pub(crate) fn arg(mut self, flag: &str, value: impl Display) -> Step {
         self.args.push(flag.to_string());
         self.args.push(value.to_string());
         self
     }
 
-    fn switch(mut self, flag: &str) -> Step {
+    pub(crate) fn switch(mut self, flag: &str) -> Step {
         self.args.push(flag.to_string());
         self
     }
 
-    fn resumes(mut self, run_dir: &Path) -> Step {
+    /// Further arguments as they are (e.g. a variant's flags).
+    pub(crate) fn args(mut self, args: impl IntoIterator<Item = String>) -> Step {
+        self.args.extend(args);
+        self
+    }
+
+    pub(crate) fn resumes(mut self, run_dir: &Path) -> Step {
         self.resumes = Some(run_dir.to_path_buf());
         self
     }
 
     /// The arguments as run now: `--resume` added where a run was started.
-    fn command_line(&self) -> Vec<String> {
+    pub(crate) fn command_line(&self) -> Vec<String> {
         let mut args = self.args.clone();
         if let Some(run) = &self.resumes
             && run.join("config.json").is_file()
@@ -421,7 +428,7 @@ impl Outputs {
 
 /// Runs `p2net ARGS` as a child unless the step finished before; its
 /// stdout is returned (and saved, so that a skipped step still has it).
-fn run_step(
+pub(crate) fn run_step(
     exe: &Path,
     out: &Path,
     step: &Step,
@@ -458,21 +465,24 @@ fn run_step(
     Ok((stdout, Some(secs)))
 }
 
-/// Refuses an `--out` that holds a demo with other settings, then records
-/// these.
-fn claim_out_dir(out: &Path, settings: &Settings) -> Result<()> {
+/// Refuses an `--out` that holds a run (of the demo, or of `p2net ablate`)
+/// with other settings, then records these.
+pub(crate) fn claim_out_dir<S>(out: &Path, settings: &S) -> Result<()>
+where
+    S: Serialize + serde::de::DeserializeOwned + PartialEq,
+{
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let settings_path = out.join("settings.json");
     if let Ok(text) = std::fs::read_to_string(&settings_path) {
-        let old: Settings = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a demo settings file", settings_path.display()))?;
+        let old: S = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a settings file of this command", settings_path.display()))?;
         if &old != settings {
             bail!(
-                "{} holds a demo run with other settings; use another --out (or delete it) to start afresh",
+                "{} holds a run with other settings; use another --out (or delete it) to start afresh",
                 out.display()
             );
         }
-        eprintln!("continuing the demo in {}", out.display());
+        eprintln!("continuing in {}", out.display());
     }
     atomic_write_bytes(
         &settings_path,
