@@ -68,6 +68,7 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         o,
     ];
     let demo = ["demo", "--out", o];
+    let ablate = ["ablate", "--dataset", "d", "--scores", "s", "--out", o];
     let calibrate = [
         "calibrate",
         "--model",
@@ -91,6 +92,17 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         (&train, "--points", "-5", "integer"),
         (&train, "--prev", "0", "1..=16"),
         (&train, "--prev", "17", "1..=16"),
+        (&train, "--neighbours", "0", "1..=16"),
+        (&train, "--neighbours", "17", "1..=16"),
+        (&train, "--spatial", "33", "0..=32"),
+        (&train, "--spatial", "-1", "integer"),
+        (&features, "--neighbours", "0", "1..=16"),
+        (&features, "--spatial", "40", "0..=32"),
+        (&ablate, "--epochs", "0", count),
+        (&ablate, "--points", "0", count),
+        (&ablate, "--lr", "0", positive),
+        (&ablate, "--bench-frames", "0", count),
+        (&ablate, "--hidden", "0", "1..=65536"),
         (&train, "--hidden", "64,0,32", "1..=65536"),
         (&train, "--val-stride", "0", count),
         (&train, "--prefetch", "0", "1..=64"),
