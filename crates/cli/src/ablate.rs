@@ -39,7 +39,10 @@ pub const NAMED: [(&str, &str); 8] = [
     ("neighbours3", "--neighbours 3"),
     ("spatial8", "--spatial 8"),
     ("neighbours3-spatial8", "--neighbours 3 --spatial 8"),
-    ("prev3-neighbours3-spatial8", "--prev 3 --neighbours 3 --spatial 8"),
+    (
+        "prev3-neighbours3-spatial8",
+        "--prev 3 --neighbours 3 --spatial 8",
+    ),
 ];
 
 /// The baselines, always rows of the table: `p2net refine --method NAME`.
@@ -90,7 +93,12 @@ pub struct Args {
     /// prev3-neighbours3-spatial8) or `p2net train` flag sets such as
     /// "--prev 4 --spatial 4" [default: all named ones]. The baselines and
     /// `paper` are always rows.
-    #[arg(long, value_name = "LIST", value_delimiter = ',', allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
     pub variants: Option<Vec<String>>,
     /// Epochs of every variant (as in `p2net train`)
     #[arg(long, value_name = "N", default_value_t = 43, value_parser = args::count)]
@@ -195,7 +203,11 @@ fn checked_flags(item: &str, flags: Vec<String>) -> Result<Vec<String>> {
     argv.extend(flags.iter().cloned());
     if let Err(e) = crate::Cli::try_parse_from(&argv) {
         let msg = e.to_string();
-        let first = msg.lines().next().unwrap_or(&msg).trim_start_matches("error: ");
+        let first = msg
+            .lines()
+            .next()
+            .unwrap_or(&msg)
+            .trim_start_matches("error: ");
         bail!("variant {item:?}: not a valid `p2net train` flag set: {first}");
     }
     Ok(flags)
@@ -206,10 +218,13 @@ fn checked_flags(item: &str, flags: Vec<String>) -> Result<Vec<String>> {
 pub fn parse_variants(list: Option<&[String]>) -> Result<Vec<Variant>> {
     let mut out: Vec<Variant> = BASELINES.iter().map(|m| Variant::Baseline(m)).collect();
     let named = |name: &str| -> Option<Variant> {
-        NAMED.iter().find(|(n, _)| *n == name).map(|(n, f)| Variant::P2net {
-            name: n.to_string(),
-            flags: f.split_whitespace().map(String::from).collect(),
-        })
+        NAMED
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(n, f)| Variant::P2net {
+                name: n.to_string(),
+                flags: f.split_whitespace().map(String::from).collect(),
+            })
     };
     out.push(named("paper").expect("paper is named"));
     let items: Vec<String> = match list {
@@ -272,6 +287,11 @@ pub struct Row {
     pub ms_per_frame: f64,
     /// Trainable parameters (0 for the baselines).
     pub params: u64,
+    /// The P²Net feature (read from the run's config.json); `None` for
+    /// the baselines.
+    pub prev: Option<usize>,
+    pub neighbours: Option<usize>,
+    pub spatial: Option<usize>,
 }
 
 /// What `ms_per_frame` counts.
@@ -314,7 +334,14 @@ fn steps(st: &Settings, args: &Args, p: &Paths, v: &Variant) -> Vec<Step> {
             let run = p.run(&name);
             let train = Step::new(
                 format!("train-{name}"),
-                format!("{name}: train P²Net ({})", v.flags()),
+                format!(
+                    "{name}: train P²Net ({})",
+                    if flags.is_empty() {
+                        "the paper's feature".to_string()
+                    } else {
+                        v.flags()
+                    }
+                ),
                 "train",
             )
             .arg("--dataset", &st.dataset)
@@ -375,7 +402,9 @@ impl Stage for VoteStage {
         _features: &Features,
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         let scores = match self.method {
-            "temporal-vote" => step.temporal_vote(p2net_refiner::RefinerOptions::default().max_dist),
+            "temporal-vote" => {
+                step.temporal_vote(p2net_refiner::RefinerOptions::default().max_dist)
+            }
             _ => knn_vote(&step.current, &self.knn),
         };
         std::hint::black_box(scores);
@@ -397,13 +426,20 @@ fn median_sum(r: &BenchReport, stages: &[&str], with_build: bool) -> Result<f64>
     let per_frame: Vec<f64> = r
         .per_frame
         .iter()
-        .map(|t| at.iter().map(|&i| t.ms[i]).sum::<f64>() + if with_build { t.nn_build_ms } else { 0.0 })
+        .map(|t| {
+            at.iter().map(|&i| t.ms[i]).sum::<f64>() + if with_build { t.nn_build_ms } else { 0.0 }
+        })
         .collect();
     Ok(median(&per_frame))
 }
 
-/// ms per frame and parameters of a row ([`TIMING`]).
-fn time_row(args: &Args, p: &Paths, config: &LabelConfig, v: &Variant) -> Result<(f64, u64)> {
+/// ms per frame and parameters of a row ([`TIMING`]), and its feature.
+fn time_row(
+    args: &Args,
+    p: &Paths,
+    config: &LabelConfig,
+    v: &Variant,
+) -> Result<(f64, u64, Option<FeatureLayout>)> {
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
     let scores = Dataset::open(&args.scores)?;
@@ -422,16 +458,27 @@ fn time_row(args: &Args, p: &Paths, config: &LabelConfig, v: &Variant) -> Result
         })
     };
     Ok(match v {
-        Variant::Baseline("none") => (0.0, 0),
+        Variant::Baseline("none") => (0.0, 0, None),
         Variant::Baseline(m) => {
-            let layout = FeatureLayout::paper(if *m == "temporal-vote" { DEFAULT_PREV } else { 1 });
-            let r = bench_sequence(&seq, &poses, Some(&scores), opts(layout), &mut [vote(m)], |_| {})?;
+            let layout = FeatureLayout::paper(if *m == "temporal-vote" {
+                DEFAULT_PREV
+            } else {
+                1
+            });
+            let r = bench_sequence(
+                &seq,
+                &poses,
+                Some(&scores),
+                opts(layout),
+                &mut [vote(m)],
+                |_| {},
+            )?;
             let ms = if *m == "temporal-vote" {
                 median_sum(&r, &["align", "nn", "vote"], false)?
             } else {
                 median_sum(&r, &["vote"], true)?
             };
-            (ms, 0)
+            (ms, 0, None)
         }
         Variant::P2net { name, .. } => {
             let device = p2net_models::device_from_name(&args.device)?;
@@ -453,7 +500,7 @@ fn time_row(args: &Args, p: &Paths, config: &LabelConfig, v: &Variant) -> Result
                 |_| {},
             )?;
             let ms = refine_total(&r, "p2net").context("internal: no p2net stage")?;
-            (ms, rc.net.parameters())
+            (ms, rc.net.parameters(), Some(rc.net.layout()))
         }
     })
 }
@@ -464,7 +511,9 @@ pub fn run(args: Args) -> Result<()> {
     // The sequence lists are checked before any work.
     for (flag, list) in [("--train", &args.train), ("--test", &args.test)] {
         anyhow::ensure!(
-            !parse_sequence_list(list).with_context(|| flag.to_string())?.is_empty(),
+            !parse_sequence_list(list)
+                .with_context(|| flag.to_string())?
+                .is_empty(),
             "{flag}: no sequences"
         );
     }
@@ -495,16 +544,22 @@ pub fn run(args: Args) -> Result<()> {
     let plan: Vec<(usize, Step)> = variants
         .iter()
         .enumerate()
-        .flat_map(|(i, v)| steps(&st, &args, &paths, v).into_iter().map(move |s| (i, s)))
+        .flat_map(|(i, v)| {
+            steps(&st, &args, &paths, v)
+                .into_iter()
+                .map(move |s| (i, s))
+        })
         .collect();
     let mut evals: Vec<Option<serde_json::Value>> = vec![None; variants.len()];
     for (n, (i, step)) in plan.iter().enumerate() {
         let (stdout, _) = run_step(&exe, &paths.out, step, n + 1, plan.len())?;
         if step.command_line()[0] == "eval" {
-            evals[*i] = Some(
-                serde_json::from_str(&stdout)
-                    .with_context(|| format!("reading what `p2net eval` printed for {}", variants[*i].name()))?,
-            );
+            evals[*i] = Some(serde_json::from_str(&stdout).with_context(|| {
+                format!(
+                    "reading what `p2net eval` printed for {}",
+                    variants[*i].name()
+                )
+            })?);
         }
     }
     eprintln!(
@@ -515,8 +570,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     for (v, eval) in variants.iter().zip(evals) {
         let eval = eval.context("internal: a row without its eval")?;
-        let (ms, params) = time_row(&args, &paths, &config, v)
-            .with_context(|| format!("timing {}", v.name()))?;
+        let (ms, params, layout) =
+            time_row(&args, &paths, &config, v).with_context(|| format!("timing {}", v.name()))?;
         rows.push(Row {
             name: v.name(),
             flags: v.flags(),
@@ -524,6 +579,9 @@ pub fn run(args: Args) -> Result<()> {
             iou: eval["iou"].as_object().cloned().unwrap_or_default(),
             ms_per_frame: ms,
             params,
+            prev: layout.map(|l| l.prev),
+            neighbours: layout.map(|l| l.neighbours),
+            spatial: layout.map(|l| l.spatial),
         });
     }
     let m = machine();
@@ -539,12 +597,54 @@ pub fn run(args: Args) -> Result<()> {
         (serde_json::to_string_pretty(&json)? + "\n").as_bytes(),
     )?;
     atomic_write_bytes(&paths.out.join("ablation.md"), md.as_bytes())?;
+    if let Some(img) = plot_against_k(&rows) {
+        p2net_viz::write_png(&paths.out.join(PLOT_FILE), &img)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{md}");
     }
     Ok(())
+}
+
+/// The plot of mIoU against K, where at least two rows have the paper's
+/// feature with different K.
+pub const PLOT_FILE: &str = "ablation-prev.png";
+
+/// mIoU against K of the rows with the paper's feature (one neighbour per
+/// previous frame, no spatial), the baselines as dashed levels; `None`
+/// with fewer than two such K.
+fn plot_against_k(rows: &[Row]) -> Option<image::RgbImage> {
+    let curve: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.neighbours == Some(1) && r.spatial == Some(0))
+        .filter_map(|r| r.prev.map(|k| (k as f64, r.miou)))
+        .collect();
+    let mut ks: Vec<u64> = curve.iter().map(|p| p.0 as u64).collect();
+    ks.sort_unstable();
+    ks.dedup();
+    if ks.len() < 2 {
+        return None;
+    }
+    let mut series = vec![p2net_viz::Series {
+        name: "P2Net (paper feature)".into(),
+        points: curve,
+        horizontal: false,
+    }];
+    for r in rows.iter().filter(|r| r.prev.is_none()) {
+        series.push(p2net_viz::Series {
+            name: r.name.clone(),
+            points: vec![(0.0, r.miou)],
+            horizontal: true,
+        });
+    }
+    Some(p2net_viz::line_plot(
+        "mIoU against previous frames K (test sequences)",
+        "K previous frames",
+        "mIoU %",
+        &series,
+    ))
 }
 
 /// `ablation.md`: one table, mIoU and IoU in percent.
@@ -556,6 +656,9 @@ fn markdown(rows: &[Row], st: &Settings, machine: &str) -> String {
         st.test, st.train, if st.val.is_empty() { "none" } else { &st.val }, st.epochs, st.points, st.lr, st.lr_decay, st.seed, st.hidden, st.dataset, st.scores
     ));
     out.push_str(&format!("Time: {TIMING}. Machine: {machine}.\n\n"));
+    if plot_against_k(rows).is_some() {
+        out.push_str(&format!("![mIoU against K]({PLOT_FILE})\n\n"));
+    }
     let classes: Vec<String> = rows
         .first()
         .map(|r| r.iou.keys().cloned().collect())
@@ -575,7 +678,11 @@ fn markdown(rows: &[Row], st: &Settings, machine: &str) -> String {
         out.push_str(&format!(
             "| {} | {} | {:.2} | {delta} | {:.1} | {} |",
             r.name,
-            if r.flags.is_empty() { "(defaults)" } else { &r.flags },
+            if r.flags.is_empty() {
+                "(defaults)"
+            } else {
+                &r.flags
+            },
             100.0 * r.miou,
             r.ms_per_frame,
             r.params
@@ -601,14 +708,24 @@ mod tests {
     fn variants_by_name_and_flag_set() {
         let all = parse_variants(None).unwrap();
         assert_eq!(all.len(), 3 + NAMED.len());
-        assert_eq!(&names(&all)[..4], ["none", "temporal-vote", "knn-vote", "paper"]);
+        assert_eq!(
+            &names(&all)[..4],
+            ["none", "temporal-vote", "knn-vote", "paper"]
+        );
         let list: Vec<String> = ["prev5", "--prev 3 --spatial 4", "paper", "knn-vote"]
             .map(String::from)
             .to_vec();
         let v = parse_variants(Some(&list)).unwrap();
         assert_eq!(
             names(&v),
-            ["none", "temporal-vote", "knn-vote", "paper", "prev5", "prev-3-spatial-4"]
+            [
+                "none",
+                "temporal-vote",
+                "knn-vote",
+                "paper",
+                "prev5",
+                "prev-3-spatial-4"
+            ]
         );
         assert_eq!(v[5].flags(), "--prev 3 --spatial 4");
         assert_eq!(v[4].flags(), "--prev 5");
@@ -617,7 +734,11 @@ mod tests {
 
     #[test]
     fn bad_variants_are_named() {
-        let one = |s: &str| parse_variants(Some(&[s.to_string()])).unwrap_err().to_string();
+        let one = |s: &str| {
+            parse_variants(Some(&[s.to_string()]))
+                .unwrap_err()
+                .to_string()
+        };
         let e = one("bogus");
         assert!(e.contains("\"bogus\"") && e.contains("prev5"), "{e}");
         let e = one("--neighbours 0");

@@ -493,7 +493,14 @@ mod tests {
         let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
-        let v = to_json(&r, &machine(), "00", &FeatureLayout::paper(2), "uniform", None);
+        let v = to_json(
+            &r,
+            &machine(),
+            "00",
+            &FeatureLayout::paper(2),
+            "uniform",
+            None,
+        );
         for k in ["load", "align", "nn", "features", "total"] {
             assert!(v["stages_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
         }

@@ -190,7 +190,14 @@ mod tests {
         let bad = scores.join("sequences/00/scores/000002.npy");
         write_scores(&bad, &Scores::new(3, 20, vec![0.05; 60]), ScoreDtype::F32).unwrap();
         let out = tmp.path().join("f.npy");
-        let e = run(args(&root, &scores, 3, out.clone(), FeatureLayout::paper(2))).unwrap_err();
+        let e = run(args(
+            &root,
+            &scores,
+            3,
+            out.clone(),
+            FeatureLayout::paper(2),
+        ))
+        .unwrap_err();
         let msg = format!("{e:#}");
         assert!(
             msg.contains(&bad.display().to_string()) && msg.contains("3 rows"),

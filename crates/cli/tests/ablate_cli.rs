@@ -43,8 +43,18 @@ fn s(p: &Path) -> &str {
 
 /// The budget every variant trains with (and the plain `p2net train`).
 const BUDGET: [&str; 12] = [
-    "--epochs", "4", "--points", "4000", "--lr", "0.005", "--seed", "4", "--hidden", "32,32",
-    "--val-stride", "2",
+    "--epochs",
+    "4",
+    "--points",
+    "4000",
+    "--lr",
+    "0.005",
+    "--seed",
+    "4",
+    "--hidden",
+    "32,32",
+    "--val-stride",
+    "2",
 ];
 
 fn ablate(d: &Path, sc: &Path, out: &Path, variants: &str) -> Command {
@@ -131,18 +141,31 @@ fn ablation_rows_match_the_plain_commands() {
     let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
     assert_eq!(
         names,
-        ["none", "temporal-vote", "knn-vote", "paper", "prev1", "neighbours-2-spatial-3"]
+        [
+            "none",
+            "temporal-vote",
+            "knn-vote",
+            "paper",
+            "prev1",
+            "neighbours-2-spatial-3"
+        ]
     );
     for r in rows {
         let name = r["name"].as_str().unwrap();
-        assert!(md.contains(&format!("| {name} |")), "{name} not in ablation.md");
+        assert!(
+            md.contains(&format!("| {name} |")),
+            "{name} not in ablation.md"
+        );
         let iou = r["iou"].as_object().unwrap();
         assert_eq!(iou.len(), 19, "{name}");
         let vals: Vec<f64> = iou.values().map(|v| v.as_f64().unwrap()).collect();
         assert!(vals.iter().all(|v| (0.0..=1.0).contains(v)), "{name}");
         let mean = vals.iter().sum::<f64>() / 19.0;
         let miou = r["miou"].as_f64().unwrap();
-        assert!((miou - mean).abs() < 1e-12, "{name}: miou {miou} vs mean {mean}");
+        assert!(
+            (miou - mean).abs() < 1e-12,
+            "{name}: miou {miou} vs mean {mean}"
+        );
         let ms = r["ms_per_frame"].as_f64().unwrap();
         if name == "none" {
             assert_eq!(ms, 0.0);
@@ -154,14 +177,11 @@ fn ablation_rows_match_the_plain_commands() {
 
     // `none` is `p2net eval` of the raw scores' argmax.
     let raw = tmp.path().join("raw");
-    run_ok(p2net().args(["refine", "--dataset", s(&d), "--scores", s(&sc)]).args([
-        "--sequences",
-        "03",
-        "--method",
-        "none",
-        "--out",
-        s(&raw),
-    ]));
+    run_ok(
+        p2net()
+            .args(["refine", "--dataset", s(&d), "--scores", s(&sc)])
+            .args(["--sequences", "03", "--method", "none", "--out", s(&raw)]),
+    );
     let e = eval_json(&d, &raw);
     assert_eq!(row("none")["miou"], e["miou"]);
     assert_eq!(row("none")["iou"], e["iou"]);
@@ -184,7 +204,14 @@ fn ablation_rows_match_the_plain_commands() {
     run_ok(
         p2net()
             .args(["refine", "--dataset", s(&d), "--scores", s(&sc)])
-            .args(["--sequences", "03", "--model", s(&plain), "--out", s(&refined)]),
+            .args([
+                "--sequences",
+                "03",
+                "--model",
+                s(&plain),
+                "--out",
+                s(&refined),
+            ]),
     );
     let e = eval_json(&d, &refined);
     assert_eq!(row("paper")["miou"], e["miou"]);
@@ -199,7 +226,14 @@ fn ablation_rows_match_the_plain_commands() {
     assert!(paper_net.get("neighbours").is_none() && paper_net.get("spatial").is_none());
     assert_eq!(config("prev1")["net"]["k"], 1);
     let v = config("neighbours-2-spatial-3");
-    assert_eq!((v["net"]["k"].as_u64(), v["net"]["neighbours"].as_u64(), v["net"]["spatial"].as_u64()), (Some(2), Some(2), Some(3)));
+    assert_eq!(
+        (
+            v["net"]["k"].as_u64(),
+            v["net"]["neighbours"].as_u64(),
+            v["net"]["spatial"].as_u64()
+        ),
+        (Some(2), Some(2), Some(3))
+    );
     // q = 20: blocks of 25 columns, then r_t and 20 scores.
     assert_eq!(row("paper")["params"], params(&[2 * 25 + 21, 32, 32, 20]));
     assert_eq!(row("prev1")["params"], params(&[25 + 21, 32, 32, 20]));
@@ -208,15 +242,44 @@ fn ablation_rows_match_the_plain_commands() {
         params(&[(2 * 2 + 3) * 25 + 21, 32, 32, 20])
     );
     assert_eq!(row("temporal-vote")["params"], 0);
-    assert_eq!(row("neighbours-2-spatial-3")["flags"], "--neighbours 2 --spatial 3");
+    assert_eq!(
+        row("neighbours-2-spatial-3")["flags"],
+        "--neighbours 2 --spatial 3"
+    );
+    let layout = |name: &str| {
+        let r = row(name);
+        (
+            r["prev"].as_u64(),
+            r["neighbours"].as_u64(),
+            r["spatial"].as_u64(),
+        )
+    };
+    assert_eq!(layout("paper"), (Some(2), Some(1), Some(0)));
+    assert_eq!(layout("prev1"), (Some(1), Some(1), Some(0)));
+    assert_eq!(
+        layout("neighbours-2-spatial-3"),
+        (Some(2), Some(2), Some(3))
+    );
+    assert_eq!(layout("knn-vote"), (None, None, None));
+    // K = 1 and 2 with the paper's feature: the plot of mIoU against K.
+    let png = std::fs::read(out.join("ablation-prev.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(md.contains("(ablation-prev.png)"), "{md}");
 
     // A rerun trains and refines nothing again and gives the same metric.
     let (again, stderr) = run_ok(&mut ablate(&d, &sc, &out, variants));
     // 3 baselines x (refine, eval) + 3 P²Net rows x (train, refine, eval).
-    assert_eq!(stderr.matches("done before, skipped").count(), 15, "{stderr}");
+    assert_eq!(
+        stderr.matches("done before, skipped").count(),
+        15,
+        "{stderr}"
+    );
     let again = json(&again);
     for (a, b) in again["rows"].as_array().unwrap().iter().zip(rows) {
-        assert_eq!((&a["name"], &a["miou"], &a["iou"]), (&b["name"], &b["miou"], &b["iou"]));
+        assert_eq!(
+            (&a["name"], &a["miou"], &a["iou"]),
+            (&b["name"], &b["miou"], &b["iou"])
+        );
     }
     // Other settings in the same --out are refused.
     let mut budget = BUDGET;
@@ -228,25 +291,70 @@ fn ablation_rows_match_the_plain_commands() {
     // bench times its own feature; calibrate and the int8 path work on it.
     let vrun = out.join("runs/neighbours-2-spatial-3");
     let (b, _) = run_ok(p2net().args([
-        "bench", "--dataset", s(&d), "--sequence", "03", "--scores", s(&sc), "--frames", "2",
-        "--model", s(&vrun), "--json",
+        "bench",
+        "--dataset",
+        s(&d),
+        "--sequence",
+        "03",
+        "--scores",
+        s(&sc),
+        "--frames",
+        "2",
+        "--model",
+        s(&vrun),
+        "--json",
     ]));
     let b = json(&b);
-    assert_eq!((b["prev"].as_u64(), b["neighbours"].as_u64(), b["spatial"].as_u64()), (Some(2), Some(2), Some(3)));
+    assert_eq!(
+        (
+            b["prev"].as_u64(),
+            b["neighbours"].as_u64(),
+            b["spatial"].as_u64()
+        ),
+        (Some(2), Some(2), Some(3))
+    );
     let err = run_err(p2net().args([
-        "bench", "--dataset", s(&d), "--sequence", "03", "--model", s(&vrun), "--prev", "3",
+        "bench",
+        "--dataset",
+        s(&d),
+        "--sequence",
+        "03",
+        "--model",
+        s(&vrun),
+        "--prev",
+        "3",
     ]));
     assert!(err.contains("K = 2"), "{err}");
     run_ok(p2net().args([
-        "calibrate", "--model", s(&vrun), "--dataset", s(&d), "--scores", s(&sc),
+        "calibrate",
+        "--model",
+        s(&vrun),
+        "--dataset",
+        s(&d),
+        "--scores",
+        s(&sc),
     ]));
     // int8 (every point through the network) labels as fp32's nearly
     // everywhere; with the calibrated skip rule it runs too.
     let int8 = tmp.path().join("int8");
     let refine_int8 = |dir: &Path, skip: &str| {
         let (r, _) = run_ok(p2net().args([
-            "refine", "--dataset", s(&d), "--scores", s(&sc), "--sequences", "03", "--model",
-            s(&vrun), "--out", s(dir), "--precision", "int8", "--skip", skip, "--json",
+            "refine",
+            "--dataset",
+            s(&d),
+            "--scores",
+            s(&sc),
+            "--sequences",
+            "03",
+            "--model",
+            s(&vrun),
+            "--out",
+            s(dir),
+            "--precision",
+            "int8",
+            "--skip",
+            skip,
+            "--json",
         ]));
         json(&r)
     };
@@ -261,7 +369,10 @@ fn ablation_rows_match_the_plain_commands() {
         all += a.len() / 4;
     }
     let agreement = same as f64 / all as f64;
-    println!("variant run, int8 labels equal to fp32's on {:.2} % of {all} points", 100.0 * agreement);
+    println!(
+        "variant run, int8 labels equal to fp32's on {:.2} % of {all} points",
+        100.0 * agreement
+    );
     assert!(agreement > 0.97, "int8 agreement {agreement}");
     let r = refine_int8(&tmp.path().join("int8-skip"), "auto");
     let skipped = r["skipped_fraction"].as_f64().unwrap();
@@ -279,8 +390,19 @@ fn a_run_from_before_the_variants_refines_identically() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("refined");
     run_ok(p2net().args([
-        "refine", "--model", s(&run), "--dataset", s(&fx.join("data")), "--scores",
-        s(&fx.join("scores")), "--sequences", "00", "--out", s(&out), "--method", "p2net",
+        "refine",
+        "--model",
+        s(&run),
+        "--dataset",
+        s(&fx.join("data")),
+        "--scores",
+        s(&fx.join("scores")),
+        "--sequences",
+        "00",
+        "--out",
+        s(&out),
+        "--method",
+        "p2net",
         "--write-scores",
     ]));
     for f in 0..3 {
@@ -299,13 +421,26 @@ fn a_run_from_before_the_variants_refines_identically() {
         })
     };
     let hashes = std::fs::read_to_string(fx.join("expected/features.fnv1a64")).unwrap();
-    let want: Vec<&str> = hashes.lines().map(|l| l.split(' ').next().unwrap()).collect();
+    let want: Vec<&str> = hashes
+        .lines()
+        .map(|l| l.split(' ').next().unwrap())
+        .collect();
     for ((frame, prev), want) in [(2, 2), (0, 3)].into_iter().zip(want) {
         let f = tmp.path().join(format!("f{frame}.npy"));
         run_ok(p2net().args([
-            "features", "--dataset", s(&fx.join("data")), "--scores", s(&fx.join("scores")),
-            "--sequence", "00", "--frame", &frame.to_string(), "--prev", &prev.to_string(),
-            "--out", s(&f),
+            "features",
+            "--dataset",
+            s(&fx.join("data")),
+            "--scores",
+            s(&fx.join("scores")),
+            "--sequence",
+            "00",
+            "--frame",
+            &frame.to_string(),
+            "--prev",
+            &prev.to_string(),
+            "--out",
+            s(&f),
         ]));
         let got = format!("{:016x}", fnv(&std::fs::read(&f).unwrap()));
         assert_eq!(got, want, "features of frame {frame}, K = {prev}");

@@ -79,7 +79,10 @@ fn variant_fields_in_config_json() {
         ..NetConfig::paper(20, 5)
     };
     let text = serde_json::to_string(&v).unwrap();
-    assert!(text.contains(r#""neighbours":4"#) && text.contains(r#""spatial":2"#), "{text}");
+    assert!(
+        text.contains(r#""neighbours":4"#) && text.contains(r#""spatial":2"#),
+        "{text}"
+    );
     assert_eq!(serde_json::from_str::<NetConfig>(&text).unwrap(), v);
 }
 

@@ -229,7 +229,12 @@ fn bad_input_is_a_typed_error_and_the_refiner_stays_usable() {
         })
         .collect();
     let make = |m: Method| match m {
-        Method::P2net => Refiner::with_network(random_net(3), p2net_temporal::FeatureLayout::paper(2), options(m)).unwrap(),
+        Method::P2net => Refiner::with_network(
+            random_net(3),
+            p2net_temporal::FeatureLayout::paper(2),
+            options(m),
+        )
+        .unwrap(),
         m => Refiner::load(None, options(m)).unwrap(),
     };
     for method in Method::ALL {

@@ -27,7 +27,8 @@ fn main() {
         p2net_temporal::FeatureLayout::paper(k),
         &mut [],
         |_| {},
-    ).unwrap();
+    )
+    .unwrap();
     println!("machine: {}", machine());
     println!(
         "frames {} points_mean {:.0}, K = {k}",

@@ -65,7 +65,9 @@ pub fn nearest_excluding(
                 }
                 kept.truncate(count);
                 let pad = kept.last().copied().unwrap_or(exclude[i]);
-                for (slot, value) in row.iter_mut().zip(kept.iter().chain(std::iter::repeat(&pad)))
+                for (slot, value) in row
+                    .iter_mut()
+                    .zip(kept.iter().chain(std::iter::repeat(&pad)))
                 {
                     *slot = *value;
                 }

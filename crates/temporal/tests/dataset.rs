@@ -75,7 +75,15 @@ fn features_from_files_match_reference_and_stream() {
     for k in [2, 3] {
         let mut stream = FeatureStream::new(k);
         for t in 0..frames.len() {
-            let one_off = features_for_frame(&seq, &poses, Some(&scores), t as u32, &FeatureLayout::paper(k), q).unwrap();
+            let one_off = features_for_frame(
+                &seq,
+                &poses,
+                Some(&scores),
+                t as u32,
+                &FeatureLayout::paper(k),
+                q,
+            )
+            .unwrap();
             let f = &frames[t];
             let streamed = stream.push(f.world_from_velo, &f.scan, &f.scores).unwrap();
             assert_eq!(

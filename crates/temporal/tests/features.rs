@@ -4,8 +4,8 @@ mod common;
 
 use common::*;
 use glam::DMat4;
-use p2net_kitti::{Scan, Scores};
 use glam::DVec3;
+use p2net_kitti::{Scan, Scores};
 use p2net_temporal::{
     FeatureLayout, FeatureStream, Features, TemporalError, feature_column_names, feature_columns,
 };
@@ -238,16 +238,29 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
             k: layout.prev,
             q,
             layout: FeatureLayout::paper(layout.prev),
-            data: (0..got.n).flat_map(|i| got.row(i)[..cols].to_vec()).collect(),
+            data: (0..got.n)
+                .flat_map(|i| got.row(i)[..cols].to_vec())
+                .collect(),
         };
         assert_features_match(&prefix, &want, cols, layout.prev, q, &ties, what);
         let cur = &frames[t];
         let cur_pts: Vec<DVec3> = cur.scan.xyz.iter().map(to_d).collect();
-        let mut check_block = |row: &[f32], at: usize, pt: DVec3, src: &TestFrame, moved: &[DVec3], m: usize, tie: bool, ctx: &str| {
+        let mut check_block = |row: &[f32],
+                               at: usize,
+                               pt: DVec3,
+                               src: &TestFrame,
+                               moved: &[DVec3],
+                               m: usize,
+                               tie: bool,
+                               ctx: &str| {
             let b = &row[at..at + bc];
             let dv = moved[m] - pt;
             let d = dv.length() as f32;
-            assert!((b[4] - d).abs() <= 1e-5 * (1.0 + d), "{ctx}: d {} vs {d}", b[4]);
+            assert!(
+                (b[4] - d).abs() <= 1e-5 * (1.0 + d),
+                "{ctx}: d {} vs {d}",
+                b[4]
+            );
             checked += 1;
             if tie {
                 tied += 1;
@@ -255,7 +268,12 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
             }
             let want = [dv.x as f32, dv.y as f32, dv.z as f32, src.scan.remission[m]];
             for c in 0..4 {
-                assert!((b[c] - want[c]).abs() <= 2e-6 * (1.0 + want[c].abs()), "{ctx}: col {c}: {} vs {}", b[c], want[c]);
+                assert!(
+                    (b[c] - want[c]).abs() <= 2e-6 * (1.0 + want[c].abs()),
+                    "{ctx}: col {c}: {} vs {}",
+                    b[c],
+                    want[c]
+                );
             }
             assert_eq!(&b[5..], src.scores.row(m), "{ctx}: scores");
         };
@@ -263,7 +281,12 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
             let u = t.saturating_sub(j);
             let prev = &frames[u];
             let t_from_u = cur.world_from_velo.inverse() * prev.world_from_velo;
-            let moved: Vec<DVec3> = prev.scan.xyz.iter().map(|p| t_from_u.transform_point3(to_d(p))).collect();
+            let moved: Vec<DVec3> = prev
+                .scan
+                .xyz
+                .iter()
+                .map(|p| t_from_u.transform_point3(to_d(p)))
+                .collect();
             for i in 0..got.n {
                 let pt = cur_pts[i];
                 // Rank 1: the point itself at frame 0, else the nearest.
@@ -273,7 +296,16 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
                 for (r, (&m, &tie)) in idx.iter().zip(&ties).enumerate() {
                     let rank = r + 2;
                     let at = layout.prev_block(q, j, rank);
-                    check_block(got.row(i), at, pt, prev, &moved, m, tie, &format!("{what}, frame {t}, point {i}, t-{j} rank {rank}"));
+                    check_block(
+                        got.row(i),
+                        at,
+                        pt,
+                        prev,
+                        &moved,
+                        m,
+                        tie,
+                        &format!("{what}, frame {t}, point {i}, t-{j} rank {rank}"),
+                    );
                 }
             }
         }
@@ -282,20 +314,52 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
             let (idx, ties) = brute_ranked(&cur_pts, pt, i, 0.0, layout.spatial);
             for (r, (&m, &tie)) in idx.iter().zip(&ties).enumerate() {
                 let at = layout.spatial_block(q, r + 1);
-                check_block(got.row(i), at, pt, cur, &cur_pts, m, tie, &format!("{what}, frame {t}, point {i}, spatial {}", r + 1));
+                check_block(
+                    got.row(i),
+                    at,
+                    pt,
+                    cur,
+                    &cur_pts,
+                    m,
+                    tie,
+                    &format!("{what}, frame {t}, point {i}, spatial {}", r + 1),
+                );
             }
         }
     }
-    println!("{what}, {layout:?}: {checked} further neighbour blocks checked ({tied} near ties: distance only)");
+    println!(
+        "{what}, {layout:?}: {checked} further neighbour blocks checked ({tied} near ties: distance only)"
+    );
     assert!(checked > 0);
 }
 
 #[test]
 fn variant_columns_match_brute_force() {
     for (seed, layout) in [
-        (200, FeatureLayout { prev: 2, neighbours: 3, spatial: 0 }),
-        (201, FeatureLayout { prev: 1, neighbours: 1, spatial: 4 }),
-        (202, FeatureLayout { prev: 3, neighbours: 2, spatial: 3 }),
+        (
+            200,
+            FeatureLayout {
+                prev: 2,
+                neighbours: 3,
+                spatial: 0,
+            },
+        ),
+        (
+            201,
+            FeatureLayout {
+                prev: 1,
+                neighbours: 1,
+                spatial: 4,
+            },
+        ),
+        (
+            202,
+            FeatureLayout {
+                prev: 3,
+                neighbours: 2,
+                spatial: 3,
+            },
+        ),
     ] {
         let f = frames(seed, 4, 4, |i| 500 + 31 * i);
         run_variant(&f, layout, "random frames");
@@ -307,7 +371,15 @@ fn variant_with_fewer_points_than_neighbours() {
     // Frame 0 has 2 points and frame 1 has 3: fewer than the 4 further
     // neighbours asked for, so the last one found repeats.
     let f = frames(210, 4, 3, |i| [2, 3, 300, 300][i]);
-    run_variant(&f, FeatureLayout { prev: 2, neighbours: 5, spatial: 4 }, "tiny frames");
+    run_variant(
+        &f,
+        FeatureLayout {
+            prev: 2,
+            neighbours: 5,
+            spatial: 4,
+        },
+        "tiny frames",
+    );
 }
 
 #[test]
@@ -318,13 +390,20 @@ fn k5_matches_reference() {
 
 #[test]
 fn variant_column_names_and_offsets() {
-    let l = FeatureLayout { prev: 2, neighbours: 3, spatial: 2 };
+    let l = FeatureLayout {
+        prev: 2,
+        neighbours: 3,
+        spatial: 2,
+    };
     let q = 3;
     let names = l.column_names(q);
     assert_eq!(names.len(), (2 * 3 + 2) * 8 + 4);
     assert_eq!(names.len(), l.columns(q));
     // The paper's columns first, unchanged.
-    assert_eq!(&names[..feature_columns(q, 2)], &feature_column_names(q, 2)[..]);
+    assert_eq!(
+        &names[..feature_columns(q, 2)],
+        &feature_column_names(q, 2)[..]
+    );
     assert_eq!(names[l.prev_block(q, 1, 2)], "u1.n2.dx");
     assert_eq!(names[l.prev_block(q, 1, 3) + 4], "u1.n3.d");
     assert_eq!(names[l.prev_block(q, 2, 2) + 5], "u2.n2.c0");
@@ -332,8 +411,31 @@ fn variant_column_names_and_offsets() {
     assert_eq!(names[l.spatial_block(q, 1)], "s1.dx");
     assert_eq!(names[l.spatial_block(q, 2) + 3], "s2.r_nn");
     assert_eq!(names.last().unwrap(), "s2.c2");
-    assert!(FeatureLayout { prev: 2, neighbours: 0, spatial: 0 }.validate().is_err());
-    assert!(FeatureLayout { prev: 2, neighbours: 1, spatial: 33 }.validate().is_err());
+    assert!(
+        FeatureLayout {
+            prev: 2,
+            neighbours: 0,
+            spatial: 0
+        }
+        .validate()
+        .is_err()
+    );
+    assert!(
+        FeatureLayout {
+            prev: 2,
+            neighbours: 1,
+            spatial: 33
+        }
+        .validate()
+        .is_err()
+    );
     assert!(FeatureLayout::paper(0).validate().is_err());
-    assert!(FeatureStream::with_layout(FeatureLayout { prev: 1, neighbours: 17, spatial: 0 }).is_err());
+    assert!(
+        FeatureStream::with_layout(FeatureLayout {
+            prev: 1,
+            neighbours: 17,
+            spatial: 0
+        })
+        .is_err()
+    );
 }

@@ -3,10 +3,12 @@
 
 mod figure;
 mod font;
+mod plot;
 mod ply;
 
 pub use figure::{FrameFigure, LabelledCloud, class_colors};
 pub use font::{TEXT_HEIGHT, draw_text, text_width};
+pub use plot::{Series, line_plot};
 pub use ply::{PlyProperty, write_ply};
 
 use std::path::{Path, PathBuf};

@@ -474,8 +474,12 @@ where
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let settings_path = out.join("settings.json");
     if let Ok(text) = std::fs::read_to_string(&settings_path) {
-        let old: S = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a settings file of this command", settings_path.display()))?;
+        let old: S = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{}: not a settings file of this command",
+                settings_path.display()
+            )
+        })?;
         if &old != settings {
             bail!(
                 "{} holds a run with other settings; use another --out (or delete it) to start afresh",

@@ -48,4 +48,3 @@ pub fn write_noisy_scores(dataset: &Path, scores: &Path, seqs: &[&str], seed: u6
         }
     }
 }
-
