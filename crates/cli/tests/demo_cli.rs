@@ -74,6 +74,34 @@ fn tiny_demo_writes_the_report_and_resumes() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Table III") && md.contains("Table IV") && md.contains("simulated"));
     assert!(md.contains(&format!("]({})", figures[0].as_str().unwrap())));
+    // The small ablation: its rows in report.json, its table and plot in
+    // the report.
+    let rows: Vec<&str> = report["ablation"]["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            "none",
+            "temporal-vote",
+            "knn-vote",
+            "paper",
+            "prev1",
+            "prev3",
+            "neighbours3",
+            "spatial8"
+        ]
+    );
+    assert!(
+        md.contains("## Ablation") && md.contains("| prev3 |"),
+        "{md}"
+    );
+    let plot = std::fs::read(out.join("ablation/ablation-prev.png")).unwrap();
+    assert_eq!(&plot[1..4], b"PNG");
+    assert!(md.contains("](ablation/ablation-prev.png)"));
     // The official metric on the refined files agrees with the report.
     let eval = Command::new(env!("CARGO_BIN_EXE_p2net"))
         .args(["eval", "--json", "--sequences", "04,05", "--dataset"])

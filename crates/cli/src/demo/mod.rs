@@ -248,7 +248,56 @@ fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
         steps.extend(segmenter_steps(st, p, seg));
     }
     steps.push(bench_step(st, p));
+    steps.push(ablation_step(st, p));
     steps
+}
+
+/// The variants the demo's ablation trains (besides `paper` and the
+/// baselines, which `p2net ablate` always has).
+const ABLATION_VARIANTS: &str = "prev1,prev3,neighbours3,spatial8";
+/// Its hidden widths: a small network, so that the study fits in the
+/// demo's time (the same for every variant).
+const ABLATION_HIDDEN: &str = "128,256,128";
+
+/// `p2net ablate` on the first segmenter's scores with a small budget:
+/// half the demo's P²Net epochs, small hidden widths.
+fn ablation_step(st: &Settings, p: &Paths) -> Step {
+    let seg = &st.segmenters[0];
+    Step::new(
+        "ablate",
+        format!("ablation of P²Net variants on {seg} scores (small budget)"),
+        "ablate",
+    )
+    .arg("--dataset", p.data().display())
+    .arg("--scores", p.scores(seg).display())
+    .arg("--train", &st.train)
+    .arg("--val", &st.val)
+    .arg("--test", &st.test)
+    .arg("--out", p.at("ablation").display())
+    .arg("--variants", ABLATION_VARIANTS)
+    .arg("--epochs", st.p2net_epochs.div_ceil(2))
+    .arg("--points", st.p2net_points)
+    .arg("--lr", st.p2net_lr)
+    .arg("--seed", st.seed)
+    .arg("--hidden", ABLATION_HIDDEN)
+    .arg("--val-stride", st.val_stride)
+    .arg("--bench-frames", 3)
+    .arg("--device", &st.device)
+    .switch("--json")
+}
+
+/// The report's ablation section: `ablation/ablation.md` under a
+/// subheading, its plot linked from the report's directory.
+fn ablation_section(p: &Paths, seg: &str) -> Result<String> {
+    let md = std::fs::read_to_string(p.at("ablation/ablation.md"))
+        .context("reading the ablation's table")?;
+    let body = md.split_once('\n').map_or("", |(_, rest)| rest);
+    Ok(format!(
+        "\n## Ablation: P²Net variants on {seg} scores (simulated data, small budget)\n\n\
+         `p2net ablate` with `--hidden {ABLATION_HIDDEN}` and half the epochs above, so its \
+         `paper` row is not the P²Net row of Table III.\n{}",
+        body.replace("](ablation-prev.png)", "](ablation/ablation-prev.png)")
+    ))
 }
 
 fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
@@ -544,10 +593,13 @@ pub fn run(args: Args) -> Result<()> {
         figures: &figures,
         steps: &outputs.seconds,
     };
-    atomic_write_bytes(&paths.at("report.md"), report.markdown().as_bytes())?;
+    let markdown = report.markdown() + &ablation_section(&paths, &st.segmenters[0])?;
+    let mut json = report.json();
+    json["ablation"] = outputs.json("ablate")?;
+    atomic_write_bytes(&paths.at("report.md"), markdown.as_bytes())?;
     atomic_write_bytes(
         &paths.at("report.json"),
-        serde_json::to_string_pretty(&report.json())?.as_bytes(),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
     println!("{}", report.results_table());
     println!(
