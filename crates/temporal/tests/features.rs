@@ -287,8 +287,7 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
                 .iter()
                 .map(|p| t_from_u.transform_point3(to_d(p)))
                 .collect();
-            for i in 0..got.n {
-                let pt = cur_pts[i];
+            for (i, &pt) in cur_pts.iter().enumerate() {
                 // Rank 1: the point itself at frame 0, else the nearest.
                 let first = if u == t { i } else { brute_nn(&moved, pt).0 };
                 let d_first = (moved[first] - pt).length_squared();
