@@ -134,7 +134,7 @@ pub fn line_plot(title: &str, x_label: &str, y_label: &str, series: &[Series]) -
         axis,
         false,
     );
-    draw_text(&mut img, (W - text_width(title, 2)) / 2, 10, title, 2, axis);
+    draw_text(&mut img, (W - text_width(title, 2)) / 2, 6, title, 2, axis);
     draw_text(
         &mut img,
         (W - text_width(x_label, 2)) / 2,
@@ -143,7 +143,7 @@ pub fn line_plot(title: &str, x_label: &str, y_label: &str, series: &[Series]) -
         2,
         axis,
     );
-    draw_text(&mut img, 6, 10, y_label, 2, axis);
+    draw_text(&mut img, 6, TOP - 14, y_label, 1, axis);
     let mut legend_x = LEFT + 10;
     for (k, s) in series.iter().enumerate() {
         let color = COLORS[k % COLORS.len()];
