@@ -390,6 +390,16 @@ impl Refiner {
         options: RefinerOptions,
     ) -> Result<Refiner> {
         layout.validate()?;
+        let cols = layout.columns(options.config.num_classes());
+        if net.input_dim() != cols {
+            return Err(RefinerError::Option {
+                what: "network".into(),
+                msg: format!(
+                    "it takes {} feature columns, but the feature {layout:?} has {cols}",
+                    net.input_dim()
+                ),
+            });
+        }
         let k = layout.prev;
         let batch = options.batch;
         let mut refiner = Refiner::build(

@@ -141,8 +141,11 @@ fn none_keeps_the_scores_and_knn_vote_sees_one_frame() {
 
 /// A P²Net of random weights (K = 2), folded.
 fn random_net(seed: u64) -> FoldedNet {
+    random_net_for(seed, p2net_temporal::feature_columns(Q, 2))
+}
+
+fn random_net_for(seed: u64, f: usize) -> FoldedNet {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let f = p2net_temporal::feature_columns(Q, 2);
     let dims = [f, 16, Q];
     let layers = dims
         .windows(2)
@@ -338,4 +341,36 @@ fn real_kitti_poses_are_rigid_and_frames_refine() {
             );
         }
     }
+}
+
+/// A network for a variant feature (more neighbours, spatial ones): the
+/// refiner builds that feature, the same as the feature stream of the
+/// layout followed by the network; a network of another width is refused.
+#[test]
+fn variant_network_gets_its_feature() {
+    use p2net_temporal::{FeatureLayout, FeatureStream};
+    let seed = 41;
+    println!("seed {seed}");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let layout = FeatureLayout {
+        prev: 2,
+        neighbours: 2,
+        spatial: 3,
+    };
+    let net = random_net_for(7, layout.columns(Q));
+    let mut refiner = Refiner::with_network(net.clone(), layout, options(Method::P2net)).unwrap();
+    assert_eq!(refiner.layout(), layout);
+    assert_eq!(refiner.prev_frames(), 2);
+    let mut stream = FeatureStream::with_layout(layout).unwrap();
+    for t in 0..4 {
+        let (scan, s) = random_frame(&mut rng, 80);
+        let pose = DMat4::from_translation(DVec3::new(0.3 * t as f64, 0.0, 0.0));
+        let f = stream.push(pose, &scan, &s).unwrap();
+        assert_eq!(f.cols, (2 * 2 + 3) * (Q + 5) + Q + 1);
+        let want = net.predict_proba(&f.data, f.n, f.cols).unwrap();
+        let got = refiner.push(InputFrame::new(scan, s, pose)).unwrap();
+        assert_eq!(got.probs.data, want, "frame {t}");
+    }
+    let e = Refiner::with_network(random_net(3), layout, options(Method::P2net)).unwrap_err();
+    assert!(e.to_string().contains("feature columns"), "{e}");
 }
