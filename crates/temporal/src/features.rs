@@ -256,6 +256,9 @@ pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut 
     let k = layout.prev;
     let cols = layout.columns(q);
     let bc = block_columns(q);
+    // The paper's rows end after the own block (no per-row checks for
+    // the variants' blocks on the paper's path).
+    let paper = layout.is_paper();
     let data = &mut out.data;
     data.resize(n * cols, 0.0);
     let xyz = &current.scan.xyz;
@@ -278,6 +281,9 @@ pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut 
                 row[off] = rem[i];
                 row[off + 1..off + 1 + q].copy_from_slice(&sc[i * q..(i + 1) * q]);
                 off += q + 1;
+                if paper {
+                    continue;
+                }
                 for slot in &corr.slots {
                     if let Some(more) = &slot.more {
                         for &m in more.of(i) {
