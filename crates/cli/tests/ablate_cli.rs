@@ -281,6 +281,27 @@ fn ablation_rows_match_the_plain_commands() {
             (&b["name"], &b["miou"], &b["iou"])
         );
     }
+    // A row whose steps were not recorded (as after a kill) runs again:
+    // its training continues with --resume (nothing left to train) and
+    // gives the same row.
+    for step in ["train", "refine", "eval"] {
+        std::fs::remove_file(out.join(format!(".done/{step}-prev1"))).unwrap();
+    }
+    let (again, stderr) = run_ok(&mut ablate(&d, &sc, &out, variants));
+    assert_eq!(
+        stderr.matches("done before, skipped").count(),
+        12,
+        "{stderr}"
+    );
+    assert!(
+        stderr.lines().any(|l| l.contains("p2net train")
+            && l.contains("runs/prev1")
+            && l.ends_with("--resume")),
+        "{stderr}"
+    );
+    let again = json(&again);
+    assert_eq!(again["rows"][4]["name"], "prev1");
+    assert_eq!(again["rows"][4]["miou"], row("prev1")["miou"]);
     // Other settings in the same --out are refused.
     let mut budget = BUDGET;
     budget[7] = "5"; // --seed
