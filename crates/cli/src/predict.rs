@@ -1,5 +1,10 @@
 //! `p2net predict`: per-point class scores (and predictions) of a trained
 //! base segmenter for every frame of the given sequences.
+//!
+//! Out-of-fold scores: with several `--model` runs (k segmenters, each
+//! trained on all training sequences but one fold), every sequence is
+//! scored by the first model that did not train on it, so a refiner
+//! trained on these scores sees a segmenter as wrong as it is on new data.
 
 use crate::args;
 use std::path::PathBuf;
@@ -26,9 +31,11 @@ pub enum Weights {
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Run directory of `p2net train-base`
-    #[arg(long, value_name = "RUN")]
-    pub model: PathBuf,
+    /// Run directory of `p2net train-base`. Given several times: each
+    /// sequence is scored by the first of them that did not train on it
+    /// (out-of-fold scores from segmenters trained on folds)
+    #[arg(long, value_name = "RUN", required = true)]
+    pub model: Vec<PathBuf>,
     /// Dataset root in SemanticKITTI layout
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
@@ -67,10 +74,30 @@ pub fn run(args: Args) -> Result<()> {
         Weights::Best => Which::Best,
         Weights::Last => Which::Last,
     };
-    let mut seg = Segmenter::load(&args.model, which, &labels, &device)
-        .with_context(|| format!("--model {}", args.model.display()))?;
-    if let Some(p) = args.points {
-        seg = seg.with_points(p);
+    let mut segs = Vec::new();
+    for model in &args.model {
+        let mut seg = Segmenter::load(model, which, &labels, &device)
+            .with_context(|| format!("--model {}", model.display()))?;
+        if let Some(p) = args.points {
+            seg = seg.with_points(p);
+        }
+        segs.push(seg);
+    }
+    // Which model scores each sequence: the only one, or the first that
+    // did not train on it.
+    let mut chosen = Vec::new();
+    for id in &ids {
+        let pick = if segs.len() == 1 {
+            Some(0)
+        } else {
+            segs.iter()
+                .position(|s| !s.run.train_sequences.contains(id))
+        };
+        chosen.push(pick.with_context(|| {
+            format!(
+                "sequence {id}: every --model trained on it; out-of-fold scores need a model that did not"
+            )
+        })?);
     }
     let dtype = match args.dtype {
         Dtype::F16 => ScoreDtype::F16,
@@ -84,15 +111,21 @@ pub fn run(args: Args) -> Result<()> {
     let out = Dataset::new(&args.out);
     let bar = progress(total as u64, "predict");
     let mut results = Vec::new();
-    for id in &ids {
-        let r = predict_sequence(&seg, &ds, id, &out, dtype, &labels, &mut |_| bar.inc(1))?;
+    for (id, &m) in ids.iter().zip(&chosen) {
+        let seg = &segs[m];
+        let r = predict_sequence(seg, &ds, id, &out, dtype, &labels, &mut |_| bar.inc(1))?;
         let ms = 1000.0 * r.timing.total() / r.frames.max(1) as f64;
         let miou = r
             .confusion
             .as_ref()
             .map(|c| c.report(&labels.learning_ignore).miou);
+        let by = if segs.len() > 1 {
+            format!(" (scored by {})", args.model[m].display())
+        } else {
+            String::new()
+        };
         let line = format!(
-            "sequence {id}: {} frames, {} points, {ms:.1} ms/frame (network {:.1} ms){}",
+            "sequence {id}{by}: {} frames, {} points, {ms:.1} ms/frame (network {:.1} ms){}",
             r.frames,
             r.points,
             1000.0 * r.timing.network / r.frames.max(1) as f64,
@@ -104,15 +137,16 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             bar.println(line);
         }
-        results.push((r, miou, ms));
+        results.push((r, miou, ms, m));
     }
     bar.finish_and_clear();
     if args.json {
         let seqs: Vec<_> = results
             .iter()
-            .map(|(r, miou, ms)| {
+            .map(|(r, miou, ms, m)| {
                 serde_json::json!({
                     "sequence": r.sequence, "frames": r.frames, "points": r.points,
+                    "model": args.model[*m].display().to_string(),
                     "ms_per_frame": ms,
                     "ms_per_frame_network": 1000.0 * r.timing.network / r.frames.max(1) as f64,
                     "seconds": r.seconds, "miou": miou,
@@ -120,9 +154,10 @@ pub fn run(args: Args) -> Result<()> {
             })
             .collect();
         let v = serde_json::json!({
-            "model": args.model.display().to_string(),
-            "arch": seg.arch(),
-            "points": seg.points,
+            "model": args.model[0].display().to_string(),
+            "models": args.model.iter().map(|m| m.display().to_string()).collect::<Vec<_>>(),
+            "arch": segs[0].arch(),
+            "points": segs[0].points,
             "out": args.out.display().to_string(),
             "sequences": seqs,
         });
@@ -130,7 +165,7 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         println!(
             "{} scores of {} frames -> {}",
-            seg.arch(),
+            segs[0].arch(),
             total,
             args.out.display()
         );
