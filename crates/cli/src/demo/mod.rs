@@ -142,7 +142,8 @@ pub(crate) struct ResultRow {
 }
 
 /// One stage of the demo: `p2net COMMAND ARGS`, its stdout kept under `key`.
-struct Step {
+/// (`p2net ablate` runs its steps the same way.)
+pub(crate) struct Step {
     /// Names the step's `.done/` marker and its output for the report.
     key: String,
     title: String,
@@ -153,7 +154,7 @@ struct Step {
 }
 
 impl Step {
-    fn new(key: impl Into<String>, title: impl Into<String>, command: &str) -> Step {
+    pub(crate) fn new(key: impl Into<String>, title: impl Into<String>, command: &str) -> Step {
         Step {
             key: key.into(),
             title: title.into(),
@@ -162,24 +163,30 @@ impl Step {
         }
     }
 
-    fn arg(mut self, flag: &str, value: impl Display) -> Step {
+    pub(crate) fn arg(mut self, flag: &str, value: impl Display) -> Step {
         self.args.push(flag.to_string());
         self.args.push(value.to_string());
         self
     }
 
-    fn switch(mut self, flag: &str) -> Step {
+    pub(crate) fn switch(mut self, flag: &str) -> Step {
         self.args.push(flag.to_string());
         self
     }
 
-    fn resumes(mut self, run_dir: &Path) -> Step {
+    /// Further arguments as they are (e.g. a variant's flags).
+    pub(crate) fn args(mut self, args: impl IntoIterator<Item = String>) -> Step {
+        self.args.extend(args);
+        self
+    }
+
+    pub(crate) fn resumes(mut self, run_dir: &Path) -> Step {
         self.resumes = Some(run_dir.to_path_buf());
         self
     }
 
     /// The arguments as run now: `--resume` added where a run was started.
-    fn command_line(&self) -> Vec<String> {
+    pub(crate) fn command_line(&self) -> Vec<String> {
         let mut args = self.args.clone();
         if let Some(run) = &self.resumes
             && run.join("config.json").is_file()
@@ -241,7 +248,56 @@ fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
         steps.extend(segmenter_steps(st, p, seg));
     }
     steps.push(bench_step(st, p));
+    steps.push(ablation_step(st, p));
     steps
+}
+
+/// The variants the demo's ablation trains (besides `paper` and the
+/// baselines, which `p2net ablate` always has).
+const ABLATION_VARIANTS: &str = "prev1,prev3,neighbours3,spatial8";
+/// Its hidden widths: a small network, so that the study fits in the
+/// demo's time (the same for every variant).
+const ABLATION_HIDDEN: &str = "128,256,128";
+
+/// `p2net ablate` on the first segmenter's scores with a small budget:
+/// half the demo's P²Net epochs, small hidden widths.
+fn ablation_step(st: &Settings, p: &Paths) -> Step {
+    let seg = &st.segmenters[0];
+    Step::new(
+        "ablate",
+        format!("ablation of P²Net variants on {seg} scores (small budget)"),
+        "ablate",
+    )
+    .arg("--dataset", p.data().display())
+    .arg("--scores", p.scores(seg).display())
+    .arg("--train", &st.train)
+    .arg("--val", &st.val)
+    .arg("--test", &st.test)
+    .arg("--out", p.at("ablation").display())
+    .arg("--variants", ABLATION_VARIANTS)
+    .arg("--epochs", st.p2net_epochs.div_ceil(2))
+    .arg("--points", st.p2net_points)
+    .arg("--lr", st.p2net_lr)
+    .arg("--seed", st.seed)
+    .arg("--hidden", ABLATION_HIDDEN)
+    .arg("--val-stride", st.val_stride)
+    .arg("--bench-frames", 3)
+    .arg("--device", &st.device)
+    .switch("--json")
+}
+
+/// The report's ablation section: `ablation/ablation.md` under a
+/// subheading, its plot linked from the report's directory.
+fn ablation_section(p: &Paths, seg: &str) -> Result<String> {
+    let md = std::fs::read_to_string(p.at("ablation/ablation.md"))
+        .context("reading the ablation's table")?;
+    let body = md.split_once('\n').map_or("", |(_, rest)| rest);
+    Ok(format!(
+        "\n## Ablation: P²Net variants on {seg} scores (simulated data, small budget)\n\n\
+         `p2net ablate` with `--hidden {ABLATION_HIDDEN}` and half the epochs above, so its \
+         `paper` row is not the P²Net row of Table III.\n{}",
+        body.replace("](ablation-prev.png)", "](ablation/ablation-prev.png)")
+    ))
 }
 
 fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
@@ -421,7 +477,7 @@ impl Outputs {
 
 /// Runs `p2net ARGS` as a child unless the step finished before; its
 /// stdout is returned (and saved, so that a skipped step still has it).
-fn run_step(
+pub(crate) fn run_step(
     exe: &Path,
     out: &Path,
     step: &Step,
@@ -458,21 +514,28 @@ fn run_step(
     Ok((stdout, Some(secs)))
 }
 
-/// Refuses an `--out` that holds a demo with other settings, then records
-/// these.
-fn claim_out_dir(out: &Path, settings: &Settings) -> Result<()> {
+/// Refuses an `--out` that holds a run (of the demo, or of `p2net ablate`)
+/// with other settings, then records these.
+pub(crate) fn claim_out_dir<S>(out: &Path, settings: &S) -> Result<()>
+where
+    S: Serialize + serde::de::DeserializeOwned + PartialEq,
+{
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let settings_path = out.join("settings.json");
     if let Ok(text) = std::fs::read_to_string(&settings_path) {
-        let old: Settings = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a demo settings file", settings_path.display()))?;
+        let old: S = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{}: not a settings file of this command",
+                settings_path.display()
+            )
+        })?;
         if &old != settings {
             bail!(
-                "{} holds a demo run with other settings; use another --out (or delete it) to start afresh",
+                "{} holds a run with other settings; use another --out (or delete it) to start afresh",
                 out.display()
             );
         }
-        eprintln!("continuing the demo in {}", out.display());
+        eprintln!("continuing in {}", out.display());
     }
     atomic_write_bytes(
         &settings_path,
@@ -530,10 +593,13 @@ pub fn run(args: Args) -> Result<()> {
         figures: &figures,
         steps: &outputs.seconds,
     };
-    atomic_write_bytes(&paths.at("report.md"), report.markdown().as_bytes())?;
+    let markdown = report.markdown() + &ablation_section(&paths, &st.segmenters[0])?;
+    let mut json = report.json();
+    json["ablation"] = outputs.json("ablate")?;
+    atomic_write_bytes(&paths.at("report.md"), markdown.as_bytes())?;
     atomic_write_bytes(
         &paths.at("report.json"),
-        serde_json::to_string_pretty(&report.json())?.as_bytes(),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
     println!("{}", report.results_table());
     println!(
