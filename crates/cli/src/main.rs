@@ -14,6 +14,7 @@ mod predict;
 mod refine;
 mod render;
 mod simulate;
+mod subset;
 mod train;
 mod train_base;
 
@@ -52,7 +53,9 @@ enum Command {
     Render(render::Args),
     /// Coloured binary PLY of a frame for any 3D viewer
     Export(export::Args),
-    /// The whole paper in miniature on a simulated dataset
+    /// Every S-th scan, at most N per sequence, as a dataset of its own (links, not copies)
+    Subset(subset::Args),
+    /// The whole paper in miniature, on a simulated dataset or an existing one (--dataset)
     Demo(demo::Args),
 }
 
@@ -71,6 +74,7 @@ fn main() {
         Command::Predict(a) => predict::run(a),
         Command::Render(a) => render::run(a),
         Command::Export(a) => export::run(a),
+        Command::Subset(a) => subset::run(a),
         Command::Demo(a) => demo::run(a),
     };
     if let Err(e) = result {

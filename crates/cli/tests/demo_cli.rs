@@ -1,5 +1,12 @@
 //! `p2net demo` end to end at a tiny size: every stage runs, the report
-//! has the documented shape, and a second run resumes instead of redoing.
+//! has the documented shape (with the cross-segmenter rows), and a second
+//! run resumes instead of redoing; `--dataset` on the real KITTI frames and
+//! on a broken dataset.
+
+#[path = "../../kitti/tests/support/realdata.rs"]
+mod realdata;
+#[path = "reference/official.rs"]
+mod official;
 
 use std::process::Command;
 
@@ -7,7 +14,6 @@ fn demo(out: &std::path::Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_p2net"))
         .args([
             "demo",
-            "--quick",
             "--frames",
             "3",
             "--beams",
@@ -41,13 +47,35 @@ fn tiny_demo_writes_the_report_and_resumes() {
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let results = report["results"].as_array().unwrap();
-    let methods: Vec<&str> = results
+    let rows: Vec<(&str, &str, Option<&str>)> = results
         .iter()
-        .map(|r| r["method"].as_str().unwrap())
+        .map(|r| {
+            (
+                r["segmenter"].as_str().unwrap(),
+                r["method"].as_str().unwrap(),
+                r.get("p2net_trained_on").map(|v| v.as_str().unwrap()),
+            )
+        })
         .collect();
-    assert_eq!(methods, ["none", "temporal-vote", "p2net", "p2net-fast"]);
+    // Each segmenter with every method, then the paper's cross rows: its
+    // scores refined by the P²Net trained on the other's.
+    let (pn, pn2) = (Some("pointnet"), Some("pointnet2"));
+    assert_eq!(
+        rows,
+        [
+            ("pointnet", "none", None),
+            ("pointnet", "temporal-vote", None),
+            ("pointnet", "p2net", pn),
+            ("pointnet", "p2net-fast", pn),
+            ("pointnet", "p2net", pn2),
+            ("pointnet2", "none", None),
+            ("pointnet2", "temporal-vote", None),
+            ("pointnet2", "p2net", pn2),
+            ("pointnet2", "p2net-fast", pn2),
+            ("pointnet2", "p2net", pn),
+        ]
+    );
     for r in results {
-        assert_eq!(r["segmenter"], "pointnet");
         let miou = r["miou"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&miou), "{r}");
         assert_eq!(r["iou"].as_object().unwrap().len(), 19);
@@ -59,6 +87,7 @@ fn tiny_demo_writes_the_report_and_resumes() {
         "nn",
         "features",
         "pointnet",
+        "pointnet2",
         "p2net",
         "p2net_fast",
         "refine_total",
@@ -68,11 +97,14 @@ fn tiny_demo_writes_the_report_and_resumes() {
         assert!(timing[k].as_f64().unwrap() > 0.0, "{k}: {timing:?}");
     }
     let figures = report["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 1);
+    assert_eq!(figures.len(), 2);
     let png = std::fs::read(out.join(figures[0].as_str().unwrap())).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Table III") && md.contains("Table IV") && md.contains("simulated"));
+    // Ours beside the paper's, every cell filled.
+    assert!(md.contains("| PointNet++ + P²Net (PointNet) | paper | 12.3 |"), "{md}");
+    assert!(!md.contains(" - ("), "{md}");
     assert!(md.contains(&format!("]({})", figures[0].as_str().unwrap())));
     // The official metric on the refined files agrees with the report.
     let eval = Command::new(env!("CARGO_BIN_EXE_p2net"))
@@ -84,6 +116,17 @@ fn tiny_demo_writes_the_report_and_resumes() {
         .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
     assert_eq!(v["miou"].as_f64(), results[2]["miou"].as_f64());
+    // The cross row is PointNet's scores through the other P²Net: its own
+    // files, its own numbers.
+    let cross = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["eval", "--json", "--sequences", "04,05", "--dataset"])
+        .arg(out.join("data"))
+        .arg("--predictions")
+        .arg(out.join("refined/pointnet/p2net-trained-on-pointnet2"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&cross.stdout).unwrap();
+    assert_eq!(v["miou"].as_f64(), results[4]["miou"].as_f64());
     // The fast path ran calibrated and agrees with fp32 on most points.
     assert!(out.join("runs/p2net-pointnet/calibration.json").is_file());
     let agreement = report["fast"]["agreement"].as_f64().unwrap();
@@ -105,4 +148,131 @@ fn tiny_demo_writes_the_report_and_resumes() {
     let other = demo(&out, &["--seed", "5"]);
     assert!(!other.status.success());
     assert!(String::from_utf8_lossy(&other.stderr).contains("other settings"));
+}
+
+/// `p2net demo --dataset` on the real KITTI frames (../shared/realdata,
+/// read in place): train the segmenter and P²Net on sequence 00, refine
+/// 01, the official metric, `p2net bench` on real scans.
+#[test]
+fn demo_on_real_kitti_frames() {
+    let Some(root) = realdata::mini_kitti("demo_on_real_kitti_frames") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let run = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["demo", "--dataset"])
+        .arg(&root)
+        .args(["--train", "00", "--val", "00", "--test", "01", "--quick"])
+        .args(["--max-frames", "4", "--base-epochs", "1", "--p2net-epochs", "1"])
+        .args(["--bench-frames", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{err}");
+    // The dataset is checked before anything is trained.
+    let info = err.find("p2net info").unwrap();
+    assert!(info < err.find("p2net train-base").unwrap(), "{err}");
+
+    // data/ links the first 4 scans of each sequence, poses bit for bit.
+    for seq in ["00", "01"] {
+        let src = root.join("sequences").join(seq);
+        let view = out.join("data/sequences").join(seq);
+        let frames = p2net_kitti::list_frames(&view.join("velodyne"), "bin").unwrap();
+        assert_eq!(frames, [0, 1, 2, 3]);
+        let link = std::fs::read_link(view.join("velodyne/000003.bin")).unwrap();
+        assert_eq!(
+            link,
+            std::fs::canonicalize(src.join("velodyne/000003.bin")).unwrap()
+        );
+        let poses = p2net_kitti::read_poses(&view.join("poses.txt")).unwrap();
+        let src_poses = p2net_kitti::read_poses(&src.join("poses.txt")).unwrap();
+        assert_eq!(poses, src_poses[..4]);
+    }
+
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["simulated"], false);
+    assert_eq!(
+        report["dataset"].as_str().map(std::path::PathBuf::from),
+        Some(std::path::absolute(&root).unwrap())
+    );
+    let results = report["results"].as_array().unwrap();
+    let rows: Vec<(&str, Option<&str>)> = results
+        .iter()
+        .map(|r| {
+            (
+                r["method"].as_str().unwrap(),
+                r.get("p2net_trained_on").map(|v| v.as_str().unwrap()),
+            )
+        })
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            ("none", None),
+            ("temporal-vote", None),
+            ("p2net", Some("pointnet")),
+            ("p2net-fast", Some("pointnet"))
+        ]
+    );
+    assert_eq!(report["paper_table_iii"].as_array().unwrap().len(), 6);
+    // The official flow (numpy reference) accepts the refined labels and
+    // gives the report's numbers.
+    if let Some(official) = official::official_metric(
+        &out.join("data"),
+        &out.join("refined/pointnet/p2net"),
+        "01",
+    ) {
+        let ours = results[2]["miou"].as_f64().unwrap();
+        let theirs = official["miou"].as_f64().unwrap();
+        assert!((ours - theirs).abs() < 1e-9, "{ours} vs official {theirs}");
+    }
+    // Timed on real scans (~122k points each).
+    let timing = report["timing_ms_per_frame"].as_object().unwrap();
+    for k in ["nn", "pointnet", "p2net", "refine_total"] {
+        assert!(timing[k].as_f64().unwrap() > 0.0, "{k}: {timing:?}");
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Beside the paper's Table III"), "{md}");
+    assert!(md.contains("| PointNet + P²Net (PointNet++) | paper | 11.1 |"), "{md}");
+    assert!(!md.contains("**simulated**"), "{md}");
+    println!("{}", String::from_utf8_lossy(&run.stdout));
+}
+
+/// A dataset problem stops `demo --dataset` at `p2net info`, naming the
+/// file, before anything is trained.
+#[test]
+fn demo_on_a_broken_dataset_stops_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("data/sequences/00");
+    let scan = p2net_kitti::Scan {
+        xyz: vec![[1.0, 2.0, 3.0]; 8],
+        remission: vec![0.5; 8],
+    };
+    for f in 0..3 {
+        p2net_kitti::write_scan(&seq.join(format!("velodyne/00000{f}.bin")), &scan).unwrap();
+    }
+    // Scan 1 torn: 8 points and 5 bytes.
+    let torn = seq.join("velodyne/000001.bin");
+    let mut bytes = std::fs::read(&torn).unwrap();
+    bytes.truncate(8 * 16 + 5);
+    std::fs::write(&torn, bytes).unwrap();
+    let out = dir.path().join("demo");
+    let run = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["demo", "--quick", "--dataset"])
+        .arg(dir.path().join("data"))
+        .args(["--train", "00", "--val", "00", "--test", "00", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("000001.bin") && err.contains("not a multiple of 16"),
+        "{err}"
+    );
+    assert!(!out.join("runs").exists() && !err.contains("train-base"), "{err}");
 }

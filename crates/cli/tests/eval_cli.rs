@@ -2,8 +2,13 @@
 //! metric (numpy, `reference/evaluate_semantics_ref.py`) on random cases,
 //! and its refusals of bad input.
 
-use std::path::{Path, PathBuf};
+#[path = "reference/official.rs"]
+mod official;
+
+use std::path::PathBuf;
 use std::process::Command;
+
+use official::official_metric;
 
 use p2net_kitti::{LabelConfig, Scan, write_labels, write_scan};
 use rand::{Rng, SeedableRng};
@@ -11,10 +16,6 @@ use rand_chacha::ChaCha8Rng;
 
 fn p2net() -> Command {
     Command::new(env!("CARGO_BIN_EXE_p2net"))
-}
-
-fn config_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/semantic-kitti.yaml")
 }
 
 /// A raw id drawn from the cases that matter to the metric: valid classes
@@ -135,33 +136,8 @@ fn eval_json(case: &Case) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-/// None when python3 with numpy and yaml is not installed (allowed only
-/// outside CI).
 fn reference_json(case: &Case) -> Option<serde_json::Value> {
-    let script =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/evaluate_semantics_ref.py");
-    let out = Command::new("python3")
-        .arg(script)
-        .arg(&case.dataset)
-        .arg(&case.predictions)
-        .arg(&case.sequences)
-        .arg(config_path())
-        .output();
-    match out {
-        Ok(out) if out.status.success() => Some(serde_json::from_slice(&out.stdout).unwrap()),
-        other => {
-            let why = match other {
-                Ok(o) => String::from_utf8_lossy(&o.stderr).to_string(),
-                Err(e) => e.to_string(),
-            };
-            assert!(
-                std::env::var_os("CI").is_none(),
-                "the numpy reference must run in CI (python3 -m pip install numpy pyyaml): {why}"
-            );
-            eprintln!("numpy reference unavailable, comparison skipped: {why}");
-            None
-        }
-    }
+    official_metric(&case.dataset, &case.predictions, &case.sequences)
 }
 
 #[test]

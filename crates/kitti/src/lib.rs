@@ -17,6 +17,7 @@ mod safetensors;
 mod scan;
 mod scores;
 mod seqlist;
+mod subset;
 
 pub use atomic::{atomic_write, atomic_write_bytes};
 pub use config::{LabelConfig, MAX_RAW_ID, RawToTrain};
@@ -36,3 +37,4 @@ pub use scores::{
     softmax_rows, write_scores,
 };
 pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};
+pub use subset::{FrameSelection, write_frame_subset};

@@ -3,7 +3,8 @@
 //! with the refiner still usable after it, KITTI poses, and real KITTI
 //! frames (../shared/realdata, read in place).
 
-use std::path::PathBuf;
+#[path = "../../kitti/tests/support/realdata.rs"]
+mod realdata;
 
 use glam::{DMat4, DVec3};
 use p2net_kitti::{LabelConfig, Scan, Scores};
@@ -296,15 +297,9 @@ fn kitti_pose_is_tr_inverse_p_tr() {
     assert!(got.transform_point3(x).abs_diff_eq(by_steps, 1e-12));
 }
 
-fn realdata() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/realdata/mini-kitti");
-    p.is_dir().then_some(p)
-}
-
 #[test]
 fn real_kitti_poses_are_rigid_and_frames_refine() {
-    let Some(root) = realdata() else {
-        println!("../shared/realdata not here: skipped");
+    let Some(root) = realdata::mini_kitti("real_kitti_poses_are_rigid_and_frames_refine") else {
         return;
     };
     let ds = p2net_kitti::Dataset::open(&root).unwrap();

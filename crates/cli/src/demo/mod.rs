@@ -1,4 +1,6 @@
-//! `p2net demo`: the paper in miniature on a simulated dataset.
+//! `p2net demo`: the paper in miniature, on a simulated dataset or on an
+//! existing SemanticKITTI-layout one (`--dataset`: `p2net info` checks it
+//! first, then `p2net subset` links the frames the demo uses under `--out`).
 //!
 //! The demo is a list of named [`Step`]s ([`plan`]), each one of this
 //! binary's own subcommands run in a child process as a user would run it,
@@ -30,6 +32,26 @@ pub struct Args {
     /// Where everything goes: data/, scores/, runs/, refined/, figures/, report.md, report.json
     #[arg(long, value_name = "DIR", default_value = "demo-out")]
     out: PathBuf,
+    /// An existing dataset in SemanticKITTI layout instead of simulating
+    /// one (the paper's split by default)
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["frames", "beams", "azimuth_steps"])]
+    dataset: Option<PathBuf>,
+    /// Training sequences [default: simulated 00-02; --dataset 00-03,06,07,09,10, the paper's]
+    #[arg(long, value_name = "LIST")]
+    train: Option<String>,
+    /// Validation sequences [default: 08]
+    #[arg(long, value_name = "LIST")]
+    val: Option<String>,
+    /// Test sequences [default: 04,05]
+    #[arg(long, value_name = "LIST")]
+    test: Option<String>,
+    /// With --dataset: use every S-th scan of each sequence (the previous
+    /// frame is then S scans back) [default: 1]
+    #[arg(long, value_name = "S", requires = "dataset", value_parser = args::count)]
+    frame_stride: Option<usize>,
+    /// With --dataset: at most N scans per sequence [default: 20, quick 12, paper all]
+    #[arg(long, value_name = "N", requires = "dataset", value_parser = args::count)]
+    max_frames: Option<usize>,
     /// PointNet only (no PointNet++), fewer frames and epochs
     #[arg(long)]
     quick: bool,
@@ -62,15 +84,23 @@ pub struct Args {
 }
 
 /// Every size the demo runs with; written to `settings.json` and the report.
+/// The simulator's sizes are absent with `--dataset`, the dataset's with
+/// simulated data (so that a `settings.json` written before `--dataset`
+/// existed still reads as the same settings).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub(crate) struct Settings {
     seed: u64,
     train: String,
     val: String,
     test: String,
-    frames: usize,
-    beams: usize,
-    azimuth_steps: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dataset: Option<DatasetSettings>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    frames: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    beams: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    azimuth_steps: Option<usize>,
     segmenters: Vec<String>,
     base_points: usize,
     base_epochs: usize,
@@ -88,8 +118,21 @@ pub(crate) struct Settings {
     device: String,
 }
 
+/// With `--dataset`: where the data is and which of its frames are used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct DatasetSettings {
+    root: PathBuf,
+    frame_stride: usize,
+    max_frames: Option<usize>,
+}
+
+/// The paper's split of SemanticKITTI (its Table III is on 04-05).
+const PAPER_SPLIT: [&str; 3] = ["00-03,06,07,09,10", "08", "04,05"];
+/// The simulated demo's split.
+const SIMULATED_SPLIT: [&str; 3] = ["00,01,02", "08", "04,05"];
+
 impl Settings {
-    fn from_args(a: &Args) -> Settings {
+    fn from_args(a: &Args) -> Result<Settings> {
         let (frames, base_epochs, p2net_epochs) = if a.paper {
             (100, 47, 43)
         } else if a.quick {
@@ -101,14 +144,39 @@ impl Settings {
         if !a.quick {
             segmenters.push("pointnet2".into());
         }
-        Settings {
+        let dataset = match &a.dataset {
+            // Absolute, so that the links of `p2net subset` and the
+            // settings mean the same from anywhere.
+            Some(root) => Some(DatasetSettings {
+                root: std::path::absolute(root)
+                    .with_context(|| format!("resolving {}", root.display()))?,
+                frame_stride: a.frame_stride.unwrap_or(1),
+                max_frames: a.max_frames.or((!a.paper).then_some(frames)),
+            }),
+            None => None,
+        };
+        let simulated = dataset.is_none();
+        let split = if simulated { SIMULATED_SPLIT } else { PAPER_SPLIT };
+        // Canonical lists ("00-03" -> "00,01,02,03"), checked before any work.
+        let list = |given: &Option<String>, default: &str| -> Result<String> {
+            Ok(parse_sequence_list(given.as_deref().unwrap_or(default))?.join(","))
+        };
+        let test = list(&a.test, split[2])?;
+        Ok(Settings {
             seed: a.seed,
-            train: "00,01,02".into(),
-            val: "08".into(),
-            test: "04,05".into(),
-            frames: a.frames.unwrap_or(frames),
-            beams: a.beams.unwrap_or(if a.paper { 64 } else { 32 }),
-            azimuth_steps: a.azimuth_steps.unwrap_or(if a.paper { 2048 } else { 1024 }),
+            train: list(&a.train, split[0])?,
+            val: list(&a.val, split[1])?,
+            bench_sequence: if simulated {
+                "21".into()
+            } else {
+                test.split(',').next().unwrap_or_default().to_string()
+            },
+            test,
+            dataset,
+            frames: simulated.then(|| a.frames.unwrap_or(frames)),
+            beams: simulated.then(|| a.beams.unwrap_or(if a.paper { 64 } else { 32 })),
+            azimuth_steps: simulated
+                .then(|| a.azimuth_steps.unwrap_or(if a.paper { 2048 } else { 1024 })),
             segmenters,
             base_points: if a.paper { 50_000 } else { 8192 },
             base_epochs: a.base_epochs.unwrap_or(base_epochs),
@@ -120,14 +188,20 @@ impl Settings {
             p2net_lr: 0.01,
             val_stride: if a.paper { 1 } else { 2 },
             prev: 2,
-            bench_sequence: "21".into(),
             bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
             device: a.device.clone(),
-        }
+        })
     }
 
+    /// Train, validation and test sequences, each once.
     fn all_sequences(&self) -> String {
-        format!("{},{},{}", self.train, self.val, self.test)
+        parse_sequence_list(&format!("{},{},{}", self.train, self.val, self.test))
+            .map(|ids| ids.join(","))
+            .unwrap_or_default()
+    }
+
+    pub(crate) fn simulated(&self) -> bool {
+        self.dataset.is_none()
     }
 }
 
@@ -136,6 +210,10 @@ impl Settings {
 pub(crate) struct ResultRow {
     segmenter: String,
     method: String,
+    /// P²Net rows: the segmenter whose scores trained that P²Net (the
+    /// paper's cross-segmenter rows have the other one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    p2net_trained_on: Option<String>,
     miou: f64,
     acc: f64,
     iou: serde_json::Map<String, serde_json::Value>,
@@ -236,12 +314,46 @@ impl Paths {
 
 /// Every step of the demo, in order.
 fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
-    let mut steps = simulate_steps(st, p);
+    let mut steps = match &st.dataset {
+        None => simulate_steps(st, p),
+        Some(ds) => dataset_steps(st, ds, p),
+    };
     for seg in &st.segmenters {
         steps.extend(segmenter_steps(st, p, seg));
     }
+    steps.extend(cross_steps(st, p));
     steps.push(bench_step(st, p));
     steps
+}
+
+/// `p2net info` first: a problem in the dataset stops the demo here,
+/// before any training, with the file named. Then the frames the demo uses
+/// are linked under `data/`, so that every later step is the same as on
+/// simulated data.
+fn dataset_steps(st: &Settings, ds: &DatasetSettings, p: &Paths) -> Vec<Step> {
+    let mut subset = Step::new(
+        "subset",
+        format!(
+            "link the scans used (stride {}, at most {} per sequence)",
+            ds.frame_stride,
+            ds.max_frames.map_or("all".to_string(), |n| n.to_string())
+        ),
+        "subset",
+    )
+    .arg("--dataset", ds.root.display())
+    .arg("--sequences", st.all_sequences())
+    .arg("--out", p.data().display())
+    .arg("--frame-stride", ds.frame_stride)
+    .switch("--json");
+    if let Some(n) = ds.max_frames {
+        subset = subset.arg("--max-frames", n);
+    }
+    vec![
+        Step::new("info", "check the dataset (p2net info)", "info")
+            .arg("--dataset", ds.root.display())
+            .arg("--sequences", st.all_sequences()),
+        subset,
+    ]
 }
 
 fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
@@ -249,10 +361,10 @@ fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
         Step::new("simulate", "simulate train/val/test sequences", "simulate")
             .arg("--out", p.data().display())
             .arg("--sequences", st.all_sequences())
-            .arg("--frames", st.frames)
+            .arg("--frames", st.frames.unwrap_or_default())
             .arg("--seed", st.seed)
-            .arg("--beams", st.beams)
-            .arg("--azimuth-steps", st.azimuth_steps),
+            .arg("--beams", st.beams.unwrap_or_default())
+            .arg("--azimuth-steps", st.azimuth_steps.unwrap_or_default()),
         Step::new(
             "simulate-bench",
             "simulate a 64-beam sequence for timing",
@@ -303,16 +415,6 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
         .arg("--out", p.scores(seg).display())
         .arg("--device", &st.device),
         Step::new(
-            format!("bench-predict-{seg}"),
-            format!("{seg}: scores of the 64-beam timing sequence"),
-            "predict",
-        )
-        .arg("--model", run_dir.display())
-        .arg("--dataset", p.bench_data().display())
-        .arg("--sequences", &st.bench_sequence)
-        .arg("--out", p.bench_scores(seg).display())
-        .arg("--device", &st.device),
-        Step::new(
             format!("train-p2net-{seg}"),
             format!("train P²Net on {seg} scores"),
             "train",
@@ -343,57 +445,128 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
         .arg("--frame-stride", st.val_stride)
         .switch("--json"),
     ];
-    for method in METHODS {
-        let refined = p.refined(seg, method);
-        let mut refine = Step::new(
-            format!("refine-{seg}-{method}"),
-            format!("{seg}: refine test sequences with {method}"),
-            "refine",
-        )
-        .arg("--dataset", p.data().display())
-        .arg("--scores", p.scores(seg).display())
-        .arg("--sequences", &st.test)
-        .arg("--out", refined.display())
-        .arg("--device", &st.device);
-        refine
-            .args
-            .extend(method_flags(method).iter().map(|s| s.to_string()));
-        if method.starts_with("p2net") {
-            refine = refine.arg("--model", p2net_run.display());
-        }
-        steps.push(refine);
-        steps.push(
+    if st.simulated() {
+        steps.insert(
+            2,
             Step::new(
-                eval_key(seg, method),
-                format!("{seg} + {method}: official metric"),
-                "eval",
+                format!("bench-predict-{seg}"),
+                format!("{seg}: scores of the 64-beam timing sequence"),
+                "predict",
             )
-            .switch("--json")
-            .arg("--dataset", p.data().display())
-            .arg("--predictions", refined.display())
-            .arg("--sequences", &st.test),
+            .arg("--model", run_dir.display())
+            .arg("--dataset", p.bench_data().display())
+            .arg("--sequences", &st.bench_sequence)
+            .arg("--out", p.bench_scores(seg).display())
+            .arg("--device", &st.device),
         );
+    }
+    for method in METHODS {
+        let trained_on = method.starts_with("p2net").then_some(seg);
+        steps.extend(refine_and_eval(st, p, seg, method, trained_on));
     }
     steps
 }
 
-fn eval_key(seg: &str, method: &str) -> String {
-    format!("eval-{seg}-{method}")
+/// The paper's cross-segmenter rows: each segmenter's test scores refined
+/// by the P²Net trained on every other segmenter's scores (float32).
+fn cross_steps(st: &Settings, p: &Paths) -> Vec<Step> {
+    let mut steps = Vec::new();
+    for seg in &st.segmenters {
+        for other in st.segmenters.iter().filter(|o| *o != seg) {
+            steps.extend(refine_and_eval(st, p, seg, "p2net", Some(other)));
+        }
+    }
+    steps
 }
 
-/// Time every stage on the 64-beam sequence, with the first segmenter's
-/// scores and P²Net, and every segmenter.
+/// Refine `seg`'s test scores with `method` (P²Net methods: the P²Net
+/// trained on `trained_on`'s scores), then the official metric.
+fn refine_and_eval(
+    st: &Settings,
+    p: &Paths,
+    seg: &str,
+    method: &str,
+    trained_on: Option<&str>,
+) -> Vec<Step> {
+    let name = method_name(seg, method, trained_on);
+    let refined = p.refined(seg, &name);
+    let mut refine = Step::new(
+        format!("refine-{seg}-{name}"),
+        match trained_on {
+            Some(t) if t != seg => {
+                format!("{seg}: refine test sequences with P²Net trained on {t} scores")
+            }
+            _ => format!("{seg}: refine test sequences with {method}"),
+        },
+        "refine",
+    )
+    .arg("--dataset", p.data().display())
+    .arg("--scores", p.scores(seg).display())
+    .arg("--sequences", &st.test)
+    .arg("--out", refined.display())
+    .arg("--device", &st.device);
+    refine
+        .args
+        .extend(method_flags(method).iter().map(|s| s.to_string()));
+    if let Some(t) = trained_on {
+        refine = refine.arg("--model", p.run(&format!("p2net-{t}")).display());
+    }
+    let eval = Step::new(
+        eval_key(seg, method, trained_on),
+        format!("{seg} + {name}: official metric"),
+        "eval",
+    )
+    .switch("--json")
+    .arg("--dataset", p.data().display())
+    .arg("--predictions", refined.display())
+    .arg("--sequences", &st.test);
+    vec![refine, eval]
+}
+
+/// A method's name in keys and directories: the method, with the other
+/// segmenter added where a P²Net was trained on another's scores
+/// (`p2net-trained-on-pointnet2`).
+fn method_name(seg: &str, method: &str, trained_on: Option<&str>) -> String {
+    match trained_on {
+        Some(t) if t != seg => format!("{method}-trained-on-{t}"),
+        _ => method.to_string(),
+    }
+}
+
+fn eval_key(seg: &str, method: &str, trained_on: Option<&str>) -> String {
+    format!("eval-{seg}-{}", method_name(seg, method, trained_on))
+}
+
+/// Time every stage with the first segmenter's scores and P²Net, and
+/// every segmenter: on the simulated 64-beam sequence, or on the first
+/// test sequence of `--dataset` (its first `bench_frames` frames).
 fn bench_step(st: &Settings, p: &Paths) -> Step {
     let first = &st.segmenters[0];
-    let mut step = Step::new("bench", "time every stage per 64-beam frame", "bench")
-        .arg("--dataset", p.bench_data().display())
+    let (title, data, scores) = if st.simulated() {
+        (
+            "time every stage per 64-beam frame",
+            p.bench_data(),
+            p.bench_scores(first),
+        )
+    } else {
+        (
+            "time every stage per frame of the first test sequence",
+            p.data(),
+            p.scores(first),
+        )
+    };
+    let mut step = Step::new("bench", title, "bench")
+        .arg("--dataset", data.display())
         .arg("--sequence", &st.bench_sequence)
-        .arg("--scores", p.bench_scores(first).display())
+        .arg("--scores", scores.display())
         .arg("--model", p.run(&format!("p2net-{first}")).display())
         .arg("--device", &st.device)
         .arg("--precision", "auto")
         .arg("--skip", "auto")
         .switch("--json");
+    if !st.simulated() {
+        step = step.arg("--frames", st.bench_frames);
+    }
     for seg in &st.segmenters {
         step = step.arg("--segmenter", p.run(seg).display());
     }
@@ -483,15 +656,22 @@ fn claim_out_dir(out: &Path, settings: &Settings) -> Result<()> {
 
 pub fn run(args: Args) -> Result<()> {
     let total_start = Instant::now();
-    let st = Settings::from_args(&args);
+    let st = Settings::from_args(&args)?;
     let paths = Paths {
         out: args.out.clone(),
     };
     claim_out_dir(&paths.out, &st)?;
-    eprintln!(
-        "p2net demo: simulated SemanticKITTI-layout data, all stages on {}",
-        st.device
-    );
+    match &st.dataset {
+        None => eprintln!(
+            "p2net demo: simulated SemanticKITTI-layout data, all stages on {}",
+            st.device
+        ),
+        Some(ds) => eprintln!(
+            "p2net demo: the dataset {}, all stages on {}",
+            ds.root.display(),
+            st.device
+        ),
+    }
     eprintln!("settings: {}", serde_json::to_string(&st)?);
 
     let exe = std::env::current_exe().context("locating the p2net binary")?;
@@ -507,11 +687,17 @@ pub fn run(args: Args) -> Result<()> {
 
     let mut rows = Vec::new();
     for seg in &st.segmenters {
-        for method in METHODS {
-            let v = outputs.json(&eval_key(seg, method))?;
+        let cross = st.segmenters.iter().filter(|o| *o != seg);
+        let runs = METHODS
+            .iter()
+            .map(|m| (*m, m.starts_with("p2net").then_some(seg.as_str())))
+            .chain(cross.map(|o| ("p2net", Some(o.as_str()))));
+        for (method, trained_on) in runs {
+            let v = outputs.json(&eval_key(seg, method, trained_on))?;
             rows.push(ResultRow {
                 segmenter: seg.clone(),
                 method: method.to_string(),
+                p2net_trained_on: trained_on.map(String::from),
                 miou: v["miou"].as_f64().unwrap_or(f64::NAN),
                 acc: v["acc"].as_f64().unwrap_or(f64::NAN),
                 iou: v["iou"].as_object().cloned().unwrap_or_default(),
@@ -549,8 +735,8 @@ pub fn run(args: Args) -> Result<()> {
 /// returns their paths relative to `--out`.
 fn write_figures(st: &Settings, p: &Paths, config: &LabelConfig) -> Result<Vec<String>> {
     let test_seq = parse_sequence_list(&st.test)?[0].clone();
-    let frame = (st.frames / 2) as u32;
     let seq = Dataset::open(p.data())?.sequence(&test_seq)?;
+    let frame = seq.frames[seq.frames.len() / 2];
     let mut figures = Vec::new();
     for seg in &st.segmenters {
         let fig = load_figure_data(
