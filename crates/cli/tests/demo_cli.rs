@@ -254,10 +254,10 @@ fn demo_on_a_broken_dataset_stops_before_training() {
     for f in 0..3 {
         p2net_kitti::write_scan(&seq.join(format!("velodyne/00000{f}.bin")), &scan).unwrap();
     }
-    // Scan 1 torn: 8 points and 5 bytes.
+    // Scan 1 torn: 7 points and 5 bytes.
     let torn = seq.join("velodyne/000001.bin");
     let mut bytes = std::fs::read(&torn).unwrap();
-    bytes.truncate(8 * 16 + 5);
+    bytes.truncate(7 * 16 + 5);
     std::fs::write(&torn, bytes).unwrap();
     let out = dir.path().join("demo");
     let run = Command::new(env!("CARGO_BIN_EXE_p2net"))
