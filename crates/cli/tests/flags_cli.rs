@@ -68,6 +68,8 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         o,
     ];
     let demo = ["demo", "--out", o];
+    let demo_dataset = ["demo", "--dataset", "d", "--out", o];
+    let subset = ["subset", "--dataset", "d", "--sequences", "00", "--out", o];
     let calibrate = [
         "calibrate",
         "--model",
@@ -127,6 +129,10 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         (&demo, "--beams", "0", "1..=512"),
         (&demo, "--azimuth-steps", "4", "8..=16384"),
         (&demo, "--bench-frames", "0", "1..=20000"),
+        (&demo_dataset, "--frame-stride", "0", count),
+        (&demo_dataset, "--max-frames", "0", count),
+        (&subset, "--frame-stride", "0", count),
+        (&subset, "--max-frames", "-2", "integer"),
     ];
     for (command, flag, value, range) in cases {
         let output = Command::new(env!("CARGO_BIN_EXE_p2net"))

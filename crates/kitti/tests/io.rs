@@ -565,3 +565,77 @@ fn readers_never_panic_on_random_bytes() {
         let _ = LabelConfig::from_path(&p);
     }
 }
+
+#[test]
+fn a_frame_subset_links_scans_and_keeps_the_poses() {
+    let mut rng = rng();
+    let dir = tempfile::tempdir().unwrap();
+    let ds = Dataset::new(dir.path().join("src"));
+    let seq_dir = ds.sequence_dir("07");
+    let n = 9u32;
+    for f in 0..n {
+        // Scan f has f + 1 points, so each link's target is recognisable.
+        let k = f as usize + 1;
+        let scan = Scan {
+            xyz: vec![[f as f32, 0.0, 0.0]; k],
+            remission: vec![0.5; k],
+        };
+        write_scan(&seq_dir.join(format!("velodyne/{f:06}.bin")), &scan).unwrap();
+        write_labels(&seq_dir.join(format!("labels/{f:06}.label")), &vec![f; k]).unwrap();
+    }
+    let poses: Vec<DMat4> = (0..n).map(|_| random_rigid(&mut rng)).collect();
+    let times: Vec<f64> = (0..n).map(|f| 0.1 * f as f64).collect();
+    write_poses(&seq_dir.join("poses.txt"), &poses).unwrap();
+    write_times(&seq_dir.join("times.txt"), &times).unwrap();
+    write_calib(
+        &seq_dir.join("calib.txt"),
+        &Calib::new(kitti_like_tr(), [[0.0; 12]; 4]),
+    )
+    .unwrap();
+    let seq = ds.sequence("07").unwrap();
+
+    // Every 3rd of 0..9 is 0, 3, 6; at most 2: 0, 3. Then all: 0, 3, 6.
+    let pick = |max_frames| FrameSelection {
+        stride: 3,
+        max_frames,
+    };
+    assert_eq!(pick(Some(2)).pick(&seq.frames), [0, 3]);
+    assert_eq!(FrameSelection::ALL.pick(&seq.frames), seq.frames);
+    let out = Dataset::new(dir.path().join("sub"));
+    let out_dir = out.sequence_dir("07");
+    for (max, want) in [(None, vec![0u32, 3, 6]), (Some(2), vec![0, 3])] {
+        let frames = pick(max).pick(&seq.frames);
+        assert_eq!(frames, want);
+        write_frame_subset(&seq, &frames, &out_dir).unwrap();
+        let sub = out.sequence("07").unwrap();
+        // A longer earlier subset leaves no frames behind.
+        assert_eq!(sub.frames, (0..want.len() as u32).collect::<Vec<_>>());
+        let sub_poses = sub.poses().unwrap();
+        let src_poses = seq.poses().unwrap();
+        assert_eq!(read_times(&out_dir.join("times.txt")).unwrap().len(), want.len());
+        for (i, &f) in want.iter().enumerate() {
+            let scan = sub.read_scan(i as u32).unwrap();
+            assert_eq!(scan.len(), f as usize + 1);
+            assert_eq!(sub.read_labels(i as u32, scan.len()).unwrap()[0], f);
+            assert_eq!(read_times(&out_dir.join("times.txt")).unwrap()[i], times[f as usize]);
+            assert_eq!(sub_poses.world_from_velo(i), src_poses.world_from_velo(f as usize));
+        }
+    }
+    // A directory with real files is not overwritten; neither is the source.
+    let err = write_frame_subset(&seq, &[0], &seq_dir).unwrap_err().to_string();
+    assert!(err.contains("source") || err.contains("not a link"), "{err}");
+    let other = ds.sequence_dir("08");
+    write_scan(&other.join("velodyne/000005.bin"), &seq.read_scan(0).unwrap()).unwrap();
+    let err = write_frame_subset(&seq, &[0], &other).unwrap_err().to_string();
+    assert!(err.contains("000005.bin") && err.contains("not a link"), "{err}");
+    // A missing pose line is named.
+    let short = Dataset::new(dir.path().join("short"));
+    let short_dir = short.sequence_dir("07");
+    write_scan(&short_dir.join("velodyne/000000.bin"), &seq.read_scan(0).unwrap()).unwrap();
+    write_scan(&short_dir.join("velodyne/000001.bin"), &seq.read_scan(0).unwrap()).unwrap();
+    write_poses(&short_dir.join("poses.txt"), &poses[..1]).unwrap();
+    let err = write_frame_subset(&short.sequence("07").unwrap(), &[0, 1], &dir.path().join("o"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("poses.txt") && err.contains("scan 000001"), "{err}");
+}
