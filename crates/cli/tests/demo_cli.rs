@@ -3,10 +3,10 @@
 //! run resumes instead of redoing; `--dataset` on the real KITTI frames and
 //! on a broken dataset.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
 #[path = "reference/official.rs"]
 mod official;
+#[path = "../../kitti/tests/support/realdata.rs"]
+mod realdata;
 
 use std::process::Command;
 
@@ -103,7 +103,10 @@ fn tiny_demo_writes_the_report_and_resumes() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Table III") && md.contains("Table IV") && md.contains("simulated"));
     // Ours beside the paper's, every cell filled.
-    assert!(md.contains("| PointNet++ + P²Net (PointNet) | paper | 12.3 |"), "{md}");
+    assert!(
+        md.contains("| PointNet++ + P²Net (PointNet) | paper | 12.3 |"),
+        "{md}"
+    );
     assert!(!md.contains(" - ("), "{md}");
     assert!(md.contains(&format!("]({})", figures[0].as_str().unwrap())));
     // The official metric on the refined files agrees with the report.
@@ -164,7 +167,14 @@ fn demo_on_real_kitti_frames() {
         .args(["demo", "--dataset"])
         .arg(&root)
         .args(["--train", "00", "--val", "00", "--test", "01", "--quick"])
-        .args(["--max-frames", "4", "--base-epochs", "1", "--p2net-epochs", "1"])
+        .args([
+            "--max-frames",
+            "4",
+            "--base-epochs",
+            "1",
+            "--p2net-epochs",
+            "1",
+        ])
         .args(["--bench-frames", "2", "--out"])
         .arg(&out)
         .output()
@@ -220,11 +230,9 @@ fn demo_on_real_kitti_frames() {
     assert_eq!(report["paper_table_iii"].as_array().unwrap().len(), 6);
     // The official flow (numpy reference) accepts the refined labels and
     // gives the report's numbers.
-    if let Some(official) = official::official_metric(
-        &out.join("data"),
-        &out.join("refined/pointnet/p2net"),
-        "01",
-    ) {
+    if let Some(official) =
+        official::official_metric(&out.join("data"), &out.join("refined/pointnet/p2net"), "01")
+    {
         let ours = results[2]["miou"].as_f64().unwrap();
         let theirs = official["miou"].as_f64().unwrap();
         assert!((ours - theirs).abs() < 1e-9, "{ours} vs official {theirs}");
@@ -236,7 +244,10 @@ fn demo_on_real_kitti_frames() {
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Beside the paper's Table III"), "{md}");
-    assert!(md.contains("| PointNet + P²Net (PointNet++) | paper | 11.1 |"), "{md}");
+    assert!(
+        md.contains("| PointNet + P²Net (PointNet++) | paper | 11.1 |"),
+        "{md}"
+    );
     assert!(!md.contains("**simulated**"), "{md}");
     println!("{}", String::from_utf8_lossy(&run.stdout));
 }
@@ -274,5 +285,8 @@ fn demo_on_a_broken_dataset_stops_before_training() {
         err.contains("000001.bin") && err.contains("not a multiple of 16"),
         "{err}"
     );
-    assert!(!out.join("runs").exists() && !err.contains("train-base"), "{err}");
+    assert!(
+        !out.join("runs").exists() && !err.contains("train-base"),
+        "{err}"
+    );
 }

@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use crate::{
-    KittiError, Result, Sequence, frame_file_name, list_frames, read_poses,
-    read_times, write_poses, write_times,
+    KittiError, Result, Sequence, frame_file_name, list_frames, read_poses, read_times,
+    write_poses, write_times,
 };
 
 /// Which scans of a sequence to keep: every `stride`-th from the first, at
@@ -50,7 +50,10 @@ pub fn write_frame_subset(seq: &Sequence, frames: &[u32], out: &Path) -> Result<
     }
     let src_dir = std::fs::canonicalize(&seq.dir).map_err(|e| KittiError::io(&seq.dir, e))?;
     if std::fs::canonicalize(out).is_ok_and(|o| o == src_dir) {
-        return refuse(out.to_path_buf(), "the subset cannot replace its source".into());
+        return refuse(
+            out.to_path_buf(),
+            "the subset cannot replace its source".into(),
+        );
     }
     for (sub, ext) in [("velodyne", "bin"), ("labels", "label")] {
         let dir = out.join(sub);

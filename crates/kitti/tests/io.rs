@@ -612,30 +612,68 @@ fn a_frame_subset_links_scans_and_keeps_the_poses() {
         assert_eq!(sub.frames, (0..want.len() as u32).collect::<Vec<_>>());
         let sub_poses = sub.poses().unwrap();
         let src_poses = seq.poses().unwrap();
-        assert_eq!(read_times(&out_dir.join("times.txt")).unwrap().len(), want.len());
+        assert_eq!(
+            read_times(&out_dir.join("times.txt")).unwrap().len(),
+            want.len()
+        );
         for (i, &f) in want.iter().enumerate() {
             let scan = sub.read_scan(i as u32).unwrap();
             assert_eq!(scan.len(), f as usize + 1);
             assert_eq!(sub.read_labels(i as u32, scan.len()).unwrap()[0], f);
-            assert_eq!(read_times(&out_dir.join("times.txt")).unwrap()[i], times[f as usize]);
-            assert_eq!(sub_poses.world_from_velo(i), src_poses.world_from_velo(f as usize));
+            assert_eq!(
+                read_times(&out_dir.join("times.txt")).unwrap()[i],
+                times[f as usize]
+            );
+            assert_eq!(
+                sub_poses.world_from_velo(i),
+                src_poses.world_from_velo(f as usize)
+            );
         }
     }
     // A directory with real files is not overwritten; neither is the source.
-    let err = write_frame_subset(&seq, &[0], &seq_dir).unwrap_err().to_string();
-    assert!(err.contains("source") || err.contains("not a link"), "{err}");
+    let err = write_frame_subset(&seq, &[0], &seq_dir)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("source") || err.contains("not a link"),
+        "{err}"
+    );
     let other = ds.sequence_dir("08");
-    write_scan(&other.join("velodyne/000005.bin"), &seq.read_scan(0).unwrap()).unwrap();
-    let err = write_frame_subset(&seq, &[0], &other).unwrap_err().to_string();
-    assert!(err.contains("000005.bin") && err.contains("not a link"), "{err}");
+    write_scan(
+        &other.join("velodyne/000005.bin"),
+        &seq.read_scan(0).unwrap(),
+    )
+    .unwrap();
+    let err = write_frame_subset(&seq, &[0], &other)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("000005.bin") && err.contains("not a link"),
+        "{err}"
+    );
     // A missing pose line is named.
     let short = Dataset::new(dir.path().join("short"));
     let short_dir = short.sequence_dir("07");
-    write_scan(&short_dir.join("velodyne/000000.bin"), &seq.read_scan(0).unwrap()).unwrap();
-    write_scan(&short_dir.join("velodyne/000001.bin"), &seq.read_scan(0).unwrap()).unwrap();
+    write_scan(
+        &short_dir.join("velodyne/000000.bin"),
+        &seq.read_scan(0).unwrap(),
+    )
+    .unwrap();
+    write_scan(
+        &short_dir.join("velodyne/000001.bin"),
+        &seq.read_scan(0).unwrap(),
+    )
+    .unwrap();
     write_poses(&short_dir.join("poses.txt"), &poses[..1]).unwrap();
-    let err = write_frame_subset(&short.sequence("07").unwrap(), &[0, 1], &dir.path().join("o"))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("poses.txt") && err.contains("scan 000001"), "{err}");
+    let err = write_frame_subset(
+        &short.sequence("07").unwrap(),
+        &[0, 1],
+        &dir.path().join("o"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("poses.txt") && err.contains("scan 000001"),
+        "{err}"
+    );
 }

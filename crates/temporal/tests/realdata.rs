@@ -54,7 +54,13 @@ fn real_scans_align_with_their_poses() {
     let velo0_from_velo1 = poses.velo_t_from_velo_u(0, 1);
     let aligned = transform_points(velo0_from_velo1, &picked);
     let dist = |queries: &[[f32; 3]]| {
-        median(tree.nearest_all(queries).dist2.iter().map(|d| d.sqrt()).collect())
+        median(
+            tree.nearest_all(queries)
+                .dist2
+                .iter()
+                .map(|d| d.sqrt())
+                .collect(),
+        )
     };
     let (with_poses, identity) = (dist(&aligned), dist(&picked));
     println!(
@@ -67,8 +73,14 @@ fn real_scans_align_with_their_poses() {
     // Measured here: 4.0 cm and 11.6 cm. The aligned side is bounded by the beam
     // spacing (a scan does not hit the same spot twice), the identity side
     // by the car's motion between two scans at 10 Hz.
-    assert!((0.02..0.05).contains(&with_poses), "aligned: {with_poses} m");
-    assert!((0.08..0.16).contains(&identity), "identity poses: {identity} m");
+    assert!(
+        (0.02..0.05).contains(&with_poses),
+        "aligned: {with_poses} m"
+    );
+    assert!(
+        (0.08..0.16).contains(&identity),
+        "identity poses: {identity} m"
+    );
     assert!(identity > 2.0 * with_poses);
 
     // The distances come from the exact search: brute force agrees on a

@@ -156,7 +156,11 @@ impl Settings {
             None => None,
         };
         let simulated = dataset.is_none();
-        let split = if simulated { SIMULATED_SPLIT } else { PAPER_SPLIT };
+        let split = if simulated {
+            SIMULATED_SPLIT
+        } else {
+            PAPER_SPLIT
+        };
         // Canonical lists ("00-03" -> "00,01,02,03"), checked before any work.
         let list = |given: &Option<String>, default: &str| -> Result<String> {
             Ok(parse_sequence_list(given.as_deref().unwrap_or(default))?.join(","))

@@ -190,7 +190,8 @@ impl Report<'_> {
                     ds.frame_stride,
                     ds.max_frames.map_or("all".to_string(), |n| format!("at most {n}"))
                 ));
-                ds.max_frames.map_or("all".to_string(), |n| format!("at most {n}"))
+                ds.max_frames
+                    .map_or("all".to_string(), |n| format!("at most {n}"))
             }
             (None, frames) => {
                 md.push_str(
@@ -248,7 +249,9 @@ impl Report<'_> {
             md.push_str(&format!("![{f}]({f})\n\n"));
         }
         let sensor = match (st.beams, st.azimuth_steps) {
-            (Some(b), Some(a)) => format!("Sensor for training and test data: {b} beams x {a} azimuth steps. "),
+            (Some(b), Some(a)) => {
+                format!("Sensor for training and test data: {b} beams x {a} azimuth steps. ")
+            }
             _ => String::new(),
         };
         md.push_str(&format!(
@@ -367,7 +370,10 @@ impl Report<'_> {
                 ours(r.segmenter, r.p2net_trained_on, None)
             ));
             for c in PAPER_CLASSES {
-                md.push_str(&format!(" {} |", ours(r.segmenter, r.p2net_trained_on, Some(c))));
+                md.push_str(&format!(
+                    " {} |",
+                    ours(r.segmenter, r.p2net_trained_on, Some(c))
+                ));
             }
             md.push('\n');
         }

@@ -13,7 +13,8 @@ use std::path::PathBuf;
 pub fn mini_kitti(test: &str) -> Option<PathBuf> {
     // Every crate is crates/NAME, so ../../.. from its manifest is the
     // folder that holds the repository (and shared/).
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/realdata/mini-kitti");
+    let root =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/realdata/mini-kitti");
     if root.join("sequences").is_dir() {
         return Some(root);
     }
