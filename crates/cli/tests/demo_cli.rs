@@ -110,26 +110,27 @@ fn tiny_demo_writes_the_report_and_resumes() {
     assert!(!md.contains(" - ("), "{md}");
     assert!(md.contains(&format!("]({})", figures[0].as_str().unwrap())));
     // The official metric on the refined files agrees with the report.
-    let eval = Command::new(env!("CARGO_BIN_EXE_p2net"))
-        .args(["eval", "--json", "--sequences", "04,05", "--dataset"])
-        .arg(out.join("data"))
-        .arg("--predictions")
-        .arg(out.join("refined/pointnet/p2net"))
-        .output()
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
-    assert_eq!(v["miou"].as_f64(), results[2]["miou"].as_f64());
+    let eval_miou = |refined: &str| {
+        let eval = Command::new(env!("CARGO_BIN_EXE_p2net"))
+            .args(["eval", "--json", "--sequences", "04,05", "--dataset"])
+            .arg(out.join("data"))
+            .arg("--predictions")
+            .arg(out.join(refined))
+            .output()
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+        v["miou"].as_f64()
+    };
+    assert_eq!(
+        eval_miou("refined/pointnet/p2net"),
+        results[2]["miou"].as_f64()
+    );
     // The cross row is PointNet's scores through the other P²Net: its own
     // files, its own numbers.
-    let cross = Command::new(env!("CARGO_BIN_EXE_p2net"))
-        .args(["eval", "--json", "--sequences", "04,05", "--dataset"])
-        .arg(out.join("data"))
-        .arg("--predictions")
-        .arg(out.join("refined/pointnet/p2net-trained-on-pointnet2"))
-        .output()
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_slice(&cross.stdout).unwrap();
-    assert_eq!(v["miou"].as_f64(), results[4]["miou"].as_f64());
+    assert_eq!(
+        eval_miou("refined/pointnet/p2net-trained-on-pointnet2"),
+        results[4]["miou"].as_f64()
+    );
     // The fast path ran calibrated and agrees with fp32 on most points.
     assert!(out.join("runs/p2net-pointnet/calibration.json").is_file());
     let agreement = report["fast"]["agreement"].as_f64().unwrap();

@@ -86,35 +86,36 @@ pub fn write_frame_subset(seq: &Sequence, frames: &[u32], out: &Path) -> Result<
             )?;
         }
     }
-    let pick_lines = |path: &Path, len: usize| -> Result<Vec<usize>> {
-        match frames.iter().find(|&&f| f as usize >= len) {
-            Some(f) => refuse(
-                path.to_path_buf(),
-                format!("{len} lines, no line for scan {f:06}"),
-            ),
-            None => Ok(frames.iter().map(|&f| f as usize).collect()),
-        }
-    };
     if seq.poses_path().is_file() {
         let poses = read_poses(&seq.poses_path())?;
-        let kept = pick_lines(&seq.poses_path(), poses.len())?;
-        write_poses(
-            &out.join("poses.txt"),
-            &kept.iter().map(|&i| poses[i]).collect::<Vec<_>>(),
-        )?;
+        let kept = lines_of(&seq.poses_path(), &poses, frames)?;
+        write_poses(&out.join("poses.txt"), &kept)?;
     }
     if seq.times_path().is_file() {
         let times = read_times(&seq.times_path())?;
-        let kept = pick_lines(&seq.times_path(), times.len())?;
-        write_times(
-            &out.join("times.txt"),
-            &kept.iter().map(|&i| times[i]).collect::<Vec<_>>(),
-        )?;
+        let kept = lines_of(&seq.times_path(), &times, frames)?;
+        write_times(&out.join("times.txt"), &kept)?;
     }
     if seq.calib_path().is_file() {
         link(&src_dir.join("calib.txt"), &out.join("calib.txt"))?;
     }
     Ok(())
+}
+
+/// The lines of `frames` (line number = scan number) of a per-scan file.
+fn lines_of<T: Copy>(path: &Path, lines: &[T], frames: &[u32]) -> Result<Vec<T>> {
+    frames
+        .iter()
+        .map(|&f| {
+            lines
+                .get(f as usize)
+                .copied()
+                .ok_or_else(|| KittiError::Dataset {
+                    path: path.to_path_buf(),
+                    msg: format!("{} lines, no line for scan {f:06}", lines.len()),
+                })
+        })
+        .collect()
 }
 
 fn refuse<T>(path: PathBuf, msg: String) -> Result<T> {
