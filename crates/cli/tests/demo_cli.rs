@@ -207,7 +207,7 @@ fn demo_on_real_kitti_frames() {
     assert_eq!(report["simulated"], false);
     assert_eq!(
         report["dataset"].as_str().map(std::path::PathBuf::from),
-        Some(std::path::absolute(&root).unwrap())
+        Some(std::fs::canonicalize(&root).unwrap())
     );
     let results = report["results"].as_array().unwrap();
     let rows: Vec<(&str, Option<&str>)> = results
@@ -288,6 +288,21 @@ fn demo_on_a_broken_dataset_stops_before_training() {
     );
     assert!(
         !out.join("runs").exists() && !err.contains("train-base"),
+        "{err}"
+    );
+
+    // A dataset that is not there is named too.
+    let missing = dir.path().join("no-such-dataset");
+    let run = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["demo", "--quick", "--dataset"])
+        .arg(&missing)
+        .arg("--out")
+        .arg(dir.path().join("demo2"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("no-such-dataset"),
         "{err}"
     );
 }

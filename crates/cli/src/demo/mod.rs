@@ -145,11 +145,11 @@ impl Settings {
             segmenters.push("pointnet2".into());
         }
         let dataset = match &a.dataset {
-            // Absolute, so that the links of `p2net subset` and the
+            // Canonical, so that the links of `p2net subset` and the
             // settings mean the same from anywhere.
             Some(root) => Some(DatasetSettings {
-                root: std::path::absolute(root)
-                    .with_context(|| format!("resolving {}", root.display()))?,
+                root: std::fs::canonicalize(root)
+                    .with_context(|| format!("--dataset {}", root.display()))?,
                 frame_stride: a.frame_stride.unwrap_or(1),
                 max_frames: a.max_frames.or((!a.paper).then_some(frames)),
             }),
