@@ -165,45 +165,34 @@ mod imp {
             // the 3rd, ...), instead of all four loads up front, which kept
             // the tile unit waiting on every step (perf: half the samples
             // on the loads).
+            // One k step: the same schedule for both precisions, only the
+            // dot-product instruction differs.
+            macro_rules! k_step {
+                ($dp:literal, $off:expr, $boff:expr) => {
+                    asm!(
+                        "tileloadd tmm4, [{a0} + {lda}*1]",
+                        "tileloadd tmm6, [{b0} + {s64}*1]",
+                        concat!($dp, " tmm0, tmm4, tmm6"),
+                        "tileloadd tmm7, [{b1} + {s64}*1]",
+                        concat!($dp, " tmm1, tmm4, tmm7"),
+                        "tileloadd tmm5, [{a1} + {lda}*1]",
+                        concat!($dp, " tmm2, tmm5, tmm6"),
+                        concat!($dp, " tmm3, tmm5, tmm7"),
+                        a0 = in(reg) a.add($off),
+                        a1 = in(reg) a1.add($off),
+                        b0 = in(reg) b0.add($boff),
+                        b1 = in(reg) b1.add($boff),
+                        lda = in(reg) lda,
+                        s64 = in(reg) 64usize,
+                        options(nostack, readonly)
+                    )
+                };
+            }
             for kt in 0..k_tiles {
-                let off = kt * 64;
-                let boff = kt * 1024;
                 if INT8 {
-                    asm!(
-                        "tileloadd tmm4, [{a0} + {lda}*1]",
-                        "tileloadd tmm6, [{b0} + {s64}*1]",
-                        "tdpbusd tmm0, tmm4, tmm6",
-                        "tileloadd tmm7, [{b1} + {s64}*1]",
-                        "tdpbusd tmm1, tmm4, tmm7",
-                        "tileloadd tmm5, [{a1} + {lda}*1]",
-                        "tdpbusd tmm2, tmm5, tmm6",
-                        "tdpbusd tmm3, tmm5, tmm7",
-                        a0 = in(reg) a.add(off),
-                        a1 = in(reg) a1.add(off),
-                        b0 = in(reg) b0.add(boff),
-                        b1 = in(reg) b1.add(boff),
-                        lda = in(reg) lda,
-                        s64 = in(reg) 64usize,
-                        options(nostack, readonly)
-                    );
+                    k_step!("tdpbusd", kt * 64, kt * 1024);
                 } else {
-                    asm!(
-                        "tileloadd tmm4, [{a0} + {lda}*1]",
-                        "tileloadd tmm6, [{b0} + {s64}*1]",
-                        "tdpbf16ps tmm0, tmm4, tmm6",
-                        "tileloadd tmm7, [{b1} + {s64}*1]",
-                        "tdpbf16ps tmm1, tmm4, tmm7",
-                        "tileloadd tmm5, [{a1} + {lda}*1]",
-                        "tdpbf16ps tmm2, tmm5, tmm6",
-                        "tdpbf16ps tmm3, tmm5, tmm7",
-                        a0 = in(reg) a.add(off),
-                        a1 = in(reg) a1.add(off),
-                        b0 = in(reg) b0.add(boff),
-                        b1 = in(reg) b1.add(boff),
-                        lda = in(reg) lda,
-                        s64 = in(reg) 64usize,
-                        options(nostack, readonly)
-                    );
+                    k_step!("tdpbf16ps", kt * 64, kt * 1024);
                 }
             }
         }
