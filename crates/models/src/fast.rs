@@ -10,7 +10,6 @@
 
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::rundir::{RunConfig, Which, read_json, write_json};
@@ -428,23 +427,15 @@ impl InferenceNet {
         };
         let own = self.k * (q + 5) + 1;
         let mut probs = vec![0.0f32; n * q];
-        // Row i's place among the kept rows (its rank), for the parallel fill.
-        let mut rank = Vec::with_capacity(n);
-        let mut kept = 0u32;
-        for &skipped in &mask {
-            rank.push(kept);
-            kept += u32::from(!skipped);
+        for (i, skipped) in mask.iter().enumerate() {
+            if *skipped {
+                probs[i * q..(i + 1) * q].copy_from_slice(&features[i * cols + own..][..q]);
+            }
         }
-        probs
-            .par_chunks_mut(q)
-            .enumerate()
-            .for_each(|(i, row)| match mask[i] {
-                true => row.copy_from_slice(&features[i * cols + own..][..q]),
-                false => {
-                    let r = rank[i] as usize;
-                    row.copy_from_slice(&net[r * q..(r + 1) * q]);
-                }
-            });
+        for (r, &i) in keep.iter().enumerate() {
+            let i = i as usize;
+            probs[i * q..(i + 1) * q].copy_from_slice(&net[r * q..(r + 1) * q]);
+        }
         Ok(Refinement {
             probs,
             skipped: n - keep.len(),
