@@ -262,9 +262,7 @@ impl FoldedNet {
                     let rows = x.len() / cols;
                     self.block_forward(x, rows, a, b, out, None);
                     if probs {
-                        for row in out.chunks_exact_mut(q) {
-                            softmax_row(row);
-                        }
+                        crate::softmax::softmax_rows(out, q);
                     }
                 },
             );
@@ -400,23 +398,4 @@ pub fn measure_matmul_gflops(device: &Device, m: usize, k: usize, n: usize, reps
         }
     }
     flops / best / 1e9
-}
-
-/// Below this, `exp` gives a subnormal float: flushed to 0 instead, since
-/// subnormal arithmetic is slow on x86 and a trained network's confident
-/// rows push many classes there (such probabilities are < 1.2e-38 anyway).
-const EXP_FLUSH: f32 = -87.0;
-
-pub(crate) fn softmax_row(row: &mut [f32]) {
-    let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
-    let mut s = 0.0f32;
-    for v in row.iter_mut() {
-        let d = *v - m;
-        *v = if d < EXP_FLUSH { 0.0 } else { d.exp() };
-        s += *v;
-    }
-    let inv = 1.0 / s;
-    for v in row.iter_mut() {
-        *v *= inv;
-    }
 }

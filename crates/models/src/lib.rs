@@ -48,6 +48,7 @@ mod quant;
 mod run;
 pub mod segmenters;
 mod skip;
+mod softmax;
 mod train;
 
 pub use engine::rundir::{

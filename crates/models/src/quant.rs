@@ -483,9 +483,7 @@ impl QuantNet {
                 }
                 self.block_forward(count, s, out);
                 if probs {
-                    for row in out.chunks_exact_mut(q) {
-                        crate::infer::softmax_row(row);
-                    }
+                    crate::softmax::softmax_rows_fast(out, q);
                 }
             },
         );
@@ -741,7 +739,6 @@ unsafe fn epilogue_avx512(
     // elements, asserted by the caller).
     unsafe {
         let zero = _mm512_setzero_ps();
-        let top = _mm512_set1_ps(255.0);
         for half in 0..2 {
             let j = n0 + 16 * half;
             let mul = _mm512_loadu_ps(layer.mul.as_ptr().add(j));
@@ -756,9 +753,10 @@ unsafe fn epilogue_avx512(
                 let at = (m0 + r) * n_pad + j;
                 match layer.out {
                     Out::U8 => {
-                        let v = _mm512_min_ps(_mm512_max_ps(v, zero), top);
-                        let i = _mm512_cvtps_epi32(v);
-                        let b = _mm512_cvtepi32_epi8(i);
+                        // Rounded, then narrowed with unsigned saturation:
+                        // the same as clamping to [0, 255] first.
+                        let i = _mm512_cvtps_epi32(_mm512_max_ps(v, zero));
+                        let b = _mm512_cvtusepi32_epi8(i);
                         _mm_storeu_si128(output.as_mut_ptr().add(at) as *mut __m128i, b);
                     }
                     Out::Bf16 => {
@@ -831,5 +829,68 @@ mod tests {
         to_bf16_row(&src, &mut fast, Kernel::Amx);
         to_bf16_row(&src, &mut slow, Kernel::Portable);
         assert_eq!(fast, slow);
+    }
+
+    /// The AVX-512 epilogue writes the scalar one's bits for every output
+    /// kind, accumulators far outside the u8 range, ties and NaN included.
+    #[test]
+    fn epilogue_vectorized_equals_scalar() {
+        if !Kernel::amx_available(Reduced::Int8) {
+            println!("no AMX on this CPU: the AVX-512 epilogue is never used");
+            return;
+        }
+        let n_pad = 64;
+        let mul: Vec<f32> = (0..n_pad).map(|j| 0.5 + 0.37 * j as f32).collect();
+        let add: Vec<f32> = (0..n_pad).map(|j| j as f32 * 3.0 - 90.0).collect();
+        for (kind, out) in [
+            (Reduced::Int8, Out::U8),
+            (Reduced::Int8, Out::F32),
+            (Reduced::Bf16, Out::Bf16),
+            (Reduced::Bf16, Out::U8),
+        ] {
+            let layer = TileLayer {
+                kind,
+                k_pad: 64,
+                n_pad,
+                packed: Vec::new(),
+                plain_i8: Vec::new(),
+                plain_bf16: Vec::new(),
+                mul: mul.clone(),
+                add: add.clone(),
+                out,
+            };
+            let mut c = [0u8; 4096];
+            for (i, v) in c.chunks_exact_mut(4).enumerate() {
+                let x = (i as i32 - 512) * 7;
+                let bytes = match kind {
+                    Reduced::Int8 => x.to_le_bytes(),
+                    // Halves give rounding ties; every 97th is NaN.
+                    Reduced::Bf16 if i % 97 == 0 => f32::NAN.to_le_bytes(),
+                    Reduced::Bf16 => (x as f32 * 0.5).to_le_bytes(),
+                };
+                v.copy_from_slice(&bytes);
+            }
+            let bytes = 32 * n_pad * 4;
+            let (mut fast, mut slow) = (vec![0xaau8; bytes], vec![0x55u8; bytes]);
+            for n0 in [0, 32] {
+                // SAFETY: amx_available() implies AVX-512 F/BW/VL/BF16.
+                unsafe { epilogue_avx512(&layer, &c, 0, n0, &mut fast) };
+                epilogue_scalar(&layer, &c, 0, n0, &mut slow);
+            }
+            let e = match out {
+                Out::U8 => 1,
+                Out::Bf16 => 2,
+                Out::F32 => 4,
+            };
+            assert_eq!(
+                fast[..32 * n_pad * e],
+                slow[..32 * n_pad * e],
+                "{kind:?} -> {out:?}"
+            );
+            if out == Out::U8 {
+                let row = &slow[..32 * n_pad];
+                assert!(row.contains(&0) && row.contains(&255), "clamping exercised");
+            }
+        }
     }
 }

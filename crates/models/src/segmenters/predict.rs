@@ -53,19 +53,11 @@ pub struct Segmenter {
     pub points: usize,
 }
 
-/// Row-wise softmax of `n x q` logits, in place.
+/// Row-wise softmax of `n x q` logits, in place, in parallel.
 pub(crate) fn softmax_rows(data: &mut [f32], q: usize) {
-    data.par_chunks_mut(q).for_each(|row| {
-        let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let mut s = 0.0f32;
-        for v in row.iter_mut() {
-            *v = (*v - m).exp();
-            s += *v;
-        }
-        for v in row.iter_mut() {
-            *v /= s;
-        }
-    });
+    const ROWS: usize = 1024;
+    data.par_chunks_mut(ROWS * q.max(1))
+        .for_each(|block| crate::softmax::softmax_rows(block, q));
 }
 
 impl Segmenter {
