@@ -58,6 +58,7 @@ pub mod bench;
 mod error;
 mod features;
 mod io;
+mod leaf_tree;
 mod nn;
 mod ranked;
 mod stream;

@@ -3,6 +3,9 @@ use std::num::NonZeroUsize;
 use glam::{DMat4, DQuat, DVec3};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
+use std::sync::OnceLock;
+
+use crate::leaf_tree::LeafTree;
 
 use crate::align::{CHUNK, transform_points};
 use crate::{Result, TemporalError};
@@ -61,10 +64,14 @@ impl Neighbours {
     }
 }
 
-/// An exact kd-tree (kiddo `ImmutableKdTree`) over one frame's points, in that frame's own coordinates
-/// turned by [`tree_rotation`] ("tree coordinates").
+/// Exact nearest-neighbour search over one frame's points, in that frame's
+/// own coordinates turned by [`tree_rotation`] ("tree coordinates"): the
+/// nearest point by [`LeafTree`] (built with the frame), the k nearest by
+/// kiddo's `ImmutableKdTree` (built on first use: only the baselines and
+/// feature variants ask for it).
 pub struct FrameTree {
-    tree: Tree,
+    nearest: LeafTree,
+    kiddo: OnceLock<Tree>,
     len: usize,
     rotation: DMat4,
     /// The frame's points in tree coordinates.
@@ -94,12 +101,9 @@ impl FrameTree {
         }
         let rotation = tree_rotation();
         let rotated = transform_points(rotation, points);
-        let tree = Tree::new_from_slice(&rotated).map_err(|e| TemporalError::Tree {
-            what: what.to_string(),
-            msg: e.to_string(),
-        })?;
         Ok(FrameTree {
-            tree,
+            nearest: LeafTree::build(&rotated),
+            kiddo: OnceLock::new(),
             len: points.len(),
             rotation,
             rotated,
@@ -126,14 +130,11 @@ impl FrameTree {
 
     /// The nearest point to `q` (tree coordinates): (index, squared
     /// distance).
-    #[inline]
     pub fn nearest_one(&self, q: &[f32; 3]) -> (u32, f32) {
-        let r = self
-            .tree
-            .query(q)
-            .nearest_one::<SquaredEuclidean<f32>>()
-            .execute();
-        (r.item, r.distance)
+        let (mut i, mut d) = ([0u32], [0.0f32]);
+        self.nearest
+            .nearest_run(std::slice::from_ref(q), &mut i, &mut d);
+        (i[0], d[0])
     }
 
     /// Exact nearest neighbours of points given in the frame's own
@@ -144,7 +145,8 @@ impl FrameTree {
 
     /// Exact nearest neighbours of queries in tree coordinates, in parallel
     /// (rayon, chunks of consecutive queries: LiDAR points in scan order are
-    /// spatially coherent, so a chunk walks the same part of the tree).
+    /// spatially coherent, so each query of a chunk starts its search from
+    /// the previous one's neighbour).
     pub fn nearest_all_prepared(&self, queries: &[[f32; 3]]) -> Neighbours {
         let mut out = Neighbours {
             index: vec![0; queries.len()],
@@ -160,11 +162,7 @@ impl FrameTree {
             .par_chunks_mut(CHUNK)
             .zip(dist2.par_chunks_mut(CHUNK))
             .zip(queries.par_chunks(CHUNK))
-            .for_each(|((idx, d2), qs)| {
-                for ((i, d), q) in idx.iter_mut().zip(d2.iter_mut()).zip(qs) {
-                    (*i, *d) = self.nearest_one(q);
-                }
-            });
+            .for_each(|((idx, d2), qs)| self.nearest.nearest_run(qs, idx, d2));
     }
 
     /// Up to `k` nearest points to `q` (tree coordinates) within squared
@@ -176,7 +174,7 @@ impl FrameTree {
         k: NonZeroUsize,
         max_dist2: f32,
     ) -> Vec<(u32, f32)> {
-        self.tree
+        self.kiddo_tree()
             .query(q)
             .nearest_n::<SquaredEuclidean<f32>>(k)
             .within(max_dist2)
@@ -184,6 +182,16 @@ impl FrameTree {
             .into_iter()
             .map(|r| (r.item, r.distance))
             .collect()
+    }
+}
+
+impl FrameTree {
+    fn kiddo_tree(&self) -> &Tree {
+        self.kiddo.get_or_init(|| {
+            // Cannot fail: kiddo's immutable construction only refuses more
+            // points than u32 items hold, which build() already refused.
+            Tree::new_from_slice(&self.rotated).expect("at most u32::MAX points")
+        })
     }
 }
 

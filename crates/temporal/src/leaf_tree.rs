@@ -1,0 +1,474 @@
+//! An exact nearest-neighbour kd-tree for one LiDAR frame, made for the
+//! one query P²Net runs most: the single nearest point of each of ~120k
+//! queries that arrive in scan order.
+//!
+//! kiddo's `ImmutableKdTree` (still used for the k-nearest queries of the
+//! baselines and variants) scans its leaves with scalar code on stable Rust
+//! and starts every search from scratch. This tree differs in three ways,
+//! each chosen for that query stream:
+//! - leaves of up to [`LEAF`] points stored as x, y, z columns, scanned 16
+//!   points at a time with AVX-512 where the CPU has it;
+//! - every split cuts the widest side of its cell at the median of its
+//!   points, so cells stay compact on the ground plane and on walls;
+//! - a search may start from a hint: the point found for the previous query
+//!   of the same run (scan order makes it close), whose distance bounds the
+//!   search from the first step. The answer is exact either way.
+//!
+//! Pruning uses the incremental cell distance of Arya and Mount (per axis,
+//! the offset from the query to the cell), tighter than the split plane.
+
+use rayon::prelude::*;
+
+/// Most points in one leaf (two AVX-512 vectors).
+pub const LEAF: usize = 32;
+
+/// Far cells whose lower bound is within this factor of the best distance
+/// are still searched: the bound is computed in float32 and may round a
+/// little above the true one.
+const SLACK: f32 = 1.0 + 1e-6;
+
+/// Deepest search stack: one entry per level at most.
+const MAX_LEVELS: usize = 40;
+
+pub(crate) struct LeafTree {
+    /// Split levels: `2^levels` leaves, nodes `0..2^levels - 1` in
+    /// Eytzinger order (children of `i` at `2i + 1`, `2i + 2`).
+    levels: u32,
+    axis: Vec<u8>,
+    split: Vec<f32>,
+    /// Leaf `l` holds slots `leaf_start[l]..leaf_start[l + 1]`.
+    leaf_start: Vec<u32>,
+    /// Coordinates by slot (points in leaf order), in columns.
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    /// The caller's index of the point in each slot.
+    index: Vec<u32>,
+    avx512: bool,
+}
+
+/// A point and its caller's index, while building.
+#[derive(Clone, Copy)]
+struct Item {
+    p: [f32; 3],
+    i: u32,
+}
+
+/// The best point so far: squared distance and slot.
+#[derive(Clone, Copy)]
+struct Best {
+    d2: f32,
+    slot: u32,
+}
+
+impl LeafTree {
+    /// Builds the tree over `points` (at least one, at most `u32::MAX`).
+    pub(crate) fn build(points: &[[f32; 3]]) -> LeafTree {
+        assert!(!points.is_empty() && points.len() <= u32::MAX as usize);
+        let n = points.len();
+        let mut levels = 0u32;
+        while n.div_ceil(1 << levels) > LEAF {
+            levels += 1;
+        }
+        assert!((levels as usize) < MAX_LEVELS);
+        // Points travel with their indices, so that the splits read and
+        // move contiguous memory.
+        let mut items: Vec<Item> = points
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| Item { p, i: i as u32 })
+            .collect();
+        let (axis, split) = split_levels(&mut items, levels);
+        let mut leaf_start = vec![0u32];
+        for m in cell_sizes(n, levels) {
+            leaf_start.push(leaf_start[leaf_start.len() - 1] + m);
+        }
+        let column = |a: usize| items.iter().map(|it| it.p[a]).collect();
+        LeafTree {
+            levels,
+            axis,
+            split,
+            leaf_start,
+            x: column(0),
+            y: column(1),
+            z: column(2),
+            index: items.iter().map(|it| it.i).collect(),
+            avx512: avx512_available(),
+        }
+    }
+
+    /// Without AVX-512 even where the CPU has it (for tests).
+    #[cfg(test)]
+    pub(crate) fn portable(mut self) -> LeafTree {
+        self.avx512 = false;
+        self
+    }
+
+    /// The nearest point of every query: its index and squared distance,
+    /// written into `index` and `dist2`. Each query starts from the previous
+    /// one's answer, so consecutive queries should be close in space.
+    pub(crate) fn nearest_run(&self, queries: &[[f32; 3]], index: &mut [u32], dist2: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx512 {
+            // SAFETY: self.avx512 is only true when the CPU has AVX-512 F.
+            unsafe { self.nearest_run_avx512(queries, index, dist2) };
+            return;
+        }
+        self.nearest_run_with::<false>(queries, index, dist2);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn nearest_run_avx512(
+        &self,
+        queries: &[[f32; 3]],
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        self.nearest_run_with::<true>(queries, index, dist2);
+    }
+
+    #[inline(always)]
+    fn nearest_run_with<const AVX512: bool>(
+        &self,
+        queries: &[[f32; 3]],
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        let mut hint: Option<u32> = None;
+        for ((q, i), d) in queries.iter().zip(index.iter_mut()).zip(dist2.iter_mut()) {
+            let start = match hint {
+                Some(slot) => Best {
+                    d2: self.dist2(q, slot as usize),
+                    slot,
+                },
+                None => Best {
+                    d2: f32::INFINITY,
+                    slot: u32::MAX,
+                },
+            };
+            let best = self.search::<AVX512>(q, start);
+            hint = Some(best.slot);
+            *i = self.index[best.slot as usize];
+            *d = best.d2;
+        }
+    }
+
+    #[inline(always)]
+    fn dist2(&self, q: &[f32; 3], s: usize) -> f32 {
+        let (dx, dy, dz) = (q[0] - self.x[s], q[1] - self.y[s], q[2] - self.z[s]);
+        dx * dx + dy * dy + dz * dz
+    }
+
+    #[inline(always)]
+    fn search<const AVX512: bool>(&self, q: &[f32; 3], mut best: Best) -> Best {
+        let first_leaf = (1usize << self.levels) - 1;
+        let mut stack = [(0u32, 0.0f32, [0.0f32; 3]); MAX_LEVELS];
+        let mut sp = 0;
+        let (mut node, mut rd, mut off) = (0usize, 0.0f32, [0.0f32; 3]);
+        loop {
+            while node < first_leaf {
+                let a = self.axis[node] as usize;
+                let diff = q[a] - self.split[node];
+                let (near, far) = if diff < 0.0 {
+                    (2 * node + 1, 2 * node + 2)
+                } else {
+                    (2 * node + 2, 2 * node + 1)
+                };
+                let far_rd = rd - off[a] * off[a] + diff * diff;
+                if far_rd <= best.d2 * SLACK {
+                    let mut o = off;
+                    o[a] = diff;
+                    stack[sp] = (far as u32, far_rd, o);
+                    sp += 1;
+                }
+                node = near;
+            }
+            let leaf = node - first_leaf;
+            let (s, e) = (
+                self.leaf_start[leaf] as usize,
+                self.leaf_start[leaf + 1] as usize,
+            );
+            #[cfg(target_arch = "x86_64")]
+            if AVX512 {
+                // SAFETY: AVX512 is only set by nearest_run_avx512; s..e is
+                // a leaf of at most LEAF slots.
+                unsafe { self.scan_avx512(q, s, e, &mut best) };
+            } else {
+                self.scan_scalar(q, s, e, &mut best);
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            self.scan_scalar(q, s, e, &mut best);
+            loop {
+                if sp == 0 {
+                    return best;
+                }
+                sp -= 1;
+                let (n, r, o) = stack[sp];
+                if r <= best.d2 * SLACK {
+                    (node, rd, off) = (n as usize, r, o);
+                    break;
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn scan_scalar(&self, q: &[f32; 3], s: usize, e: usize, best: &mut Best) {
+        for slot in s..e {
+            let d = self.dist2(q, slot);
+            if d < best.d2 {
+                *best = Best {
+                    d2: d,
+                    slot: slot as u32,
+                };
+            }
+        }
+    }
+
+    /// [`LeafTree::scan_scalar`] 16 slots at a time: the same arithmetic,
+    /// so the same distances; the lowest slot wins a tie within the leaf.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn scan_avx512(&self, q: &[f32; 3], s: usize, e: usize, best: &mut Best) {
+        use std::arch::x86_64::*;
+        let (qx, qy, qz) = (
+            _mm512_set1_ps(q[0]),
+            _mm512_set1_ps(q[1]),
+            _mm512_set1_ps(q[2]),
+        );
+        let inf = _mm512_set1_ps(f32::INFINITY);
+        let mut j = s;
+        while j < e {
+            let lanes = (e - j).min(16);
+            let mask: __mmask16 = ((1u32 << lanes) - 1) as u16;
+            // SAFETY: lanes j..j + lanes are inside the columns.
+            let d = unsafe {
+                let dx = _mm512_sub_ps(qx, _mm512_maskz_loadu_ps(mask, self.x.as_ptr().add(j)));
+                let dy = _mm512_sub_ps(qy, _mm512_maskz_loadu_ps(mask, self.y.as_ptr().add(j)));
+                let dz = _mm512_sub_ps(qz, _mm512_maskz_loadu_ps(mask, self.z.as_ptr().add(j)));
+                let d = _mm512_add_ps(
+                    _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                    _mm512_mul_ps(dz, dz),
+                );
+                _mm512_mask_mov_ps(inf, mask, d)
+            };
+            let closer = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, _mm512_set1_ps(best.d2));
+            if closer != 0 {
+                let m = _mm512_reduce_min_ps(d);
+                let at = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(d, _mm512_set1_ps(m));
+                *best = Best {
+                    d2: m,
+                    slot: (j + at.trailing_zeros() as usize) as u32,
+                };
+            }
+            j += 16;
+        }
+    }
+}
+
+/// Splits every cell of one level at the median of the widest side of
+/// its box, level by level. The root's box is the points' bounding box; a
+/// child's is its parent's cut at the split (no pass over the points to
+/// measure it). The cells of a level are disjoint ranges of `items`
+/// (sizes as in [`cell_sizes`]) and are split in parallel. Returns each
+/// inner node's axis and split value (Eytzinger order).
+fn split_levels(items: &mut [Item], levels: u32) -> (Vec<u8>, Vec<f32>) {
+    let mut axis = Vec::with_capacity((1 << levels) - 1);
+    let mut split = Vec::with_capacity((1 << levels) - 1);
+    let mut root = Cell {
+        lo: [f32::INFINITY; 3],
+        hi: [f32::NEG_INFINITY; 3],
+    };
+    for it in items.iter() {
+        for a in 0..3 {
+            root.lo[a] = root.lo[a].min(it.p[a]);
+            root.hi[a] = root.hi[a].max(it.p[a]);
+        }
+    }
+    let mut boxes = vec![root];
+    for level in 0..levels {
+        let mut cells = Vec::with_capacity(1 << level);
+        let n = items.len();
+        let mut rest: &mut [Item] = items;
+        for m in cell_sizes(n, level) {
+            let (cell, tail) = rest.split_at_mut(m as usize);
+            cells.push(cell);
+            rest = tail;
+        }
+        let cuts: Vec<(u8, f32)> = cells
+            .into_par_iter()
+            .zip(&boxes)
+            .map(|(cell, b)| split_cell(cell, b))
+            .collect();
+        boxes = boxes
+            .iter()
+            .zip(&cuts)
+            .flat_map(|(b, &(a, v))| {
+                let (mut left, mut right) = (*b, *b);
+                left.hi[a as usize] = v;
+                right.lo[a as usize] = v;
+                [left, right]
+            })
+            .collect();
+        for (a, v) in cuts {
+            axis.push(a);
+            split.push(v);
+        }
+    }
+    (axis, split)
+}
+
+/// The box of a cell while building.
+#[derive(Clone, Copy)]
+struct Cell {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+/// Point counts of the `2^level` cells of a level: a cell of `m` points
+/// gives `m / 2` (rounded down) to its left child.
+fn cell_sizes(n: usize, level: u32) -> Vec<u32> {
+    let mut sizes = vec![n as u32];
+    for _ in 0..level {
+        sizes = sizes.iter().flat_map(|&m| [m / 2, m - m / 2]).collect();
+    }
+    sizes
+}
+
+/// Reorders `cell` so that its first half lies at or below the returned
+/// split value on the returned axis (the widest side of `b`) and the
+/// second half at or above it.
+fn split_cell(cell: &mut [Item], b: &Cell) -> (u8, f32) {
+    let a = (0..3)
+        .max_by(|&u, &v| (b.hi[u] - b.lo[u]).total_cmp(&(b.hi[v] - b.lo[v])))
+        .unwrap_or(0);
+    let mid = cell.len() / 2;
+    cell.select_nth_unstable_by(mid, |u, v| u.p[a].total_cmp(&v.p[a]));
+    (a as u8, cell[mid].p[a])
+}
+
+fn avx512_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Exhaustive search: the smallest squared distance, computed as the
+    /// tree computes it.
+    fn brute(points: &[[f32; 3]], q: &[f32; 3]) -> f32 {
+        points
+            .iter()
+            .map(|p| {
+                let (dx, dy, dz) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+                dx * dx + dy * dy + dz * dz
+            })
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// A small fixed-seed generator (tests print their seeds).
+    struct Lcg(u64);
+    impl Lcg {
+        fn unit(&mut self) -> f32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    /// Both leaf scans give brute force's distance for every query, and the
+    /// index they report is at that distance.
+    fn check(points: &[[f32; 3]], queries: &[[f32; 3]], what: &str) {
+        for tree in [LeafTree::build(points), LeafTree::build(points).portable()] {
+            let (mut idx, mut d2) = (vec![0u32; queries.len()], vec![0f32; queries.len()]);
+            tree.nearest_run(queries, &mut idx, &mut d2);
+            for (k, q) in queries.iter().enumerate() {
+                let want = brute(points, q);
+                assert_eq!(
+                    d2[k], want,
+                    "{what}, avx512 {}: query {k} {q:?}",
+                    tree.avx512
+                );
+                let p = points[idx[k] as usize];
+                assert_eq!(brute(&[p], q), want, "{what}: query {k}: index {}", idx[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn matches_brute_force_on_clouds_lines_duplicates_and_tiny_inputs() {
+        for seed in [3u64, 4, 5] {
+            println!("seed {seed}");
+            let mut r = Lcg(seed);
+            let n = 1 + (r.unit() * 5000.0) as usize;
+            let cloud: Vec<[f32; 3]> = (0..n)
+                .map(|_| {
+                    [
+                        r.unit() * 40.0 - 20.0,
+                        r.unit() * 40.0 - 20.0,
+                        r.unit() * 2.0,
+                    ]
+                })
+                .collect();
+            // Random order (no help from the hint) and a sorted, coherent run.
+            let mut qs: Vec<[f32; 3]> = (0..1500)
+                .map(|_| {
+                    [
+                        r.unit() * 50.0 - 25.0,
+                        r.unit() * 50.0 - 25.0,
+                        r.unit() * 4.0 - 1.0,
+                    ]
+                })
+                .collect();
+            check(&cloud, &qs, &format!("cloud of {n}, seed {seed}"));
+            qs.sort_by(|a, b| a[0].total_cmp(&b[0]));
+            check(&cloud, &qs, &format!("sorted queries, seed {seed}"));
+            check(&cloud, &cloud, &format!("self queries, seed {seed}"));
+        }
+        let line: Vec<[f32; 3]> = (0..1000).map(|i| [i as f32 * 0.01, 0.0, 0.0]).collect();
+        let qs: Vec<[f32; 3]> = (0..300)
+            .map(|i| [i as f32 * 0.037 - 1.0, 0.2, 0.0])
+            .collect();
+        check(&line, &qs, "points on a line");
+        let same = vec![[1.0f32, 2.0, 3.0]; 777];
+        check(&same, &qs, "777 identical points");
+        let mut mixed = same.clone();
+        mixed.extend(&line);
+        check(&mixed, &qs, "identical points and a line");
+        check(&[[0.5, 0.5, 0.5]], &qs, "one point");
+        check(&line[..LEAF + 1], &qs, "one leaf and one point");
+    }
+
+    #[test]
+    fn leaves_hold_at_most_leaf_points_and_every_point_once() {
+        for n in [1usize, 31, 32, 33, 64, 65, 1000, 4097] {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|i| [(i * 7 % 13) as f32, i as f32, 0.0])
+                .collect();
+            let t = LeafTree::build(&pts);
+            let sizes: Vec<u32> = t.leaf_start.windows(2).map(|w| w[1] - w[0]).collect();
+            assert!(
+                sizes.iter().all(|&m| (1..=LEAF as u32).contains(&m)),
+                "n {n}: {sizes:?}"
+            );
+            let mut seen = t.index.clone();
+            seen.sort();
+            assert_eq!(seen, (0..n as u32).collect::<Vec<_>>(), "n {n}");
+            for (slot, &i) in t.index.iter().enumerate() {
+                assert_eq!([t.x[slot], t.y[slot], t.z[slot]], pts[i as usize]);
+            }
+        }
+    }
+}
