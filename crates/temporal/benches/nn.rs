@@ -1,5 +1,7 @@
 //! Tree build, nearest-neighbour queries and the feature matrix on
-//! synthetic 64 x 2048 LiDAR frames (~128k points).
+//! synthetic 64 x 2048 LiDAR frames (~128k points); kiddo's tree on the
+//! same points in the same run for the ratio (`build_kiddo_rotated`,
+//! `query_all_kiddo_rotated`: what `FrameTree` used before).
 //! `cargo bench -p p2net-temporal --bench nn`
 
 use std::hint::black_box;
@@ -55,7 +57,33 @@ fn bench(c: &mut Criterion) {
                 .sum::<u64>()
         })
     });
-    g.bench_function("query_1thread_rotated", |b| {
+    // The previous implementation, for the same-run ratio: kiddo over the
+    // same rotated points, parallel chunks of 4096 queries in scan order.
+    let kiddo_rotated: Plain = Plain::new_from_slice(tree.points()).unwrap();
+    g.bench_function("query_all_kiddo_rotated", |b| {
+        use rayon::prelude::*;
+        b.iter(|| {
+            queries
+                .par_chunks(4096)
+                .map(|qs| {
+                    qs.iter()
+                        .map(|q| {
+                            kiddo_rotated
+                                .query(q)
+                                .nearest_one::<SquaredEuclidean<f32>>()
+                                .execute()
+                                .item as u64
+                        })
+                        .sum::<u64>()
+                })
+                .sum::<u64>()
+        })
+    });
+    g.bench_function("build_kiddo_rotated", |b| {
+        b.iter(|| Plain::new_from_slice(black_box(tree.points())).unwrap())
+    });
+    // One query at a time: no previous neighbour to start from.
+    g.bench_function("query_1thread_rotated_no_hint", |b| {
         b.iter(|| {
             queries
                 .iter()
