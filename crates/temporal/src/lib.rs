@@ -41,16 +41,20 @@
 //! `p2net features --prev K --neighbours k --spatial s --json` lists the
 //! column names (`u1.dx` .. `r_t`, `c0` .., `u1.n2.dx` .., `s1.dx` ..).
 //!
-//! Speed: kiddo splits the axes in turn, which suits LiDAR badly (ground
-//! and walls are axis-aligned planes); trees and queries therefore live in
-//! coordinates turned by [`tree_rotation`], which made queries about 3.5x
-//! faster on 64 x 2048 frames (`benches/nn.rs`; measured with a one-off single-thread probe). The
-//! tree of frame t is built while its queries run (`rayon::join`).
-//! Measured on `p2net simulate` output (64 x 2048, ~103k points, K = 2) on
-//! a 2-vCPU Xeon shared with other builds: ~65 ms CPU for align + nn and
-//! ~7 ms for the features per frame, all threads together (`p2net bench`
-//! reports CPU time beside wall time because wall time there mostly
-//! measures the other jobs).
+//! Speed: the nearest point of every query comes from our own kd-tree
+//! (`leaf_tree.rs`: median splits of each cell's widest side, leaf columns
+//! scanned with AVX-512, each query starting from the previous one's
+//! neighbour), the k nearest from kiddo's `ImmutableKdTree`, built on
+//! first use. kiddo splits the axes in turn, which suits LiDAR badly
+//! (ground and walls are axis-aligned planes), so both trees live in
+//! coordinates turned by [`tree_rotation`] (kiddo's queries about 3.5x
+//! faster on 64 x 2048 frames). The tree of frame t is built while its
+//! queries run (`rayon::join`). `benches/nn.rs` times our tree against
+//! kiddo's on the same points in one run: 15.1 vs 31.5 ms for the 129k
+//! queries of a synthetic 64 x 2048 frame (2 threads, loaded machine).
+//! `p2net bench` reports CPU time beside wall time because on a shared
+//! machine wall time mostly measures the other jobs: align + nn went from
+//! ~60 to ~38 ms CPU per simulated 104k-point frame with our tree.
 
 mod align;
 pub mod baselines;
