@@ -150,12 +150,17 @@ impl TrainProgress {
             }
             TrainEvent::Validating { epoch } => self.bar.set_message(format!("ep {epoch} val")),
             TrainEvent::Epoch(r) => self.line(format!(
-                "epoch {:>3}  loss {:.4}  lr {:.3e}  val mIoU {:.2} %  {:.1} s (val {:.1} s)  \
+                "epoch {:>3}  loss {:.4}  lr {:.3e}  {}  {:.1} s (val {:.1} s)  \
                  {:.0} points/s{}{}",
                 r.epoch,
                 r.loss,
                 r.lr,
-                100.0 * r.val_miou,
+                // NaN: a run without validation sequences.
+                if r.val_miou.is_nan() {
+                    "no validation".to_string()
+                } else {
+                    format!("val mIoU {:.2} %", 100.0 * r.val_miou)
+                },
                 r.seconds,
                 r.val_seconds,
                 r.points_per_s,

@@ -471,3 +471,50 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
     );
     std::fs::write(&path, text).unwrap();
 }
+
+/// Regression: a run without validation sequences printed "val mIoU NaN %"
+/// per epoch and "best validation mIoU NaN %" at the end.
+#[test]
+fn training_without_validation_says_so_instead_of_nan() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("data");
+    let s = tmp.path().join("scores");
+    run_ok(p2net().args([
+        "simulate",
+        "--out",
+        d.to_str().unwrap(),
+        "--sequences",
+        "00",
+        "--frames",
+        "3",
+        "--beams",
+        "8",
+        "--azimuth-steps",
+        "256",
+    ]));
+    write_noisy_scores(&d, &s, &["00"], 2);
+    let out = p2net()
+        .args([
+            "train",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--scores",
+            s.to_str().unwrap(),
+        ])
+        .args([
+            "--train", "00", "--val", "", "--epochs", "1", "--points", "500",
+        ])
+        .args([
+            "--hidden",
+            "16",
+            "--out",
+            tmp.path().join("run").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("no validation"), "{text}");
+    assert!(!text.contains("NaN"), "{text}");
+}
