@@ -18,16 +18,19 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use p2net_kitti::{Dataset, LabelConfig, atomic_write_bytes, parse_sequence_list};
-use p2net_models::{InferenceOptions, Which, load_inference};
-use p2net_temporal::bench::{BenchOptions, BenchReport, Stage, bench_sequence, machine, median};
-use p2net_temporal::{DEFAULT_PREV, FeatureLayout, Features, KnnVote, StreamStep, knn_vote};
+use p2net_kitti::{atomic_write_bytes, parse_sequence_list};
+use p2net_temporal::bench::machine;
 use serde::{Deserialize, Serialize};
 
 use crate::args;
-use crate::bench::{P2netStage, refine_total};
-use crate::common::{ConfigArg, one_sequence};
+use crate::common::ConfigArg;
 use crate::demo::{Step, claim_out_dir, run_step};
+
+mod report;
+mod timing;
+pub use report::PLOT_FILE;
+use report::{markdown, plot_against_k};
+use timing::time_row;
 
 /// The named variants: (name, `p2net train` flags). `paper` is the paper's
 /// configuration (K = 2, one neighbour per previous frame, no spatial).
@@ -386,125 +389,6 @@ fn steps(st: &Settings, args: &Args, p: &Paths, v: &Variant) -> Vec<Step> {
     steps
 }
 
-/// A baseline on each frame's correspondences.
-struct VoteStage {
-    method: &'static str,
-    knn: KnnVote,
-}
-
-impl Stage for VoteStage {
-    fn name(&self) -> &str {
-        "vote"
-    }
-    fn run(
-        &mut self,
-        step: &StreamStep,
-        _features: &Features,
-    ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-        let scores = match self.method {
-            "temporal-vote" => {
-                step.temporal_vote(p2net_refiner::RefinerOptions::default().max_dist)
-            }
-            _ => knn_vote(&step.current, &self.knn),
-        };
-        std::hint::black_box(scores);
-        Ok(())
-    }
-}
-
-/// The median over frames of a per-frame sum of stages.
-fn median_sum(r: &BenchReport, stages: &[&str], with_build: bool) -> Result<f64> {
-    let at: Vec<usize> = stages
-        .iter()
-        .map(|s| {
-            r.stages
-                .iter()
-                .position(|x| x == s)
-                .with_context(|| format!("internal: no stage {s}"))
-        })
-        .collect::<Result<_>>()?;
-    let per_frame: Vec<f64> = r
-        .per_frame
-        .iter()
-        .map(|t| {
-            at.iter().map(|&i| t.ms[i]).sum::<f64>() + if with_build { t.nn_build_ms } else { 0.0 }
-        })
-        .collect();
-    Ok(median(&per_frame))
-}
-
-/// ms per frame and parameters of a row ([`TIMING`]), and its feature.
-fn time_row(
-    args: &Args,
-    p: &Paths,
-    config: &LabelConfig,
-    v: &Variant,
-) -> Result<(f64, u64, Option<FeatureLayout>)> {
-    let q = config.num_classes();
-    let ds = Dataset::open(&args.dataset)?;
-    let scores = Dataset::open(&args.scores)?;
-    let test = parse_sequence_list(&args.test)?;
-    let seq = one_sequence(&ds, &test[0])?;
-    let poses = seq.poses()?;
-    let opts = |layout| BenchOptions {
-        q,
-        layout,
-        max_frames: Some(args.bench_frames),
-    };
-    let vote = |method| -> Box<dyn Stage> {
-        Box::new(VoteStage {
-            method,
-            knn: KnnVote::default(),
-        })
-    };
-    Ok(match v {
-        Variant::Baseline("none") => (0.0, 0, None),
-        Variant::Baseline(m) => {
-            let layout = FeatureLayout::paper(if *m == "temporal-vote" {
-                DEFAULT_PREV
-            } else {
-                1
-            });
-            let r = bench_sequence(
-                &seq,
-                &poses,
-                Some(&scores),
-                opts(layout),
-                &mut [vote(m)],
-                |_| {},
-            )?;
-            let ms = if *m == "temporal-vote" {
-                median_sum(&r, &["align", "nn", "vote"], false)?
-            } else {
-                median_sum(&r, &["vote"], true)?
-            };
-            (ms, 0, None)
-        }
-        Variant::P2net { name, .. } => {
-            let device = p2net_models::device_from_name(&args.device)?;
-            let (rc, net) = load_inference(
-                &p.run(name),
-                Which::Best,
-                q,
-                &config.fingerprint(),
-                &device,
-                &InferenceOptions::default(),
-            )?;
-            let stage: Box<dyn Stage> = Box::new(P2netStage::reference(net, config));
-            let r = bench_sequence(
-                &seq,
-                &poses,
-                Some(&scores),
-                opts(rc.net.layout()),
-                &mut [stage],
-                |_| {},
-            )?;
-            let ms = refine_total(&r, "p2net").context("internal: no p2net stage")?;
-            (ms, rc.net.parameters(), Some(rc.net.layout()))
-        }
-    })
-}
-
 pub fn run(args: Args) -> Result<()> {
     let config = args.config.load()?;
     let variants = parse_variants(args.variants.as_deref())?;
@@ -607,95 +491,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     Ok(())
 }
-
-/// The plot of mIoU against K, where at least two rows have the paper's
-/// feature with different K.
-pub const PLOT_FILE: &str = "ablation-prev.png";
-
-/// mIoU against K of the rows with the paper's feature (one neighbour per
-/// previous frame, no spatial), the baselines as dashed levels; `None`
-/// with fewer than two such K.
-fn plot_against_k(rows: &[Row]) -> Option<image::RgbImage> {
-    let curve: Vec<(f64, f64)> = rows
-        .iter()
-        .filter(|r| r.neighbours == Some(1) && r.spatial == Some(0))
-        .filter_map(|r| r.prev.map(|k| (k as f64, r.miou)))
-        .collect();
-    let mut ks: Vec<u64> = curve.iter().map(|p| p.0 as u64).collect();
-    ks.sort_unstable();
-    ks.dedup();
-    if ks.len() < 2 {
-        return None;
-    }
-    let mut series = vec![p2net_viz::Series {
-        name: "P2Net (paper feature)".into(),
-        points: curve,
-        horizontal: false,
-    }];
-    for r in rows.iter().filter(|r| r.prev.is_none()) {
-        series.push(p2net_viz::Series {
-            name: r.name.clone(),
-            points: vec![(0.0, r.miou)],
-            horizontal: true,
-        });
-    }
-    Some(p2net_viz::line_plot(
-        "mIoU against previous frames K (test sequences)",
-        "K previous frames",
-        "mIoU %",
-        &series,
-    ))
-}
-
-/// `ablation.md`: one table, mIoU and IoU in percent.
-fn markdown(rows: &[Row], st: &Settings, machine: &str) -> String {
-    let paper = rows.iter().find(|r| r.name == "paper").map(|r| r.miou);
-    let mut out = String::from("# P²Net ablation\n\n");
-    out.push_str(&format!(
-        "Test sequences {} (official metric), trained on {} (validation {}), {} epochs, {} points per step, lr {} x {}^epoch, seed {}, hidden {:?}; data {}, scores {}.\n\n",
-        st.test, st.train, if st.val.is_empty() { "none" } else { &st.val }, st.epochs, st.points, st.lr, st.lr_decay, st.seed, st.hidden, st.dataset, st.scores
-    ));
-    out.push_str(&format!("Time: {TIMING}. Machine: {machine}.\n\n"));
-    if plot_against_k(rows).is_some() {
-        out.push_str(&format!("![mIoU against K]({PLOT_FILE})\n\n"));
-    }
-    let classes: Vec<String> = rows
-        .first()
-        .map(|r| r.iou.keys().cloned().collect())
-        .unwrap_or_default();
-    out.push_str("| name | flags | mIoU | vs paper | ms/frame | params |");
-    for c in &classes {
-        out.push_str(&format!(" {c} |"));
-    }
-    out.push_str("\n|---|---|---:|---:|---:|---:|");
-    out.push_str(&"---:|".repeat(classes.len()));
-    out.push('\n');
-    for r in rows {
-        let delta = match paper {
-            Some(p) if r.name != "paper" => format!("{:+.2}", 100.0 * (r.miou - p)),
-            _ => String::new(),
-        };
-        out.push_str(&format!(
-            "| {} | {} | {:.2} | {delta} | {:.1} | {} |",
-            r.name,
-            if r.flags.is_empty() {
-                "(defaults)"
-            } else {
-                &r.flags
-            },
-            100.0 * r.miou,
-            r.ms_per_frame,
-            r.params
-        ));
-        for c in &classes {
-            let v = r.iou.get(c).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
-            out.push_str(&format!(" {:.1} |", 100.0 * v));
-        }
-        out.push('\n');
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
