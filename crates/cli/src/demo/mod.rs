@@ -2,14 +2,15 @@
 //! existing SemanticKITTI-layout one (`--dataset`: `p2net info` checks it
 //! first, then `p2net subset` links the frames the demo uses under `--out`).
 //!
-//! The demo is a list of named [`Step`]s ([`plan`]), each one of this
+//! The demo is a list of named [`Step`]s ([`plan()`], `plan.rs`), each one of this
 //! binary's own subcommands run in a child process as a user would run it,
 //! composing through the SemanticKITTI-layout files under `--out`; one small
 //! loop ([`run`]) runs them. A step that finished is recorded in
 //! `--out/.done/KEY` with its stdout, so running the demo again after an
 //! interruption continues where it stopped. To add a stage, add a step to
-//! [`plan`]; its stdout is available to the report under its key.
+//! [`plan()`]; its stdout is available to the report under its key.
 
+mod plan;
 mod report;
 
 use std::collections::BTreeMap;
@@ -25,6 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::args;
 use crate::render::{figure_image, load_figure_data};
+use plan::{METHODS, ablation_section, eval_key, plan};
 use report::Report;
 
 #[derive(clap::Args)]
@@ -279,21 +281,6 @@ impl Step {
     }
 }
 
-/// The methods every segmenter's scores are refined with; `p2net-fast` is
-/// P²Net with `--precision auto --skip auto` (AMX int8 or bf16 where the
-/// CPU has it, settled points skipped by the calibrated rule).
-const METHODS: [&str; 4] = ["none", "temporal-vote", "p2net", "p2net-fast"];
-
-/// `p2net refine` flags of a demo method.
-fn method_flags(method: &str) -> &'static [&'static str] {
-    match method {
-        "none" => &["--method", "none"],
-        "temporal-vote" => &["--method", "temporal-vote"],
-        "p2net" => &["--method", "p2net"],
-        _ => &["--method", "p2net", "--precision", "auto", "--skip", "auto"],
-    }
-}
-
 /// Where the demo's files go under `--out`.
 struct Paths {
     out: PathBuf,
@@ -321,316 +308,6 @@ impl Paths {
     fn refined(&self, seg: &str, method: &str) -> PathBuf {
         self.at(&format!("refined/{seg}/{method}"))
     }
-}
-
-/// Every step of the demo, in order.
-fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
-    let mut steps = match &st.dataset {
-        None => simulate_steps(st, p),
-        Some(ds) => dataset_steps(st, ds, p),
-    };
-    for seg in &st.segmenters {
-        steps.extend(segmenter_steps(st, p, seg));
-    }
-    steps.extend(cross_steps(st, p));
-    steps.push(bench_step(st, p));
-    steps.push(ablation_step(st, p));
-    steps
-}
-
-/// The variants the demo's ablation trains (besides `paper` and the
-/// baselines, which `p2net ablate` always has).
-const ABLATION_VARIANTS: &str = "prev1,prev3,neighbours3,spatial8";
-/// Its hidden widths: a small network, so that the study fits in the
-/// demo's time (the same for every variant).
-const ABLATION_HIDDEN: &str = "128,256,128";
-
-/// `p2net ablate` on the first segmenter's scores with a small budget:
-/// half the demo's P²Net epochs, small hidden widths.
-fn ablation_step(st: &Settings, p: &Paths) -> Step {
-    let seg = &st.segmenters[0];
-    Step::new(
-        "ablate",
-        format!("ablation of P²Net variants on {seg} scores (small budget)"),
-        "ablate",
-    )
-    .arg("--dataset", p.data().display())
-    .arg("--scores", p.scores(seg).display())
-    .arg("--train", &st.train)
-    .arg("--val", &st.val)
-    .arg("--test", &st.test)
-    .arg("--out", p.at("ablation").display())
-    .arg("--variants", ABLATION_VARIANTS)
-    .arg("--epochs", st.p2net_epochs.div_ceil(2))
-    .arg("--points", st.p2net_points)
-    .arg("--lr", st.p2net_lr)
-    .arg("--seed", st.seed)
-    .arg("--hidden", ABLATION_HIDDEN)
-    .arg("--val-stride", st.val_stride)
-    .arg("--bench-frames", 3)
-    .arg("--device", &st.device)
-    .switch("--json")
-}
-
-/// The report's ablation section: `ablation/ablation.md` under a
-/// subheading, its plot linked from the report's directory.
-fn ablation_section(p: &Paths, seg: &str) -> Result<String> {
-    let md = std::fs::read_to_string(p.at("ablation/ablation.md"))
-        .context("reading the ablation's table")?;
-    let body = md.split_once('\n').map_or("", |(_, rest)| rest);
-    Ok(format!(
-        "\n## Ablation: P²Net variants on {seg} scores (simulated data, small budget)\n\n\
-         `p2net ablate` with `--hidden {ABLATION_HIDDEN}` and half the epochs above, so its \
-         `paper` row is not the P²Net row of Table III.\n{}",
-        body.replace("](ablation-prev.png)", "](ablation/ablation-prev.png)")
-    ))
-}
-
-/// `p2net info` first: a problem in the dataset stops the demo here,
-/// before any training, with the file named. Then the frames the demo uses
-/// are linked under `data/`, so that every later step is the same as on
-/// simulated data.
-fn dataset_steps(st: &Settings, ds: &DatasetSettings, p: &Paths) -> Vec<Step> {
-    let mut subset = Step::new(
-        "subset",
-        format!(
-            "link the scans used (stride {}, at most {} per sequence)",
-            ds.frame_stride,
-            ds.max_frames.map_or("all".to_string(), |n| n.to_string())
-        ),
-        "subset",
-    )
-    .arg("--dataset", ds.root.display())
-    .arg("--sequences", st.all_sequences())
-    .arg("--out", p.data().display())
-    .arg("--frame-stride", ds.frame_stride)
-    .switch("--json");
-    if let Some(n) = ds.max_frames {
-        subset = subset.arg("--max-frames", n);
-    }
-    vec![
-        Step::new("info", "check the dataset (p2net info)", "info")
-            .arg("--dataset", ds.root.display())
-            .arg("--sequences", st.all_sequences()),
-        subset,
-    ]
-}
-
-fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
-    vec![
-        Step::new("simulate", "simulate train/val/test sequences", "simulate")
-            .arg("--out", p.data().display())
-            .arg("--sequences", st.all_sequences())
-            .arg("--frames", st.frames.unwrap_or_default())
-            .arg("--seed", st.seed)
-            .arg("--beams", st.beams.unwrap_or_default())
-            .arg("--azimuth-steps", st.azimuth_steps.unwrap_or_default()),
-        Step::new(
-            "simulate-bench",
-            "simulate a 64-beam sequence for timing",
-            "simulate",
-        )
-        .arg("--out", p.bench_data().display())
-        .arg("--sequences", &st.bench_sequence)
-        .arg("--frames", st.bench_frames)
-        .arg("--seed", st.seed)
-        .arg("--beams", 64)
-        .arg("--azimuth-steps", 2048),
-    ]
-}
-
-/// Train a segmenter, score every sequence with it, train P²Net on its
-/// scores, refine the test sequences with every method and evaluate.
-fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
-    let run_dir = p.run(seg);
-    let mut train = Step::new(format!("train-{seg}"), format!("train {seg}"), "train-base")
-        .arg("--arch", seg)
-        .arg("--dataset", p.data().display())
-        .arg("--train", &st.train)
-        .arg("--val", &st.val)
-        .arg("--out", run_dir.display())
-        .arg("--points", st.base_points)
-        .arg("--epochs", st.base_epochs)
-        .arg("--val-stride", st.val_stride)
-        .arg("--seed", st.seed)
-        .arg("--width", st.base_width)
-        .arg("--device", &st.device)
-        .resumes(&run_dir);
-    if seg == "pointnet2" {
-        train = train
-            .arg("--levels", st.pointnet2_levels)
-            .arg("--npoint-scale", st.pointnet2_npoint_scale);
-    }
-    let p2net_run = p.run(&format!("p2net-{seg}"));
-    let mut steps = vec![
-        train,
-        Step::new(
-            format!("predict-{seg}"),
-            format!("{seg}: scores for every point of every sequence"),
-            "predict",
-        )
-        .arg("--model", run_dir.display())
-        .arg("--dataset", p.data().display())
-        .arg("--sequences", st.all_sequences())
-        .arg("--out", p.scores(seg).display())
-        .arg("--device", &st.device),
-        Step::new(
-            format!("train-p2net-{seg}"),
-            format!("train P²Net on {seg} scores"),
-            "train",
-        )
-        .arg("--dataset", p.data().display())
-        .arg("--scores", p.scores(seg).display())
-        .arg("--train", &st.train)
-        .arg("--val", &st.val)
-        .arg("--out", p2net_run.display())
-        .arg("--prev", st.prev)
-        .arg("--points", st.p2net_points)
-        .arg("--epochs", st.p2net_epochs)
-        .arg("--lr", st.p2net_lr)
-        .arg("--val-stride", st.val_stride)
-        .arg("--seed", st.seed)
-        .arg("--device", &st.device)
-        .resumes(&p2net_run),
-        Step::new(
-            format!("calibrate-p2net-{seg}"),
-            format!(
-                "P²Net on {seg} scores: int8 ranges and the skip rule on the validation sequence"
-            ),
-            "calibrate",
-        )
-        .arg("--model", p2net_run.display())
-        .arg("--dataset", p.data().display())
-        .arg("--scores", p.scores(seg).display())
-        .arg("--frame-stride", st.val_stride)
-        .switch("--json"),
-    ];
-    if st.simulated() {
-        steps.insert(
-            2,
-            Step::new(
-                format!("bench-predict-{seg}"),
-                format!("{seg}: scores of the 64-beam timing sequence"),
-                "predict",
-            )
-            .arg("--model", run_dir.display())
-            .arg("--dataset", p.bench_data().display())
-            .arg("--sequences", &st.bench_sequence)
-            .arg("--out", p.bench_scores(seg).display())
-            .arg("--device", &st.device),
-        );
-    }
-    for method in METHODS {
-        let trained_on = method.starts_with("p2net").then_some(seg);
-        steps.extend(refine_and_eval(st, p, seg, method, trained_on));
-    }
-    steps
-}
-
-/// The paper's cross-segmenter rows: each segmenter's test scores refined
-/// by the P²Net trained on every other segmenter's scores (float32).
-fn cross_steps(st: &Settings, p: &Paths) -> Vec<Step> {
-    let mut steps = Vec::new();
-    for seg in &st.segmenters {
-        for other in st.segmenters.iter().filter(|o| *o != seg) {
-            steps.extend(refine_and_eval(st, p, seg, "p2net", Some(other)));
-        }
-    }
-    steps
-}
-
-/// Refine `seg`'s test scores with `method` (P²Net methods: the P²Net
-/// trained on `trained_on`'s scores), then the official metric.
-fn refine_and_eval(
-    st: &Settings,
-    p: &Paths,
-    seg: &str,
-    method: &str,
-    trained_on: Option<&str>,
-) -> Vec<Step> {
-    let name = method_name(seg, method, trained_on);
-    let refined = p.refined(seg, &name);
-    let mut refine = Step::new(
-        format!("refine-{seg}-{name}"),
-        match trained_on {
-            Some(t) if t != seg => {
-                format!("{seg}: refine test sequences with P²Net trained on {t} scores")
-            }
-            _ => format!("{seg}: refine test sequences with {method}"),
-        },
-        "refine",
-    )
-    .arg("--dataset", p.data().display())
-    .arg("--scores", p.scores(seg).display())
-    .arg("--sequences", &st.test)
-    .arg("--out", refined.display())
-    .arg("--device", &st.device);
-    refine
-        .args
-        .extend(method_flags(method).iter().map(|s| s.to_string()));
-    if let Some(t) = trained_on {
-        refine = refine.arg("--model", p.run(&format!("p2net-{t}")).display());
-    }
-    let eval = Step::new(
-        eval_key(seg, method, trained_on),
-        format!("{seg} + {name}: official metric"),
-        "eval",
-    )
-    .switch("--json")
-    .arg("--dataset", p.data().display())
-    .arg("--predictions", refined.display())
-    .arg("--sequences", &st.test);
-    vec![refine, eval]
-}
-
-/// A method's name in keys and directories: the method, with the other
-/// segmenter added where a P²Net was trained on another's scores
-/// (`p2net-trained-on-pointnet2`).
-fn method_name(seg: &str, method: &str, trained_on: Option<&str>) -> String {
-    match trained_on {
-        Some(t) if t != seg => format!("{method}-trained-on-{t}"),
-        _ => method.to_string(),
-    }
-}
-
-fn eval_key(seg: &str, method: &str, trained_on: Option<&str>) -> String {
-    format!("eval-{seg}-{}", method_name(seg, method, trained_on))
-}
-
-/// Time every stage with the first segmenter's scores and P²Net, and
-/// every segmenter: on the simulated 64-beam sequence, or on the first
-/// test sequence of `--dataset` (its first `bench_frames` frames).
-fn bench_step(st: &Settings, p: &Paths) -> Step {
-    let first = &st.segmenters[0];
-    let (title, data, scores) = if st.simulated() {
-        (
-            "time every stage per 64-beam frame",
-            p.bench_data(),
-            p.bench_scores(first),
-        )
-    } else {
-        (
-            "time every stage per frame of the first test sequence",
-            p.data(),
-            p.scores(first),
-        )
-    };
-    let mut step = Step::new("bench", title, "bench")
-        .arg("--dataset", data.display())
-        .arg("--sequence", &st.bench_sequence)
-        .arg("--scores", scores.display())
-        .arg("--model", p.run(&format!("p2net-{first}")).display())
-        .arg("--device", &st.device)
-        .arg("--precision", "auto")
-        .arg("--skip", "auto")
-        .switch("--json");
-    if !st.simulated() {
-        step = step.arg("--frames", st.bench_frames);
-    }
-    for seg in &st.segmenters {
-        step = step.arg("--segmenter", p.run(seg).display());
-    }
-    step
 }
 
 /// What running the steps gave: each step's stdout by key, and the wall
