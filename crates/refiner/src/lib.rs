@@ -28,6 +28,8 @@
 //! # Ok::<(), p2net_refiner::RefinerError>(())
 //! ```
 
+mod error;
+mod pose;
 mod sequence;
 
 use std::path::Path;
@@ -36,14 +38,14 @@ use std::sync::Arc;
 use glam::DMat4;
 use p2net_kitti::{LabelConfig, Scan, Scores};
 use p2net_models::{
-    FoldedNet, InferenceNet, InferenceOptions, ModelError, RunConfig, Which, device_from_name,
-    load_inference,
+    FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, device_from_name, load_inference,
 };
 use p2net_temporal::{
-    CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, TemporalError,
-    knn_vote,
+    CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, knn_vote,
 };
 
+pub use error::{RefinerError, Result};
+pub use pose::{check_rigid, world_from_velo_kitti};
 pub use sequence::{SequenceFrame, prepare_sequence, refine_sequence};
 
 /// How the scores are refined; the same choice as `p2net refine --method`.
@@ -137,98 +139,6 @@ impl Default for RefinerOptions {
             config: LabelConfig::semantic_kitti(),
         }
     }
-}
-
-/// What can go wrong. Errors about a frame name it (its label).
-#[derive(Debug, thiserror::Error)]
-pub enum RefinerError {
-    #[error("method {0} needs a model: the run directory of `p2net train`")]
-    NeedsModel(Method),
-    #[error("{what}: {msg}")]
-    Option { what: String, msg: String },
-    #[error("{what}: the frame has no points; refining needs at least one")]
-    EmptyFrame { what: String },
-    #[error("{what}: {got} classes per point, but the label config has {expected} train ids")]
-    WrongClasses {
-        what: String,
-        got: usize,
-        expected: usize,
-    },
-    #[error("{what}: {msg}")]
-    Shape { what: String, msg: String },
-    #[error("{what}: {msg}")]
-    NonFinite { what: String, msg: String },
-    #[error("{what}: world_from_velo is not a rigid transform: {msg}")]
-    NotRigid { what: String, msg: String },
-    #[error(transparent)]
-    Temporal(#[from] TemporalError),
-    #[error(transparent)]
-    Model(#[from] ModelError),
-    #[error(transparent)]
-    Kitti(#[from] p2net_kitti::KittiError),
-}
-
-impl RefinerError {
-    /// Whether the error is about reading or writing a file (the Python
-    /// package raises `OSError` for these, `ValueError` for the rest).
-    pub fn is_io(&self) -> bool {
-        matches!(
-            self,
-            RefinerError::Kitti(p2net_kitti::KittiError::Io { .. })
-                | RefinerError::Temporal(TemporalError::Kitti(p2net_kitti::KittiError::Io { .. }))
-                | RefinerError::Model(ModelError::Io { .. })
-        ) || matches!(self, RefinerError::Model(ModelError::File { msg, .. })
-            if msg.contains("not found"))
-    }
-}
-
-pub type Result<T, E = RefinerError> = std::result::Result<T, E>;
-
-/// `world_from_velo` of a KITTI pose: `Tr^-1 * P * Tr` (FORMATS.md §6),
-/// with `P` = `world_cam_from_cam` (a line of `poses.txt`) and `Tr` =
-/// `cam_from_velo` (`calib.txt`).
-pub fn world_from_velo_kitti(world_cam_from_cam: DMat4, cam_from_velo: DMat4) -> DMat4 {
-    p2net_kitti::SequencePoses::new(cam_from_velo, &[world_cam_from_cam]).world_from_velo(0)
-}
-
-/// Largest deviation from a rotation that a pose may have: poses.txt holds
-/// about 9 significant digits, so a real rotation is orthonormal to ~1e-8.
-const RIGID_TOLERANCE: f64 = 1e-4;
-
-/// Refuses a pose with non-finite entries, a last row other than
-/// `[0 0 0 1]`, or a 3x3 part that is not a rotation.
-pub fn check_rigid(what: &str, pose: &DMat4) -> Result<()> {
-    let err = |msg: String| RefinerError::NotRigid {
-        what: what.to_string(),
-        msg,
-    };
-    let cols = pose.to_cols_array_2d();
-    if cols.iter().flatten().any(|v| !v.is_finite()) {
-        return Err(err("it has a non-finite entry".into()));
-    }
-    let last_row = [cols[0][3], cols[1][3], cols[2][3], cols[3][3]];
-    if last_row
-        .iter()
-        .zip([0.0, 0.0, 0.0, 1.0])
-        .any(|(a, b)| (a - b).abs() > RIGID_TOLERANCE)
-    {
-        return Err(err(format!("last row is {last_row:?}, not [0, 0, 0, 1]")));
-    }
-    let r = glam::DMat3::from_mat4(*pose);
-    let gram = r.transpose() * r;
-    let dev = (gram - glam::DMat3::IDENTITY)
-        .to_cols_array()
-        .iter()
-        .fold(0.0f64, |m, v| m.max(v.abs()));
-    if dev > RIGID_TOLERANCE {
-        return Err(err(format!(
-            "R^T R differs from the identity by {dev:.3e} (scaled or sheared)"
-        )));
-    }
-    if r.determinant() < 0.0 {
-        return Err(err("the rotation part is a reflection (det < 0)".into()));
-    }
-    Ok(())
 }
 
 /// One frame as it arrives.
