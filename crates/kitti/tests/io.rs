@@ -1,5 +1,9 @@
 //! Round trips of every file type, the pose maths, and the errors that
 //! bad files must give.
+//!
+//! Longer than the ~600 lines the project aims for: one test per file type
+//! and per refusal, all on the same small fixtures and helpers below, so a
+//! format's round trip and its refusals stay side by side.
 
 use std::path::Path;
 
