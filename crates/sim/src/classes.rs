@@ -1,5 +1,11 @@
 //! Raw SemanticKITTI ids written by the simulator.
 
+/// Unlabelled points: what the annotators left out, mostly far
+/// background (train id 0, not scored).
+pub const UNLABELED: u32 = 0;
+/// Unlabelled clutter near the road (bins, boxes, benches; train id 0).
+pub const OTHER_OBJECT: u32 = 99;
+
 pub const ROAD: u32 = 40;
 pub const LANE_MARKING: u32 = 60;
 pub const PARKING: u32 = 44;

@@ -95,7 +95,7 @@ impl Default for SimConfig {
             fov_down_deg: -24.8,
             beam_layout: BeamLayout::TwoBlock,
             range_noise_m: 0.015,
-            dropout: 0.02,
+            dropout: 0.005,
         }
     }
 }

@@ -84,16 +84,16 @@ struct Active<'a> {
 }
 
 /// The box the ego vehicle occupies in the Velodyne frame: returns from it
-/// are removed (and it hides what is behind it).
-pub(crate) fn ego_boxes() -> [Aabb; 2] {
+/// are removed (and it hides what is behind it). The sensor sits on a roof
+/// rack well above the car, so only the body below the bonnet and boot line
+/// (0.7 m above the road) masks rays: the real scans lose the lowest two or
+/// three beams to the front and back only, and keep them to the sides.
+pub(crate) fn ego_boxes() -> [Aabb; 1] {
     let h = crate::scene::SENSOR_HEIGHT;
-    [
-        Aabb::new(
-            Vec3::new(-2.9, -0.95, -h + 0.25),
-            Vec3::new(1.9, 0.95, -0.95),
-        ),
-        Aabb::new(Vec3::new(-1.7, -0.85, -0.95), Vec3::new(0.5, 0.85, -0.38)),
-    ]
+    [Aabb::new(
+        Vec3::new(-2.7, -0.9, -h + 0.25),
+        Vec3::new(2.4, 0.9, -h + 0.72),
+    )]
 }
 
 fn normal(t: &Triangle) -> Vec3 {
@@ -229,15 +229,13 @@ impl Caster<'_> {
         }
         let mut rng = HashRng::new(frame_key, ray, 0x5A5A);
         let rel = t / self.cfg.max_range;
-        let base = surface.remission * (1.0 + 0.12 * rng.normal_fast());
-        let remission = (base * (0.3 + 0.7 * cos) * (1.0 - 0.35 * rel) + 0.015 * rng.normal_fast())
-            .clamp(0.0, 1.0);
+        let remission = remission(surface.remission, cos, t, &mut rng);
         let grazing = (1.0 - cos).powi(8);
         let p_drop = self.cfg.dropout
             + surface.extra_dropout
-            + 0.4 * grazing
+            + 0.05 * grazing
             + 0.3 * rel * rel * rel
-            + if remission < 0.03 { 0.3 } else { 0.0 };
+            + near_loss(t);
         if rng.uniform() < p_drop {
             return None;
         }
@@ -251,5 +249,38 @@ impl Caster<'_> {
             remission,
             label: surface.label,
         })
+    }
+}
+
+/// The extra loss of returns nearer than 5.5 m. The real frames hold about
+/// half the returns within 5 m that their beam pattern predicts (the
+/// lowest lasers see the ground there, and read weaker).
+fn near_loss(t: f32) -> f32 {
+    0.45 * ((5.5 - t) / 1.0).clamp(0.0, 1.0)
+}
+
+/// Returns weaker than this read as remission 0, as in the real scans
+/// (a tenth of their points: dark car paint, glass, far things).
+const REMISSION_FLOOR: f32 = 0.07;
+/// Remission halves at about this range (metres): beyond 60 m nearly every
+/// real return reads 0, between 40 and 60 m half of them.
+const REMISSION_FALLOFF_M: f32 = 36.0;
+/// Share of returns without a remission reading at any range (the real
+/// frames' near returns read 0 about one time in twenty).
+const REMISSION_MISSING: f32 = 0.03;
+
+/// The remission of one return from a material of base remission `base`
+/// at incidence cosine `cos` and range `t` metres. KITTI's remission hardly
+/// depends on the incidence angle (the ground at grazing incidence reads
+/// like a wall), falls steeply beyond 30 m, and scatters by about a quarter
+/// from point to point on one surface.
+fn remission(base: f32, cos: f32, t: f32, rng: &mut HashRng) -> f32 {
+    let falloff = 1.0 / (1.0 + (t / REMISSION_FALLOFF_M).powi(4));
+    let v = base * (1.0 + 0.22 * rng.normal_fast()) * (0.85 + 0.15 * cos) * falloff
+        + 0.02 * rng.normal_fast();
+    if v < REMISSION_FLOOR || rng.uniform() < REMISSION_MISSING {
+        0.0
+    } else {
+        v.min(1.0)
     }
 }

@@ -153,7 +153,7 @@ pub(super) fn building(
     depth: f32,
     z: f32,
 ) {
-    let s = b.surf_r(BUILDING, 0.12, 0.45);
+    let s = b.surf_r(BUILDING, 0.36, 0.62);
     let glass = b.glass();
     let height = b.r(4.0, 17.0);
     let sm = s0 + w / 2.0;

@@ -13,7 +13,7 @@ pub(super) fn fence_along(
     d: f32,
     z: f32,
 ) {
-    let s = b.surf_r(FENCE, 0.2, 0.5);
+    let s = b.surf_r(FENCE, 0.3, 0.5);
     let h = b.r(0.9, 2.0);
     let picket = b.p(0.5);
     let mut x = s0;
@@ -89,60 +89,38 @@ pub(super) fn side_objects(
         if zs1 - zs0 < 2.0 {
             continue;
         }
-        let near_ego = zs1 > s_ego - 10.0 && zone.s0 < s_ego + 10.0 && sg < 0.0;
+        // the forced zone (see FORCED_AHEAD)
+        let forced_s = s_ego + FORCED_AHEAD;
+        let near_ego = sg < 0.0 && zone.s0 <= forced_s && zs1 > forced_s;
 
         // parked vehicles
-        if zone.parking {
+        if zone.parked {
+            // One of each parked kind, the big ones last.
             let mut forced = if near_ego {
-                vec![
-                    Thing::Car,
-                    Thing::Car,
-                    Thing::Motorcycle,
-                    Thing::Car,
-                    Thing::Truck,
-                    Thing::Car,
-                    Thing::Car,
-                    Thing::Bus,
-                ]
+                vec![Thing::Car, Thing::Motorcycle, Thing::Truck, Thing::Bus]
             } else {
                 Vec::new()
             };
             let mut x = if near_ego {
-                s_ego - 4.0
+                zs0 + 6.0
             } else {
                 zs0 + b.r(1.0, 6.0)
             };
-            if near_ego {
-                // a few cars behind the start, too
-                let mut y = s_ego - 8.0;
-                while y > zs0 + 3.0 {
-                    let t = Thing::Car;
-                    place_parked(
-                        b,
-                        road,
-                        sg,
-                        y - t.length() / 2.0,
-                        lane_w + side.park_w / 2.0,
-                        0.0,
-                        park_yaw,
-                        t,
-                    );
-                    y -= t.length() + b.r(0.6, 4.0);
-                }
-            }
             while x < zs1 - 5.0 {
                 let thing = if !forced.is_empty() {
                     forced.remove(0)
                 } else {
                     let u = b.r(0.0, 1.0);
-                    if u < 0.22 {
-                        x += b.r(4.0, 12.0); // empty space
+                    // Real parking lanes are half empty: cars are 2.3 % of
+                    // the real points.
+                    if u < 0.5 {
+                        x += b.r(8.0, 25.0); // empty space
                         continue;
-                    } else if u < 0.8 {
+                    } else if u < 0.88 {
                         Thing::Car
-                    } else if u < 0.87 {
-                        Thing::Truck
                     } else if u < 0.92 {
+                        Thing::Truck
+                    } else if u < 0.95 {
                         Thing::Bus
                     } else {
                         Thing::Motorcycle
@@ -155,14 +133,18 @@ pub(super) fn side_objects(
                 let d = lane_w + side.park_w / 2.0 + b.r(-0.15, 0.15);
                 let yaw = park_yaw + b.r(-0.03, 0.03);
                 place_parked(b, road, sg, x + l / 2.0, d, 0.0, yaw, thing);
-                x += l + b.r(0.6, 3.5);
+                x += l + if near_ego && !forced.is_empty() {
+                    b.r(3.0, 6.0)
+                } else {
+                    b.r(1.0, 6.0)
+                };
             }
         }
 
         // street lights and signs near the kerb
         let mut x = zs0 + b.r(2.0, 20.0);
         while x < zs1 {
-            let s_pole = b.surf_r(POLE, 0.22, 0.4);
+            let s_pole = b.surf_r(POLE, 0.05, 0.4);
             let xf = road.frame(x, sg * (k + 0.35), z_walk, 0.0);
             let h = b.r(6.0, 9.0);
             let r = b.r(0.07, 0.12);
@@ -178,11 +160,11 @@ pub(super) fn side_objects(
         }
         let mut x = zs0 + b.r(5.0, 30.0);
         if near_ego {
-            x = s_ego + 9.0;
+            x = zs0 + 4.0;
         }
         while x < zs1 {
-            let s_pole = b.surf_r(POLE, 0.22, 0.4);
-            let s_sign = b.surf_r(TRAFFIC_SIGN, 0.8, 0.97);
+            let s_pole = b.surf_r(POLE, 0.05, 0.4);
+            let s_sign = b.surf_r(TRAFFIC_SIGN, 0.4, 0.6);
             let xf = road.frame(x, sg * (k + 0.3), z_walk, 0.0);
             let h = b.r(2.2, 2.8);
             b.mesh.prism_z(&xf, 0.04, -0.1, h, 6, s_pole);
@@ -206,14 +188,18 @@ pub(super) fn side_objects(
         }
 
         // bicycles and people on the sidewalk
-        let n_bikes = if near_ego { 1 } else { usize::from(b.p(0.5)) };
+        let n_bikes = if near_ego { 1 } else { usize::from(b.p(0.2)) };
         for g in 0..n_bikes {
             let mut x = if near_ego && g == 0 {
-                s_ego + 4.0
+                zs0 + 2.0
             } else {
                 b.r(zs0, zs1)
             };
-            let count = b.rng.random_range(1..=4);
+            let count = if near_ego {
+                1
+            } else {
+                b.rng.random_range(1..=3)
+            };
             for _ in 0..count {
                 let (d, yaw) = if side.walk_w > 2.8 {
                     (e - 1.0, FRAC_PI_2 + b.r(-0.15, 0.15))
@@ -230,17 +216,21 @@ pub(super) fn side_objects(
             }
         }
         let groups = if near_ego {
-            3
+            1
         } else {
-            b.rng.random_range(0..3)
+            usize::from(b.p(0.15))
         };
         for g in 0..groups {
             let x = if near_ego && g == 0 {
-                s_ego + 14.0
+                zs0 + 10.0
             } else {
                 b.r(zs0, zs1)
             };
-            let count = b.rng.random_range(1..=3);
+            let count = if near_ego {
+                1
+            } else {
+                b.rng.random_range(1..=2)
+            };
             for p in 0..count {
                 let d = k + side.walk_w * b.r(0.6, 0.85);
                 let yaw = b.r(0.0, TAU);
@@ -259,16 +249,16 @@ pub(super) fn side_objects(
 
         // trees and bushes on the verge
         if zone.verge_trees && side.verge_w > 0.9 {
-            let mut x = zs0 + b.r(1.0, 8.0);
+            let mut x = zs0 + b.r(1.0, 6.0);
             while x < zs1 {
                 let xf = road.frame(x, sg * (e + side.verge_w / 2.0), z_walk, 0.0);
-                if b.p(0.8) {
+                if b.p(0.7) {
                     tree(b, &xf);
                 } else {
-                    let r = b.r(0.4, 0.9).min(side.verge_w * 0.5);
+                    let r = b.r(0.4, 1.0).min(side.verge_w * 0.5);
                     bush(b, &xf, r);
                 }
-                x += b.r(6.0, 14.0);
+                x += b.r(4.0, 10.0);
             }
         } else if zone.verge_trees {
             // small trees at the kerb when there is no verge
@@ -289,10 +279,10 @@ pub(super) fn side_objects(
                 }
                 while x < zs1 - 6.0 {
                     let w = b.r(8.0, 28.0).min(zs1 - x);
-                    let sb = b.r(0.3, 5.0);
+                    let sb = b.r(1.0, 7.0);
                     let depth = b.r(8.0, 18.0);
                     building(b, road, sg, x, w, v + sb, depth, z_far);
-                    if sb > 2.0 && b.p(0.4) {
+                    if sb > 2.0 && b.p(0.6) {
                         if b.p(0.5) {
                             fence_along(b, road, sg, x, x + w, v + 0.3, z_far);
                         } else {
@@ -313,7 +303,7 @@ pub(super) fn side_objects(
                         let gm = x + w + gap / 2.0;
                         let u = b.r(0.0, 1.0);
                         if u < 0.4 {
-                            let s = b.surf_r(FENCE, 0.2, 0.5);
+                            let s = b.surf_r(FENCE, 0.3, 0.5);
                             let h = b.r(1.0, 2.0);
                             fence_panel(
                                 b,
@@ -337,21 +327,23 @@ pub(super) fn side_objects(
                 }
             }
             Frontage::Yards => {
-                if b.p(0.7) {
-                    fence_along(b, road, sg, zs0, zs1, v + 0.3, z_far);
+                // a lawn in front of the yard fence or hedge
+                let lawn = b.r(0.3, 4.0);
+                if b.p(0.6) {
+                    fence_along(b, road, sg, zs0, zs1, v + lawn, z_far);
                 } else {
-                    hedge(b, road, sg, zs0, zs1, v + 0.6, z_far);
+                    hedge(b, road, sg, zs0, zs1, v + lawn + 0.3, z_far);
                 }
                 let mut x = zs0 + b.r(0.0, 4.0);
                 while x < zs1 - 8.0 {
                     let lot = b.r(12.0, 24.0).min(zs1 - x);
                     // lot boundary fence, perpendicular to the road
-                    let s = b.surf_r(FENCE, 0.2, 0.5);
+                    let s = b.surf_r(FENCE, 0.3, 0.5);
                     let h = b.r(1.0, 1.9);
                     let back = b.r(18.0, 30.0);
                     fence_panel(
                         b,
-                        road.point(x, sg * (v + 0.3), z_far),
+                        road.point(x, sg * (v + lawn), z_far),
                         road.point(x, sg * (v + back), z_far),
                         h,
                         false,
@@ -359,7 +351,7 @@ pub(super) fn side_objects(
                     );
                     if lot > 10.0 {
                         let w = b.r(7.0, (lot - 2.0).min(14.0));
-                        let front = v + b.r(5.0, 12.0);
+                        let front = v + lawn + b.r(5.0, 12.0);
                         let depth = b.r(8.0, 12.0);
                         building(b, road, sg, x + (lot - w) / 2.0, w, front, depth, z_far);
                     }
@@ -378,11 +370,13 @@ pub(super) fn side_objects(
             }
             Frontage::Park | Frontage::Open => {
                 let park = zone.frontage == Frontage::Park;
-                if park && b.p(0.5) {
+                if park && b.p(0.6) {
                     hedge(b, road, sg, zs0, zs1, v + 0.7, z_far);
+                } else if b.p(0.3) {
+                    fence_along(b, road, sg, zs0, zs1, v + 0.3, z_far);
                 }
                 let area = (zs1 - zs0) * (FAR - v);
-                let n_trees = (area / if park { 120.0 } else { 500.0 }) as usize;
+                let n_trees = (area / if park { 40.0 } else { 150.0 }) as usize;
                 for _ in 0..n_trees {
                     let xf = road.frame(b.r(zs0, zs1), sg * b.r(v + 2.0, FAR - 3.0), z_far, 0.0);
                     tree(b, &xf);

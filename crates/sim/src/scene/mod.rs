@@ -14,6 +14,7 @@ use crate::classes::*;
 use crate::mesh::{Mesh, Surface};
 use crate::rng::{HashRng, lattice_noise};
 
+mod backdrop;
 mod buildings;
 mod furniture;
 mod ground;
@@ -21,6 +22,7 @@ mod movers;
 mod vegetation;
 mod vehicles;
 
+use backdrop::*;
 use buildings::*;
 use furniture::*;
 use ground::*;
@@ -35,6 +37,11 @@ const FAR: f32 = 45.0;
 /// Road length modelled before the first and after the last ego position.
 const MARGIN: f32 = 140.0;
 const DS: f32 = 1.0;
+/// Where the right side's forced zone begins, metres ahead of the ego's
+/// start: it holds one of each parked kind, so that short sequences hold
+/// every class, but far enough ahead that the first frames are not all
+/// parking lane and parked trucks.
+pub(super) const FORCED_AHEAD: f32 = 20.0;
 
 /// The road centreline, sampled every `DS` metres of arc length.
 pub(crate) struct Road {
@@ -136,7 +143,8 @@ enum Frontage {
 struct SideZone {
     s0: f32,
     s1: f32,
-    parking: bool,
+    /// Vehicles parked at the kerb, on a parking lane or on the road edge.
+    parked: bool,
     edge_line: bool,
     verge: u32,
     verge_rough: bool,
@@ -239,7 +247,7 @@ impl Builder {
     /// Window glass: part of the building, dark and mostly without return.
     fn glass(&mut self) -> u32 {
         let s = self.surf_r(BUILDING, 0.03, 0.1);
-        self.surfaces[s as usize].extra_dropout = 0.6;
+        self.surfaces[s as usize].extra_dropout = 0.4;
         s
     }
     fn surf_r(&mut self, raw: u32, lo: f32, hi: f32) -> u32 {
@@ -319,10 +327,12 @@ impl Scene {
         let island_h = b.r(0.1, 0.16);
 
         // --- zones ----------------------------------------------------
-        let marking = b.surf_r(LANE_MARKING, 0.55, 0.8);
-        let sidewalk = b.surf_r(SIDEWALK, 0.26, 0.4);
-        let island = b.surf_r(OTHER_GROUND, 0.22, 0.35);
-        let terrain = b.surf_r(TERRAIN, 0.33, 0.52);
+        // Base remissions: the real frames' median per class over the
+        // sensor's mean loss (about 0.85), spread from zone to zone.
+        let marking = b.surf_r(LANE_MARKING, 0.5, 0.75);
+        let sidewalk = b.surf_r(SIDEWALK, 0.32, 0.42);
+        let island = b.surf_r(OTHER_GROUND, 0.28, 0.4);
+        let terrain = b.surf_r(TERRAIN, 0.36, 0.46);
         let mut center = Vec::new();
         let mut s = 0.0;
         while s < len {
@@ -337,7 +347,7 @@ impl Scene {
             } else {
                 Center::Dashed
             };
-            let road_surf = b.surf_r(ROAD, 0.16, 0.3);
+            let road_surf = b.surf_r(ROAD, 0.24, 0.34);
             center.push(CenterZone {
                 s1,
                 kind,
@@ -348,39 +358,52 @@ impl Scene {
         let mut sides = Vec::new();
         for sign in [-1.0f32, 1.0] {
             let mut zones = Vec::new();
+            let forced_from = (sign < 0.0).then_some(s0 + FORCED_AHEAD);
             let mut s = 0.0;
             while s < len {
-                let s1 = s + b.r(25.0, 75.0);
-                let forced = sign < 0.0 && s1 > s0 - 10.0 && s < s0 + 10.0;
-                let s1 = if forced { s1.max(s0 + 70.0) } else { s1 };
-                let parking = forced || b.p(0.6);
+                let mut s1 = s + b.r(25.0, 75.0);
+                // the zone before the forced one ends where it begins
+                let forced = forced_from == Some(s);
+                if let Some(f) = forced_from {
+                    if s < f && s1 > f {
+                        s1 = f;
+                    } else if forced {
+                        s1 = s1.max(f + 50.0);
+                    }
+                }
+                // Real streets have few marked parking lanes (about 1 % of
+                // the points, against 28 % road).
+                // The forced zone parks its vehicles on the road edge.
+                let parking = !forced && b.p(0.08);
                 let edge_line = b.p(0.6);
-                let verge_other = !forced && b.p(0.4);
+                let verge_other = !forced && b.p(0.12);
                 let verge = if verge_other {
-                    b.surf_r(OTHER_GROUND, 0.22, 0.36)
+                    b.surf_r(OTHER_GROUND, 0.28, 0.4)
                 } else {
                     terrain
                 };
                 let u = b.r(0.0, 1.0);
-                let frontage = if forced || u < 0.5 {
+                // Mostly green frontage: the real frames are a fifth
+                // vegetation and a sixth terrain, buildings a thirteenth.
+                let frontage = if u < 0.3 {
                     Frontage::Buildings
-                } else if u < 0.72 {
+                } else if u < 0.55 {
                     Frontage::Yards
-                } else if u < 0.9 {
+                } else if u < 0.85 {
                     Frontage::Park
                 } else {
                     Frontage::Open
                 };
                 let verge_trees = forced || b.p(0.75);
                 let strip = if parking {
-                    b.surf_r(PARKING, 0.18, 0.33)
+                    b.surf_r(PARKING, 0.32, 0.42)
                 } else {
-                    b.surf_r(ROAD, 0.16, 0.3)
+                    b.surf_r(ROAD, 0.24, 0.34)
                 };
                 zones.push(SideZone {
                     s0: s,
                     s1,
-                    parking,
+                    parked: forced || parking,
                     edge_line,
                     verge,
                     verge_rough: !verge_other,
@@ -393,8 +416,8 @@ impl Scene {
             sides.push(Side {
                 sign,
                 park_w: b.r(2.0, 2.5),
-                walk_w: b.r(2.0, 4.5),
-                verge_w: b.r(0.6, 4.0),
+                walk_w: b.r(1.5, 4.0),
+                verge_w: b.r(1.5, 7.0),
                 zones,
             });
         }
@@ -409,6 +432,10 @@ impl Scene {
         for side in &sides {
             side_objects(&mut b, &road, side, lane_w, kerb_h, s0);
         }
+        for side in &sides {
+            clutter(&mut b, &road, side, lane_w, kerb_h);
+        }
+        backdrop(&mut b, &road, kerb_h + 0.05);
 
         // --- ego poses ----------------------------------------------------
         let mut world_from_velo = Vec::with_capacity(frames);

@@ -25,51 +25,52 @@ pub(super) fn movers(
         let u = b.r(0.0, 1.0);
         let thing = if first {
             Thing::Motorcyclist
-        } else if u < 0.8 {
-            Thing::Car
         } else if u < 0.88 {
+            Thing::Car
+        } else if u < 0.92 {
             Thing::Truck
-        } else if u < 0.94 {
+        } else if u < 0.95 {
             Thing::Bus
         } else {
             Thing::Motorcyclist
         };
         first = false;
         specs.push((thing, s, -v_on, lane_w / 2.0, 0.0));
-        s += thing.length() + b.r(12.0, 60.0);
+        // sparse traffic: the real frames hold few cars
+        s += thing.length() + b.r(40.0, 160.0);
     }
     let mut s = s_ego + b.r(10.0, 25.0);
     while s > 0.0 {
-        s -= b.r(18.0, 60.0);
+        s -= b.r(40.0, 160.0);
         specs.push((Thing::Car, s, -v_on, lane_w / 2.0, 0.0));
     }
     // traffic ahead of the ego in its own lane, faster than the ego
     let v_ahead = b.r(1.65, 2.1);
     let mut s = s_ego + b.r(14.0, 30.0);
-    for _ in 0..b.rng.random_range(1..=3) {
+    for _ in 0..b.rng.random_range(1..=2) {
         specs.push((Thing::Car, s, v_ahead, -lane_w / 2.0, 0.0));
         s += b.r(15.0, 40.0);
     }
     // cyclists at the lane edges
     let v_cyc = b.r(0.35, 0.6);
-    let mut s = s_ego + b.r(8.0, 16.0);
-    for _ in 0..b.rng.random_range(1..=2) {
+    let mut s = s_ego + b.r(25.0, 40.0);
+    for _ in 0..1 {
         specs.push((Thing::Bicyclist, s, v_cyc, -(lane_w - 0.35), 0.0));
         s += b.r(12.0, 40.0);
     }
     let v_cyc2 = b.r(0.35, 0.6);
     let mut s = s_ego + b.r(20.0, 60.0);
-    for _ in 0..b.rng.random_range(0..=2) {
+    for _ in 0..b.rng.random_range(0..=1) {
         specs.push((Thing::Bicyclist, s, -v_cyc2, lane_w - 0.35, 0.0));
         s += b.r(15.0, 50.0);
     }
     // pedestrians on the sidewalks
     for side in sides {
         let k = side.kerb(lane_w);
-        let n = (len / 28.0) as usize;
+        let n = (len / 150.0) as usize;
         for j in 0..n {
             let s = if j == 0 {
-                s_ego + b.r(3.0, 12.0)
+                s_ego + b.r(15.0, 30.0)
             } else {
                 b.r(0.0, len)
             };

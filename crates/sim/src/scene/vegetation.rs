@@ -4,9 +4,9 @@ use super::*;
 
 /// A tree (trunk + crown) standing on the ground at `xf`.
 pub(super) fn tree(b: &mut Builder, xf: &Affine3A) {
-    let trunk_s = b.surf_r(TRUNK, 0.28, 0.42);
-    let crown_s = b.surf_r(VEGETATION, 0.4, 0.62);
-    let r = b.r(0.1, 0.28);
+    let trunk_s = b.surf_r(TRUNK, 0.3, 0.46);
+    let crown_s = b.surf_r(VEGETATION, 0.24, 0.5);
+    let r = b.r(0.08, 0.2);
     let h = b.r(1.8, 3.6);
     let rc = b.r(1.4, 3.4);
     let mut m = std::mem::take(&mut b.mesh);
@@ -25,7 +25,7 @@ pub(super) fn tree(b: &mut Builder, xf: &Affine3A) {
 }
 
 pub(super) fn bush(b: &mut Builder, xf: &Affine3A, r: f32) {
-    let s = b.surf_r(VEGETATION, 0.4, 0.62);
+    let s = b.surf_r(VEGETATION, 0.24, 0.5);
     let mut hr = b.hrng();
     let c = *xf * Affine3A::from_translation(Vec3::new(0.0, 0.0, 0.55 * r));
     let rad = Vec3::new(r * b.r(0.8, 1.4), r * b.r(0.8, 1.2), r * b.r(0.6, 0.9));
@@ -34,7 +34,7 @@ pub(super) fn bush(b: &mut Builder, xf: &Affine3A, r: f32) {
 
 /// A hedge along the road from s0 to s1 at |d| = `d` (outer side `sign`).
 pub(super) fn hedge(b: &mut Builder, road: &Road, sign: f32, s0: f32, s1: f32, d: f32, z: f32) {
-    let s = b.surf_r(VEGETATION, 0.4, 0.6);
+    let s = b.surf_r(VEGETATION, 0.24, 0.5);
     let h = b.r(0.8, 1.8);
     let w = b.r(0.5, 0.9);
     let mut x = s0;

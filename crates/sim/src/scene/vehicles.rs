@@ -177,9 +177,13 @@ pub(super) fn thing_raw(thing: Thing, moving: bool) -> u32 {
 pub(super) fn thing_remission(b: &mut Builder, thing: Thing) -> f32 {
     match thing {
         Thing::Car | Thing::Truck | Thing::Bus => {
-            // paint: dark to bright
-            let u: f32 = b.r(0.0, 1.0);
-            0.06 + 0.6 * u * u
+            // paint: about half the real cars' points read 0 (dark paint
+            // and glass), the rest 0.2-0.5
+            if b.p(0.5) {
+                b.r(0.0, 0.06)
+            } else {
+                b.r(0.22, 0.6)
+            }
         }
         Thing::Person | Thing::Bicyclist | Thing::Motorcyclist => b.r(0.15, 0.45),
         Thing::Bicycle | Thing::Motorcycle => b.r(0.15, 0.4),
