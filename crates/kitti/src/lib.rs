@@ -17,6 +17,7 @@ mod safetensors;
 mod scan;
 mod scores;
 mod seqlist;
+mod stats;
 mod subset;
 
 pub use atomic::{atomic_write, atomic_write_bytes};
@@ -37,4 +38,7 @@ pub use scores::{
     softmax_rows, write_scores,
 };
 pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};
+pub use stats::{
+    DECILES, KITTI_110_CLASS_SHARES, REAL_KITTI, RealReference, ScanStats, StatsSummary,
+};
 pub use subset::{FrameSelection, write_frame_subset};

@@ -256,7 +256,7 @@ impl Caster<'_> {
 /// half the returns within 5 m that their beam pattern predicts (the
 /// lowest lasers see the ground there, and read weaker).
 fn near_loss(t: f32) -> f32 {
-    0.45 * ((5.5 - t) / 1.0).clamp(0.0, 1.0)
+    0.5 * ((5.5 - t) / 1.0).clamp(0.0, 1.0)
 }
 
 /// Returns weaker than this read as remission 0, as in the real scans
@@ -267,7 +267,7 @@ const REMISSION_FLOOR: f32 = 0.07;
 const REMISSION_FALLOFF_M: f32 = 36.0;
 /// Share of returns without a remission reading at any range (the real
 /// frames' near returns read 0 about one time in twenty).
-const REMISSION_MISSING: f32 = 0.03;
+const REMISSION_MISSING: f32 = 0.05;
 
 /// The remission of one return from a material of base remission `base`
 /// at incidence cosine `cos` and range `t` metres. KITTI's remission hardly

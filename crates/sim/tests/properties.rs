@@ -108,6 +108,7 @@ fn default_two_sequence_set() {
     let ds = Dataset::open(dir.path()).unwrap();
     let mut classes = BTreeSet::new();
     let mut moving_points = 0usize;
+    let mut unlabelled = 0usize;
     let mut instance_class: HashMap<(String, u32), u32> = HashMap::new();
     let (mut with_pose, mut without_pose) = (Vec::new(), Vec::new());
     let mut pairs = 0;
@@ -150,8 +151,18 @@ fn default_two_sequence_set() {
                 let r = scan.remission[i];
                 assert!((0.0..=1.0).contains(&r), "remission {r}");
                 let train = lut.get(raw).unwrap_or(0) as usize;
-                assert_ne!(train, 0, "seq {id} frame {f}: point {i} has raw id {raw}");
-                classes.insert(train);
+                // unlabelled points: only the far backdrop (0) and the
+                // clutter (99, other-object)
+                if train == 0 {
+                    assert!(
+                        matches!(raw, 0 | 99),
+                        "seq {id} frame {f}: point {i} has raw id {raw}"
+                    );
+                    assert_eq!(inst, 0, "unlabelled point with an instance id");
+                    unlabelled += 1;
+                } else {
+                    classes.insert(train);
+                }
                 if (1..=8).contains(&train) {
                     assert_ne!(inst, 0, "thing point without instance id (raw {raw})");
                     let c = instance_class.entry((id.clone(), inst)).or_insert(raw);
@@ -253,7 +264,8 @@ fn default_two_sequence_set() {
         "only {} classes, missing {missing:?}",
         classes.len()
     );
-    println!("moving points: {moving_points}");
+    println!("moving points: {moving_points}, unlabelled points: {unlabelled}");
+    assert!(unlabelled > 1000, "the real frames are a twentieth unlabelled");
     assert!(moving_points > 100);
 
     assert!(pairs >= 10, "only {pairs} frame pairs with motion");

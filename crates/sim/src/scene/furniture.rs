@@ -133,7 +133,11 @@ pub(super) fn side_objects(
                 let d = lane_w + side.park_w / 2.0 + b.r(-0.15, 0.15);
                 let yaw = park_yaw + b.r(-0.03, 0.03);
                 place_parked(b, road, sg, x + l / 2.0, d, 0.0, yaw, thing);
-                x += l + if near_ego && !forced.is_empty() {
+                // the big ones well ahead, so that the first frames see
+                // them from afar
+                x += l + if near_ego && forced.len() == 2 {
+                    b.r(15.0, 25.0)
+                } else if near_ego && !forced.is_empty() {
                     b.r(3.0, 6.0)
                 } else {
                     b.r(1.0, 6.0)
@@ -329,7 +333,7 @@ pub(super) fn side_objects(
             Frontage::Yards => {
                 // a lawn in front of the yard fence or hedge
                 let lawn = b.r(0.3, 4.0);
-                if b.p(0.6) {
+                if b.p(0.45) {
                     fence_along(b, road, sg, zs0, zs1, v + lawn, z_far);
                 } else {
                     hedge(b, road, sg, zs0, zs1, v + lawn + 0.3, z_far);

@@ -25,6 +25,7 @@ pub(super) fn ground(
         Edge,
         Strip,
         Walk,
+        Gravel,
         Verge,
         Far,
     }
@@ -33,6 +34,7 @@ pub(super) fn ground(
     for (si, side) in sides.iter().enumerate() {
         let k = side.kerb(lane_w);
         let e = k + side.walk_w;
+        let g = e + side.gravel_w;
         let v = e + side.verge_w;
         let mut list = vec![
             (0.075, 0.6, Kind::CenterOuter),
@@ -40,7 +42,8 @@ pub(super) fn ground(
             (lane_w - 0.15, lane_w, Kind::Edge),
             (lane_w, k, Kind::Strip),
             (k, e, Kind::Walk),
-            (e, v, Kind::Verge),
+            (e, g, Kind::Gravel),
+            (g, v, Kind::Verge),
         ];
         let n_far = ((FAR - v) / 3.0).ceil().max(1.0) as usize;
         for j in 0..n_far {
@@ -87,6 +90,7 @@ pub(super) fn ground(
                     Kind::Edge => (0.0, if sz.edge_line { marking } else { cz.road }, false),
                     Kind::Strip => (0.0, sz.strip, false),
                     Kind::Walk => (kerb_h, sidewalk, false),
+                    Kind::Gravel => (kerb_h, sides[si].gravel, false),
                     Kind::Verge => (kerb_h, sz.verge, sz.verge_rough),
                     Kind::Far => (kerb_h + 0.05, terrain, true),
                 }

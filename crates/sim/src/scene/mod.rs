@@ -159,6 +159,10 @@ struct Side {
     park_w: f32,
     walk_w: f32,
     verge_w: f32,
+    /// A gravel edge (other-ground) between the sidewalk and the verge:
+    /// other-ground is about 1 % of the real points, on every kind of street.
+    gravel_w: f32,
+    gravel: u32,
     zones: Vec<SideZone>,
 }
 
@@ -247,7 +251,7 @@ impl Builder {
     /// Window glass: part of the building, dark and mostly without return.
     fn glass(&mut self) -> u32 {
         let s = self.surf_r(BUILDING, 0.03, 0.1);
-        self.surfaces[s as usize].extra_dropout = 0.4;
+        self.surfaces[s as usize].extra_dropout = 0.3;
         s
     }
     fn surf_r(&mut self, raw: u32, lo: f32, hi: f32) -> u32 {
@@ -340,9 +344,10 @@ impl Scene {
             let u = b.r(0.0, 1.0);
             let kind = if s1 > s0 - 20.0 && s < s0 + 40.0 {
                 Center::Dashed
-            } else if u < 0.2 {
+            } else if u < 0.1 {
+                // islands are other-ground, 1 % of the real points
                 Center::Island
-            } else if u < 0.35 {
+            } else if u < 0.3 {
                 Center::Solid
             } else {
                 Center::Dashed
@@ -368,15 +373,18 @@ impl Scene {
                     if s < f && s1 > f {
                         s1 = f;
                     } else if forced {
-                        s1 = s1.max(f + 50.0);
+                        s1 = s1.max(f + 80.0);
                     }
                 }
                 // Real streets have few marked parking lanes (about 1 % of
-                // the points, against 28 % road).
-                // The forced zone parks its vehicles on the road edge.
-                let parking = !forced && b.p(0.08);
+                // the points, against 28 % road): short bays, often. The
+                // forced zone parks its vehicles on the road edge.
+                let parking = !forced && b.p(0.2);
+                if parking {
+                    s1 = s + b.r(12.0, 25.0);
+                }
                 let edge_line = b.p(0.6);
-                let verge_other = !forced && b.p(0.12);
+                let verge_other = !forced && b.p(0.05);
                 let verge = if verge_other {
                     b.surf_r(OTHER_GROUND, 0.28, 0.4)
                 } else {
@@ -385,16 +393,16 @@ impl Scene {
                 let u = b.r(0.0, 1.0);
                 // Mostly green frontage: the real frames are a fifth
                 // vegetation and a sixth terrain, buildings a thirteenth.
-                let frontage = if u < 0.3 {
+                let frontage = if u < 0.28 {
                     Frontage::Buildings
-                } else if u < 0.55 {
+                } else if u < 0.5 {
                     Frontage::Yards
-                } else if u < 0.85 {
+                } else if u < 0.88 {
                     Frontage::Park
                 } else {
                     Frontage::Open
                 };
-                let verge_trees = forced || b.p(0.75);
+                let verge_trees = forced || b.p(0.85);
                 let strip = if parking {
                     b.surf_r(PARKING, 0.32, 0.42)
                 } else {
@@ -418,6 +426,8 @@ impl Scene {
                 park_w: b.r(2.0, 2.5),
                 walk_w: b.r(1.5, 4.0),
                 verge_w: b.r(1.5, 7.0),
+                gravel_w: b.r(0.25, 0.45),
+                gravel: b.surf_r(OTHER_GROUND, 0.28, 0.4),
                 zones,
             });
         }

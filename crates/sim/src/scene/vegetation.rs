@@ -8,7 +8,7 @@ pub(super) fn tree(b: &mut Builder, xf: &Affine3A) {
     let crown_s = b.surf_r(VEGETATION, 0.24, 0.5);
     let r = b.r(0.08, 0.2);
     let h = b.r(1.8, 3.6);
-    let rc = b.r(1.4, 3.4);
+    let rc = b.r(1.6, 3.8);
     let mut m = std::mem::take(&mut b.mesh);
     m.prism_z(xf, r, -0.2, h + rc * 0.5, 8, trunk_s);
     let mut hr = b.hrng();
