@@ -1,11 +1,13 @@
-//! `p2net info`: what a dataset holds, and what is inconsistent in it.
+//! `p2net info`: what a dataset holds, and what is inconsistent in it, and
+//! how its scans compare with real KITTI frames (class shares, points per
+//! frame, range and remission deciles beside `p2net_kitti::REAL_KITTI`).
 
 use std::path::PathBuf;
 
 use anyhow::Result;
 use p2net_kitti::{
-    Dataset, LabelConfig, list_frames, parse_sequence_list, read_calib, read_labels, read_poses,
-    read_times,
+    Dataset, LabelConfig, REAL_KITTI, ScanStats, Sequence, StatsSummary, list_frames,
+    parse_sequence_list, read_calib, read_labels, read_poses, read_times,
 };
 use rayon::prelude::*;
 use serde::Serialize;
@@ -42,6 +44,43 @@ struct SequenceInfo {
     /// Points per train id (ground truth), in train-id order.
     label_histogram: Vec<u64>,
     problems: Vec<String>,
+    /// Ranges and remissions of up to `STATS_FRAMES` scans.
+    #[serde(skip)]
+    scan_stats: ScanStats,
+}
+
+/// Scans per sequence whose points are read for the range and remission
+/// summary, evenly spaced: reading every scan of a full KITTI sequence
+/// would take minutes, and 20 frames give the deciles to a few per cent.
+const STATS_FRAMES: usize = 20;
+
+fn evenly_spaced(frames: &[u32], k: usize) -> Vec<u32> {
+    if frames.len() <= k {
+        return frames.to_vec();
+    }
+    (0..k).map(|i| frames[i * frames.len() / k]).collect()
+}
+
+/// Points, ranges and remissions of up to `STATS_FRAMES` scans of `seq`
+/// (a scan that cannot be read is left out: the size check reports it).
+fn scan_stats(seq: &Sequence, config: &LabelConfig) -> ScanStats {
+    let lut = config.raw_to_train();
+    let q = config.num_classes();
+    evenly_spaced(&seq.frames, STATS_FRAMES)
+        .par_iter()
+        .filter_map(|f| seq.read_scan(*f).ok())
+        .map(|scan| {
+            let mut s = ScanStats::new(q);
+            s.add_frame(&scan, None, &lut);
+            s
+        })
+        .reduce(
+            || ScanStats::new(q),
+            |mut a, b| {
+                a.merge(&b);
+                a
+            },
+        )
 }
 
 fn inspect(ds: &Dataset, id: &str, config: &LabelConfig) -> SequenceInfo {
@@ -161,6 +200,7 @@ fn inspect(ds: &Dataset, id: &str, config: &LabelConfig) -> SequenceInfo {
     }
     let mut sorted = sizes.clone();
     sorted.sort_unstable();
+    let scan_stats = scan_stats(&seq, config);
     SequenceInfo {
         id: id.to_string(),
         frames: frames.len(),
@@ -174,7 +214,31 @@ fn inspect(ds: &Dataset, id: &str, config: &LabelConfig) -> SequenceInfo {
         times,
         label_histogram,
         problems,
+        scan_stats,
     }
+}
+
+/// Points per train id over all sequences.
+fn label_totals(infos: &[SequenceInfo], q: usize) -> Vec<u64> {
+    let mut total = vec![0u64; q];
+    for i in infos {
+        total
+            .iter_mut()
+            .zip(&i.label_histogram)
+            .for_each(|(a, b)| *a += b);
+    }
+    total
+}
+
+/// The summary to put beside real KITTI's: ranges and remissions of the
+/// sampled scans, class shares of all the ground truth.
+fn dataset_stats(infos: &[SequenceInfo], config: &LabelConfig) -> StatsSummary {
+    let mut stats = ScanStats::new(config.num_classes());
+    for i in infos {
+        stats.merge(&i.scan_stats);
+    }
+    stats.class_points = label_totals(infos, config.num_classes());
+    stats.summary(config)
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -189,14 +253,23 @@ pub fn run(args: Args) -> Result<()> {
     }
     let infos: Vec<SequenceInfo> = ids.iter().map(|id| inspect(&ds, id, &config)).collect();
     let problems: usize = infos.iter().map(|i| i.problems.len()).sum();
+    let stats = dataset_stats(&infos, &config);
     if args.json {
         let names: Vec<String> = (0..config.num_classes())
             .map(|c| config.class_name(c))
             .collect();
-        let out = serde_json::json!({"dataset": ds.root, "classes": names, "sequences": infos, "problems": problems});
+        let out = serde_json::json!({
+            "dataset": ds.root,
+            "classes": names,
+            "sequences": infos,
+            "problems": problems,
+            "scan_statistics": stats,
+            "real_kitti": REAL_KITTI,
+        });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         print_text(&ds, &infos, &config);
+        print_beside_real_kitti(&stats);
     }
     if problems > 0 {
         anyhow::bail!("{problems} problem(s) found in {}", ds.root.display());
@@ -226,29 +299,27 @@ fn print_text(ds: &Dataset, infos: &[SequenceInfo], config: &LabelConfig) {
             yes(i.times)
         );
     }
-    let q = config.num_classes();
-    let mut total = vec![0u64; q];
-    for i in infos {
-        total
-            .iter_mut()
-            .zip(&i.label_histogram)
-            .for_each(|(a, b)| *a += b);
-    }
+    let total = label_totals(infos, config.num_classes());
     let all: u64 = total.iter().sum();
     if all > 0 {
-        println!("\nground truth by class (all sequences):");
+        println!(
+            "\nground truth by class (all sequences; real KITTI: {}):",
+            REAL_KITTI.class_source
+        );
         for (c, n) in total.iter().enumerate() {
             let tag = if config.is_ignored(c) {
                 " (ignored)"
             } else {
                 ""
             };
+            let name = config.class_name(c);
             println!(
-                "  {:>2} {:<15} {:>10} {:6.2} %{tag}",
+                "  {:>2} {:<15} {:>10} {:6.2} %   real KITTI {:5.2} %{tag}",
                 c,
-                config.class_name(c),
+                name,
                 n,
-                100.0 * *n as f64 / all as f64
+                100.0 * *n as f64 / all as f64,
+                REAL_KITTI.class_percent(&name)
             );
         }
     }
@@ -257,4 +328,47 @@ fn print_text(ds: &Dataset, infos: &[SequenceInfo], config: &LabelConfig) {
             println!("problem in sequence {}: {p}", i.id);
         }
     }
+}
+
+fn deciles(v: &[f64; 9], digits: usize) -> String {
+    v.iter()
+        .map(|x| format!("{x:.digits$}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Points per frame, ranges and remissions beside real KITTI's.
+fn print_beside_real_kitti(s: &StatsSummary) {
+    if s.frames == 0 {
+        return;
+    }
+    let r = &REAL_KITTI;
+    println!(
+        "\nscans beside real KITTI ({} scans read; real: {}):",
+        s.frames, r.source
+    );
+    println!("| | this dataset | real KITTI |");
+    println!("|---|---|---|");
+    println!(
+        "| points per frame | {:.0} | {:.0} |",
+        s.points_per_frame, r.points_per_frame
+    );
+    println!(
+        "| range deciles, m | {} | {} |",
+        deciles(&s.range_deciles_m, 1),
+        deciles(&r.range_deciles_m, 1)
+    );
+    println!(
+        "| points within 5 m | {:.1} % | {:.1} % |",
+        s.within_5m_percent, r.within_5m_percent
+    );
+    println!(
+        "| remission deciles | {} | {} |",
+        deciles(&s.remission_deciles, 2),
+        deciles(&r.remission_deciles, 2)
+    );
+    println!(
+        "| remission 0 | {:.1} % | {:.1} % |",
+        s.zero_remission_percent, r.zero_remission_percent
+    );
 }

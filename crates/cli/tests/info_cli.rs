@@ -75,6 +75,58 @@ fn info_counts_frames_points_and_classes() {
     assert_eq!(s["label_histogram"][1], 17);
     assert_eq!(s["label_histogram"][9], 16);
     assert_eq!(v["problems"], 0);
+
+    // The comparison with real KITTI: every point is at (1, 2, 3), 3.74 m
+    // away, with remission 0.5.
+    let st = &v["scan_statistics"];
+    assert_eq!(st["frames"], 3);
+    assert_eq!(st["points_per_frame"], 11.0);
+    let range = st["range_deciles_m"].as_array().unwrap();
+    assert_eq!(range.len(), 9);
+    assert!(
+        range
+            .iter()
+            .all(|d| (d.as_f64().unwrap() - 3.74).abs() < 0.06),
+        "{range:?}"
+    );
+    assert_eq!(st["within_5m_percent"], 100.0);
+    let remission = st["remission_deciles"].as_array().unwrap();
+    assert!(
+        remission
+            .iter()
+            .all(|d| (d.as_f64().unwrap() - 0.5).abs() < 0.002),
+        "{remission:?}"
+    );
+    assert_eq!(st["zero_remission_percent"], 0.0);
+    assert_eq!(st["class_shares"][1], serde_json::json!(["car", 51.52]));
+    let real = &v["real_kitti"];
+    assert_eq!(real["points_per_frame"], 123128.0);
+    assert_eq!(real["range_deciles_m"].as_array().unwrap().len(), 9);
+    assert!(
+        real["class_shares"]
+            .as_array()
+            .unwrap()
+            .contains(&serde_json::json!(["car", 2.3]))
+    );
+}
+
+#[test]
+fn info_text_puts_the_dataset_beside_real_kitti() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path(), 3);
+    let out = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["info", "--dataset"])
+        .arg(&ds.root)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("scans beside real KITTI"), "{text}");
+    assert!(
+        text.contains("| points per frame | 11 | 123128 |"),
+        "{text}"
+    );
+    assert!(text.contains("real KITTI  2.30 %"), "{text}");
 }
 
 #[test]

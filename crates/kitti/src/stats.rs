@@ -71,7 +71,11 @@ impl ScanStats {
         }
         for &word in labels.unwrap_or(&[]) {
             let train = lut.get(word & 0xFFFF).unwrap_or(0) as usize;
-            let c = if train < self.class_points.len() { train } else { 0 };
+            let c = if train < self.class_points.len() {
+                train
+            } else {
+                0
+            };
             self.class_points[c] += 1;
         }
     }
@@ -169,8 +173,10 @@ fn quantile(hist: &[u64], q: f64) -> f64 {
 /// Real KITTI scans in the numbers of [`StatsSummary`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RealReference {
-    /// Which frames were measured, and how.
+    /// Which frames were measured.
     pub source: &'static str,
+    /// Which frames the class shares are of.
+    pub class_source: &'static str,
     pub frames: u64,
     pub points_per_frame: f64,
     /// (class name, percent of the labelled points), classes of 0.05 % or more.
@@ -220,7 +226,8 @@ pub const KITTI_110_CLASS_SHARES: &[(&str, f64)] = &[
 /// are those of the 110 frames ([`KITTI_110_CLASS_SHARES`]), which stand for
 /// KITTI better than 20 frames of two sequences do.
 pub const REAL_KITTI: RealReference = RealReference {
-    source: "20 real SemanticKITTI frames (sequences 00, 01; class shares: 110 frames of 00-10)",
+    source: "20 real SemanticKITTI frames of sequences 00 and 01",
+    class_source: "110 real SemanticKITTI frames of sequences 00-10",
     frames: 20,
     points_per_frame: 123128.0,
     class_shares: KITTI_110_CLASS_SHARES,

@@ -265,7 +265,10 @@ fn default_two_sequence_set() {
         classes.len()
     );
     println!("moving points: {moving_points}, unlabelled points: {unlabelled}");
-    assert!(unlabelled > 1000, "the real frames are a twentieth unlabelled");
+    assert!(
+        unlabelled > 1000,
+        "the real frames are a twentieth unlabelled"
+    );
     assert!(moving_points > 100);
 
     assert!(pairs >= 10, "only {pairs} frame pairs with motion");

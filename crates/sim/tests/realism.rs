@@ -49,11 +49,20 @@ fn within_factor(value: f64, reference: f64, factor: f64) -> bool {
 }
 
 fn print_beside_real(sim: &StatsSummary) {
-    println!("points/frame {} (real {})", sim.points_per_frame, REAL_KITTI.points_per_frame);
+    println!(
+        "points/frame {} (real {})",
+        sim.points_per_frame, REAL_KITTI.points_per_frame
+    );
     for (name, share) in &sim.class_shares {
-        println!("  {name:<14} {share:6.2} % (real {:5.2})", REAL_KITTI.class_percent(name));
+        println!(
+            "  {name:<14} {share:6.2} % (real {:5.2})",
+            REAL_KITTI.class_percent(name)
+        );
     }
-    println!("range deciles {:?}\n         real {:?}", sim.range_deciles_m, REAL_KITTI.range_deciles_m);
+    println!(
+        "range deciles {:?}\n         real {:?}",
+        sim.range_deciles_m, REAL_KITTI.range_deciles_m
+    );
     println!(
         "within 5 m {} % (real {})",
         sim.within_5m_percent, REAL_KITTI.within_5m_percent
@@ -88,7 +97,12 @@ fn default_simulation_resembles_real_kitti_frames() {
     if !(lo..=hi).contains(&sim.points_per_frame) {
         failures.push(format!("{} points per frame", sim.points_per_frame));
     }
-    for (k, (s, r)) in sim.range_deciles_m.iter().zip(REAL_KITTI.range_deciles_m).enumerate() {
+    for (k, (s, r)) in sim
+        .range_deciles_m
+        .iter()
+        .zip(REAL_KITTI.range_deciles_m)
+        .enumerate()
+    {
         if !within_factor(*s, r, RANGE_DECILE_FACTOR) {
             failures.push(format!("range decile {}: {s} m, real {r} m", k + 1));
         }
@@ -96,22 +110,37 @@ fn default_simulation_resembles_real_kitti_frames() {
     // The first decile sits on the edge of the mass at 0 (a tenth of the
     // real points), so it jumps between 0 and 0.1 with the zero share,
     // which is compared below instead.
-    let deciles = sim.remission_deciles.iter().zip(REAL_KITTI.remission_deciles);
+    let deciles = sim
+        .remission_deciles
+        .iter()
+        .zip(REAL_KITTI.remission_deciles);
     for (k, (s, r)) in deciles.enumerate().skip(1) {
         if (s - r).abs() > REMISSION_DECILE_TOLERANCE {
             failures.push(format!("remission decile {}: {s}, real {r}", k + 1));
         }
     }
     let shares = [
-        ("within 5 m", sim.within_5m_percent, REAL_KITTI.within_5m_percent),
-        ("remission 0", sim.zero_remission_percent, REAL_KITTI.zero_remission_percent),
+        (
+            "within 5 m",
+            sim.within_5m_percent,
+            REAL_KITTI.within_5m_percent,
+        ),
+        (
+            "remission 0",
+            sim.zero_remission_percent,
+            REAL_KITTI.zero_remission_percent,
+        ),
     ];
     for (what, s, r) in shares {
         if !within_factor(s, r, SHARE_FACTOR) {
             failures.push(format!("{what}: {s} % of the points, real {r} %"));
         }
     }
-    assert!(failures.is_empty(), "unlike the real frames:\n{}", failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "unlike the real frames:\n{}",
+        failures.join("\n")
+    );
 }
 
 /// `REAL_KITTI`'s measured numbers are what `ScanStats` finds on the real
@@ -140,12 +169,26 @@ fn real_kitti_reference_matches_the_real_frames() {
     assert_eq!(real.range_deciles_m, REAL_KITTI.range_deciles_m);
     assert_eq!(real.within_5m_percent, REAL_KITTI.within_5m_percent);
     assert_eq!(real.remission_deciles, REAL_KITTI.remission_deciles);
-    assert_eq!(real.zero_remission_percent, REAL_KITTI.zero_remission_percent);
+    assert_eq!(
+        real.zero_remission_percent,
+        REAL_KITTI.zero_remission_percent
+    );
     // These 20 frames are one kind of street; their class shares are near
     // the 110 frames' (REAL_KITTI.class_shares) for the large classes.
-    for name in ["road", "vegetation", "terrain", "sidewalk", "building", "unlabeled", "car"] {
+    for name in [
+        "road",
+        "vegetation",
+        "terrain",
+        "sidewalk",
+        "building",
+        "unlabeled",
+        "car",
+    ] {
         let share = real.class_shares.iter().find(|(n, _)| n == name).unwrap().1;
         let of_110 = REAL_KITTI.class_percent(name);
-        assert!(within_factor(share, of_110, 2.0), "{name}: {share} % in 20 frames, {of_110} % in 110");
+        assert!(
+            within_factor(share, of_110, 2.0),
+            "{name}: {share} % in 20 frames, {of_110} % in 110"
+        );
     }
 }

@@ -219,11 +219,7 @@ pub(super) fn side_objects(
                 x += if yaw.abs() > 1.0 { 0.75 } else { 2.0 };
             }
         }
-        let groups = if near_ego {
-            1
-        } else {
-            usize::from(b.p(0.15))
-        };
+        let groups = if near_ego { 1 } else { usize::from(b.p(0.15)) };
         for g in 0..groups {
             let x = if near_ego && g == 0 {
                 zs0 + 10.0

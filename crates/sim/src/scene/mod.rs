@@ -393,7 +393,7 @@ impl Scene {
                 let u = b.r(0.0, 1.0);
                 // Mostly green frontage: the real frames are a fifth
                 // vegetation and a sixth terrain, buildings a thirteenth.
-                let frontage = if u < 0.28 {
+                let frontage = if u < 0.32 {
                     Frontage::Buildings
                 } else if u < 0.5 {
                     Frontage::Yards
