@@ -5,7 +5,11 @@
 //! the dataset seed and the sequence id): roads with lane markings, parking
 //! lanes, sidewalks behind a kerb, islands, verges, buildings, fences, trees,
 //! bushes, poles, signs, parked vehicles and people, and moving cars,
-//! cyclists and pedestrians. A spinning multi-beam LiDAR (HDL-64E-like by
+//! cyclists and pedestrians, with an unlabelled far backdrop and clutter.
+//! The default scene and sensor are tuned to real KITTI frames: class
+//! shares within a factor of 2, ~115k points per frame, range and
+//! remission deciles near the real ones (`tests/realism.rs` holds them to
+//! `p2net_kitti::REAL_KITTI`). A spinning multi-beam LiDAR (HDL-64E-like by
 //! default) is ray cast against it with parry3d's BVH, rays in parallel
 //! with rayon.
 //!
