@@ -68,7 +68,7 @@ pub struct Args {
     /// Epochs of each base segmenter [default: 4, quick 3, paper 47]
     #[arg(long, value_name = "N", value_parser = args::count)]
     base_epochs: Option<usize>,
-    /// Epochs of P²Net [default: 4, quick 4, paper 43]
+    /// Epochs of P²Net [default: 3, quick 4, paper 43]
     #[arg(long, value_name = "N", value_parser = args::count)]
     p2net_epochs: Option<usize>,
     /// Laser beams of the simulated sensor [default: 32, paper 64]
@@ -140,7 +140,10 @@ impl Settings {
         } else if a.quick {
             (12, 3, 4)
         } else {
-            (20, 4, 4)
+            // P²Net 3 epochs: in the default run both P²Nets' validation
+            // mIoU peaked at epoch 2 (of 0..3), so a fourth epoch changed
+            // no result and cost ~45 s of the demo.
+            (20, 4, 3)
         };
         let mut segmenters = vec!["pointnet".to_string()];
         if !a.quick {
