@@ -243,10 +243,7 @@ pub fn run(args: Args) -> Result<()> {
             train_ids.join(","),
             args.out.display()
         );
-        if let (Some(e), Some(m)) = (
-            summary.best_epoch,
-            summary.best_miou.filter(|m| !m.is_nan()),
-        ) {
+        if let (Some(e), Some(m)) = (summary.best_epoch, summary.best_miou) {
             println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m);
         }
     }

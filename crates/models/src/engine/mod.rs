@@ -193,6 +193,7 @@ pub struct TrainSummary {
     pub start_epoch: usize,
     pub reports: Vec<EpochReport>,
     pub best_epoch: Option<usize>,
+    /// `None` for a run without validation (its best epoch is its last).
     pub best_miou: Option<f64>,
     /// Training frames per epoch.
     pub train_frames: usize,
@@ -223,6 +224,11 @@ pub(crate) fn sampler_for(seed: u64, epoch: usize, position: usize, points: usiz
         points,
         seed: mix(mix(seed, epoch as u64 + 0x1000), position as u64),
     }
+}
+
+/// The best validation mIoU, `None` where there was no validation (NaN).
+fn validated(best: Option<f64>) -> Option<f64> {
+    best.filter(|m| !m.is_nan())
 }
 
 fn is_better(miou: f64, best: Option<f64>) -> bool {
@@ -460,7 +466,7 @@ pub fn train_run<T: Trainable>(
         start_epoch,
         reports: Vec::new(),
         best_epoch: progress.best_epoch,
-        best_miou: progress.best_miou,
+        best_miou: validated(progress.best_miou),
         train_frames: frames,
     };
     if start_epoch >= s.epochs {
@@ -560,7 +566,7 @@ pub fn train_run<T: Trainable>(
             on_event(TrainEvent::Epoch(&report));
             summary.reports.push(report);
             summary.best_epoch = progress.best_epoch;
-            summary.best_miou = progress.best_miou;
+            summary.best_miou = validated(progress.best_miou);
         }
         drop(rx);
         Ok(summary)
