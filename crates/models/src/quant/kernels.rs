@@ -4,6 +4,8 @@
 //! in AVX-512 and in plain Rust with the same bits (tested).
 
 use super::{Kernel, Out, Reduced, TileLayer, bf16_to_f32, elem_bytes, f32_to_bf16};
+#[cfg(test)]
+use super::AlignedBytes;
 use crate::amx;
 
 /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
@@ -293,7 +295,7 @@ mod tests {
                 kind,
                 k_pad: 64,
                 n_pad,
-                packed: Vec::new(),
+                packed: AlignedBytes::zeroed(0),
                 plain_i8: Vec::new(),
                 plain_bf16: Vec::new(),
                 mul: mul.clone(),

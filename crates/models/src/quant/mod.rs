@@ -36,7 +36,9 @@ use crate::amx;
 use crate::error::{ModelError, Result};
 use crate::infer::{FoldedLayer, FoldedNet};
 
+mod aligned;
 mod kernels;
+use aligned::AlignedBytes;
 use kernels::{layer_amx, layer_portable, to_bf16_row};
 
 /// A reduced precision.
@@ -193,7 +195,7 @@ struct TileLayer {
     /// hidden layers (the next layer's `k_pad`).
     n_pad: usize,
     /// `[n_pad / 16][k_tiles][16 rows][64 bytes]`.
-    packed: Vec<u8>,
+    packed: AlignedBytes,
     /// The same weights row-major `[k_pad][n_pad]` as i8 or bf16 bits, for
     /// the portable kernel.
     plain_i8: Vec<i8>,
@@ -240,11 +242,11 @@ pub fn bf16_to_f32(v: u16) -> f32 {
 
 /// Packs a row-major `[k_pad][n_pad]` matrix of `e`-byte elements (given as
 /// little-endian bytes) into B tiles.
-fn pack_tiles(plain: &[u8], k_pad: usize, n_pad: usize, e: usize) -> Vec<u8> {
+fn pack_tiles(plain: &[u8], k_pad: usize, n_pad: usize, e: usize) -> AlignedBytes {
     let per_group = 4 / e; // K elements in one 4-byte group
     let k_per_tile = 64 / e;
     let k_tiles = k_pad / k_per_tile;
-    let mut packed = vec![0u8; n_pad / 16 * k_tiles * 1024];
+    let mut packed = AlignedBytes::zeroed(n_pad / 16 * k_tiles * 1024);
     for nt in 0..n_pad / 16 {
         for kt in 0..k_tiles {
             let tile = &mut packed[(nt * k_tiles + kt) * 1024..][..1024];
@@ -528,7 +530,7 @@ impl QuantNet {
                 &mut dst[..]
             };
             match self.kernel {
-                Kernel::Amx => layer_amx(layer, src, rows_pad, target, &mut s.c),
+                Kernel::Amx => layer_amx(layer, src, rows_pad, target, &mut s.c.0),
                 Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
             std::mem::swap(&mut src, &mut dst);
@@ -549,21 +551,25 @@ impl QuantNet {
     }
 }
 
-/// Per-thread buffers of one block.
+/// One 32 x 32 block of 4-byte accumulators, where `tilestored` puts it.
+#[repr(C, align(64))]
+struct CBlock([u8; 4096]);
+
+/// Per-thread buffers of one block, tile-aligned ([`AlignedBytes`]).
 struct Scratch {
-    a: Vec<u8>,
-    b: Vec<u8>,
-    logits: Vec<u8>,
-    c: Box<[u8; 4096]>,
+    a: AlignedBytes,
+    b: AlignedBytes,
+    logits: AlignedBytes,
+    c: Box<CBlock>,
 }
 
 impl Scratch {
     fn new(block: usize, widest_bytes: usize) -> Scratch {
         Scratch {
-            a: vec![0; block * widest_bytes],
-            b: vec![0; block * widest_bytes],
-            logits: vec![0; block * widest_bytes.max(64) * 4],
-            c: Box::new([0; 4096]),
+            a: AlignedBytes::zeroed(block * widest_bytes),
+            b: AlignedBytes::zeroed(block * widest_bytes),
+            logits: AlignedBytes::zeroed(block * widest_bytes.max(64) * 4),
+            c: Box::new(CBlock([0; 4096])),
         }
     }
 }
