@@ -1,10 +1,11 @@
 //! `p2net calibrate`: what the fast inference settings need from data,
 //! measured on a trained run's validation sequences and written to
 //! `RUN/calibration.json`: the activation range of every hidden channel
-//! (for `--precision int8`) and the skip rule (for `--skip auto`), the
-//! loosest of a grid that keeps validation mIoU within `--tolerance` of
-//! running every point through the float32 network and leaves at least
-//! `--min-agreement` of the labels as that network gives them.
+//! (for `--precision int8`) and the skip rule (for `--skip auto`): the
+//! loosest of a grid that, with the int8 network on the points it does not
+//! skip, keeps validation mIoU within `--tolerance` of running every point
+//! through the float32 network and leaves at least `--min-agreement` of the
+//! labels as that network gives them.
 
 use std::path::PathBuf;
 
@@ -12,8 +13,8 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, LabelConfig, Scores};
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{
-    ActivationRanges, CONFIDENCE_GRID, Calibration, DISTANCE_GRID, P2NET_VERSION, SkipChoice,
-    SkipRule, SkipTrial, Which, agreement, file_checksum,
+    ActivationRanges, CONFIDENCE_GRID, Calibration, DISTANCE_GRID, Kernel, P2NET_VERSION, Reduced,
+    SkipChoice, SkipRule, SkipTrial, Which, agreement, file_checksum,
 };
 use p2net_refiner::{Method, Prepared, Refiner, RefinerOptions, prepare_sequence};
 
@@ -44,8 +45,9 @@ pub struct Args {
     /// The skip rule may cost at most this many mIoU points on these sequences
     #[arg(long, value_name = "POINTS", default_value_t = 0.1, value_parser = args::float_in(0.0, 100.0))]
     pub tolerance: f64,
-    /// ... and must leave at least this fraction of labels as the full network gives them
-    #[arg(long, value_name = "F", default_value_t = 0.997, value_parser = args::float_in(0.0, 1.0))]
+    /// ... and, with the int8 network, must leave at least this fraction of
+    /// labels as the float32 network on every point gives them
+    #[arg(long, value_name = "F", default_value_t = 0.995, value_parser = args::float_in(0.0, 1.0))]
     pub min_agreement: f64,
     #[command(flatten)]
     pub config: ConfigArg,
@@ -106,19 +108,19 @@ pub fn run(args: Args) -> Result<()> {
     let classes = config.scored_classes();
     let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
     let map = config.raw_to_train();
-    let rules = rules();
-    let mut full = ConfusionMatrix::new(q);
-    let mut with_rule: Vec<ConfusionMatrix> =
-        rules.iter().map(|_| ConfusionMatrix::new(q)).collect();
-    let mut skipped = vec![0u64; rules.len()];
-    let mut changed = vec![0u64; rules.len()];
-    let mut ranges = ActivationRanges::zeros(net);
-    let (mut frames, mut points) = (0usize, 0u64);
     let total: usize = seqs
         .iter()
         .map(|(s, _)| s.frames.len().div_ceil(args.frame_stride))
         .sum();
-    let bar = progress(total as u64, "calibrate");
+    let bar = progress(2 * total as u64, "calibrate");
+
+    // Pass 1: the int8 activation ranges and the float32 reference labels
+    // (kept, 2 bytes a point: the features are rebuilt in pass 2 rather
+    // than kept at 4 * F bytes a point).
+    let mut full = ConfusionMatrix::new(q);
+    let mut ranges = ActivationRanges::zeros(net);
+    let mut reference: Vec<Vec<u16>> = Vec::new();
+    let (mut frames, mut points) = (0usize, 0u64);
     for (seq, poses) in &seqs {
         prepare_sequence(
             &mut refiner,
@@ -133,6 +135,51 @@ pub fn run(args: Args) -> Result<()> {
                 ranges.observe(net, &f.data, f.n)?;
                 let probs = net.predict_proba(&f.data, f.n, f.cols)?;
                 let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
+                let gt = ground_truth(seq, frame, f.n, &map)?;
+                for (&r, &g) in refined.iter().zip(&gt) {
+                    full.add(r, g as usize);
+                }
+                reference.push(refined.iter().map(|&c| c as u16).collect());
+                frames += 1;
+                points += f.n as u64;
+                bar.inc(1);
+                Ok(())
+            },
+        )?;
+    }
+    anyhow::ensure!(points > 0, "no points in {}", ids.join(","));
+
+    // Pass 2: every rule with the int8 network as `--precision auto` runs
+    // it (skipped points keep the segmenter's label, the others get
+    // int8's), against the float32 labels of every point. Measuring the
+    // rule with float32 instead promised 99.7 % of the labels on the
+    // demo's validation frames while int8 with it kept 98.8 % on its test
+    // frames: int8's own 0.7 % and the rule's add up.
+    let int8 = p2net_models::QuantNet::int8(net, &ranges, Kernel::best(Reduced::Int8))?;
+    let rules = rules();
+    let mut with_rule: Vec<ConfusionMatrix> =
+        rules.iter().map(|_| ConfusionMatrix::new(q)).collect();
+    let mut skipped = vec![0u64; rules.len()];
+    let mut changed = vec![0u64; rules.len()];
+    let mut int8_changed = 0u64;
+    let mut next = reference.iter();
+    for (seq, poses) in &seqs {
+        prepare_sequence(
+            &mut refiner,
+            seq,
+            poses,
+            &scores_ds,
+            args.frame_stride,
+            |frame, p| -> Result<()> {
+                let Some(Prepared::Features(f)) = p else {
+                    return Ok(());
+                };
+                let fp32 = next
+                    .next()
+                    .filter(|r| r.len() == f.n)
+                    .context("internal: pass 2 saw other frames than pass 1")?;
+                let probs = int8.predict_proba(&f.data, f.n, f.cols)?;
+                let fast = Scores::new(f.n, q, probs).argmax_among(&classes);
                 let own_at = f.own_block() + 1;
                 let own_scores: Vec<f32> = (0..f.n)
                     .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
@@ -141,27 +188,26 @@ pub fn run(args: Args) -> Result<()> {
                 let gt = ground_truth(seq, frame, f.n, &map)?;
                 for i in 0..f.n {
                     let g = gt[i] as usize;
-                    full.add(refined[i], g);
+                    let reference = fp32[i] as usize;
+                    int8_changed += (fast[i] != reference) as u64;
                     let agreed = agreement(f.row(i), q, k);
                     for (r, rule) in rules.iter().enumerate() {
-                        if rule.skips(agreed) {
+                        let label = if rule.skips(agreed) {
                             skipped[r] += 1;
-                            changed[r] += (own[i] != refined[i]) as u64;
-                            with_rule[r].add(own[i], g);
+                            own[i]
                         } else {
-                            with_rule[r].add(refined[i], g);
-                        }
+                            fast[i]
+                        };
+                        changed[r] += (label != reference) as u64;
+                        with_rule[r].add(label, g);
                     }
                 }
-                frames += 1;
-                points += f.n as u64;
                 bar.inc(1);
                 Ok(())
             },
         )?;
     }
     bar.finish_and_clear();
-    anyhow::ensure!(points > 0, "no points in {}", ids.join(","));
     let full_miou = full.report(&ignore).miou;
     let trials: Vec<SkipTrial> = rules
         .iter()
@@ -189,6 +235,7 @@ pub fn run(args: Args) -> Result<()> {
         frames,
         points,
         ranges,
+        int8_agreement: Some(1.0 - int8_changed as f64 / points as f64),
         skip: choice,
     };
     cal.save(&args.model)?;
@@ -203,12 +250,13 @@ pub fn run(args: Args) -> Result<()> {
         Calibration::path(&args.model).display()
     );
     println!(
-        "  int8: activation ranges of {} hidden layers",
-        cal.ranges.max.len()
+        "  int8: activation ranges of {} hidden layers; int8 gives {:.2} % of the labels as float32",
+        cal.ranges.max.len(),
+        100.0 * cal.int8_agreement.unwrap_or(f64::NAN)
     );
     match cal.skip.chosen() {
         Some(t) => println!(
-            "  skip rule: {}; skips {:.1} % of points, {:.2} % of labels as with every point, \
+            "  skip rule: {}; skips {:.1} % of points; with int8, {:.2} % of labels as float32 on every point, \
              mIoU {:.2} % vs {:.2} %",
             t.rule.describe(),
             100.0 * t.skipped,
@@ -217,7 +265,7 @@ pub fn run(args: Args) -> Result<()> {
             100.0 * full_miou
         ),
         None => println!(
-            "  skip rule: none keeps mIoU within {} points of {:.2} % and {} of the labels; \
+            "  skip rule: none keeps mIoU within {} points of {:.2} % and (with int8) {} of the labels; \
              --skip auto skips nothing",
             args.tolerance,
             100.0 * full_miou,

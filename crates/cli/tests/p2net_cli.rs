@@ -379,10 +379,10 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
             .find(|t| t["rule"].as_object() == Some(rule))
             .unwrap();
         assert!(chosen["miou"].as_f64().unwrap() >= full - 0.001);
-        assert!(chosen["agreement"].as_f64().unwrap() >= 0.997);
+        assert!(chosen["agreement"].as_f64().unwrap() >= 0.995);
         for t in trials {
             if t["miou"].as_f64().unwrap() >= full - 0.001
-                && t["agreement"].as_f64().unwrap() >= 0.997
+                && t["agreement"].as_f64().unwrap() >= 0.995
             {
                 assert!(t["skipped"].as_f64() <= chosen["skipped"].as_f64());
             }
@@ -470,6 +470,48 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
         "{err}"
     );
     std::fs::write(&path, text).unwrap();
+
+    // Calibrated on 03 itself, the recorded agreements are those of
+    // refining 03: int8 on every point, and int8 with the chosen rule.
+    let cal = json(&run_ok(p2net().args([
+        "calibrate",
+        "--model",
+        run.to_str().unwrap(),
+        "--dataset",
+        d.to_str().unwrap(),
+        "--scores",
+        s.to_str().unwrap(),
+        "--sequences",
+        "03",
+        "--json",
+    ])));
+    let out = tmp.join("int8-cal03");
+    run_ok(&mut refine(&out, "int8", "off", false));
+    let (refined, recorded) = (
+        agreement(&predictions(&out)),
+        cal["int8_agreement"].as_f64().unwrap(),
+    );
+    assert!(
+        (refined - recorded).abs() < 1e-12,
+        "int8 on 03: {refined} of labels as fp32, calibration says {recorded}"
+    );
+    if let Some(rule) = cal["skip"]["rule"].as_object() {
+        let chosen = cal["skip"]["trials"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["rule"].as_object() == Some(rule))
+            .unwrap();
+        let out = tmp.join("int8-skip-cal03");
+        run_ok(&mut refine(&out, "int8", "auto", false));
+        let refined = agreement(&predictions(&out));
+        let recorded = chosen["agreement"].as_f64().unwrap();
+        assert!(
+            (refined - recorded).abs() < 1e-12,
+            "int8 with {rule:?} on 03: {refined} vs calibration's {recorded}"
+        );
+    }
+    println!("calibrated on 03: int8 keeps {recorded} of fp32's labels, rule {}", cal["skip"]["rule"]);
 }
 
 /// Regression: a run without validation sequences printed "val mIoU NaN %"

@@ -97,7 +97,9 @@ pub struct SkipTrial {
     /// Fraction of validation points it skips.
     pub skipped: f64,
     /// Fraction of validation points whose label equals the one with every
-    /// point through the network.
+    /// point through the float32 network. Since calibration.json records
+    /// `int8_agreement`, the trials are measured with int8 on the points the
+    /// rule keeps (as `--precision auto` runs them); before, with float32.
     pub agreement: f64,
 }
 
@@ -159,6 +161,11 @@ pub struct Calibration {
     pub frames: usize,
     pub points: u64,
     pub ranges: ActivationRanges,
+    /// Fraction of the calibration points whose int8 label (every point
+    /// through the network) equals float32's; absent in files from before
+    /// it was measured.
+    #[serde(default)]
+    pub int8_agreement: Option<f64>,
     pub skip: SkipChoice,
 }
 

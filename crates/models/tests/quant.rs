@@ -367,6 +367,7 @@ fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
         frames: 0,
         points: 0,
         ranges,
+        int8_agreement: None,
         skip: SkipChoice {
             rule: Some(rule),
             full_miou: 0.5,
