@@ -72,6 +72,7 @@ struct Agreement {
     points: u64,
     same: u64,
     skipped: u64,
+    rechecked: u64,
 }
 
 /// The P²Net network on the frame's features, then the labels (argmax over
@@ -111,6 +112,7 @@ impl Stage for P2netStage {
         } else {
             seen.points += labels.len() as u64;
             seen.skipped += r.skipped as u64;
+            seen.rechecked += r.rechecked as u64;
             let same = labels
                 .iter()
                 .zip(&seen.reference)
@@ -216,6 +218,7 @@ struct FastReport {
     skip: Option<p2net_models::SkipRule>,
     agreement: f64,
     skipped_fraction: f64,
+    rechecked_fraction: f64,
 }
 
 /// The fast setting's description, from a stage list built by
@@ -242,6 +245,7 @@ fn fast_report(args: &Args, config: &LabelConfig, seen: &Agreement) -> Result<Op
         skip: net.skip_rule(),
         agreement: seen.same as f64 / points,
         skipped_fraction: seen.skipped as f64 / points,
+        rechecked_fraction: seen.rechecked as f64 / points,
     }))
 }
 
@@ -361,9 +365,10 @@ fn to_json(
             "skip_rule": f.skip,
             "agreement": f.agreement,
             "skipped_fraction": f.skipped_fraction,
+            "rechecked_fraction": f.rechecked_fraction,
             "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_fast")),
             "refine_total_speedup": ratio(fp32_total, fast_total),
-            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; speedups: fp32 time / fast time, same run",
+            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again in bf16; speedups: fp32 time / fast time, same run",
         })
     });
     serde_json::json!({
@@ -434,9 +439,10 @@ fn print_table(
             fp32 / t
         );
         println!(
-            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped",
+            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped, {:.1} % run again in bf16 (int8 near ties)",
             100.0 * f.agreement,
-            100.0 * f.skipped_fraction
+            100.0 * f.skipped_fraction,
+            100.0 * f.rechecked_fraction
         );
     }
     println!(

@@ -511,7 +511,10 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
             "int8 with {rule:?} on 03: {refined} vs calibration's {recorded}"
         );
     }
-    println!("calibrated on 03: int8 keeps {recorded} of fp32's labels, rule {}", cal["skip"]["rule"]);
+    println!(
+        "calibrated on 03: int8 keeps {recorded} of fp32's labels, rule {}",
+        cal["skip"]["rule"]
+    );
 }
 
 /// Regression: a run without validation sequences printed "val mIoU NaN %"

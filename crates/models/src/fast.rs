@@ -243,6 +243,8 @@ pub struct Refinement {
     pub probs: Vec<f32>,
     /// Points that kept their own scores (skip rule).
     pub skipped: usize,
+    /// Points int8 ran again in bf16 (near ties, [`QuantNet::RECHECK_MARGIN`]).
+    pub rechecked: usize,
 }
 
 impl InferenceNet {
@@ -405,9 +407,14 @@ impl InferenceNet {
     /// network.
     pub fn refine(&self, features: &[f32], n: usize, cols: usize) -> Result<Refinement> {
         let Some(rule) = self.skip else {
+            let (probs, rechecked) = match &self.quant {
+                None => (self.fp32.predict_proba(features, n, cols)?, 0),
+                Some(q) => q.predict_proba_counted(features, n, cols, None)?,
+            };
             return Ok(Refinement {
-                probs: self.network_proba(features, n, cols)?,
+                probs,
                 skipped: 0,
+                rechecked,
             });
         };
         if cols != self.input_dim() || features.len() != n * cols {
@@ -420,16 +427,16 @@ impl InferenceNet {
         let q = self.q;
         let mask = rule.mask(features, cols, q, self.k);
         let keep: Vec<u32> = (0..n as u32).filter(|&i| !mask[i as usize]).collect();
-        let net = match &self.quant {
+        let (net, rechecked) = match &self.quant {
             // The reduced-precision net reads the kept rows in place.
-            Some(quant) => quant.predict_proba_rows(features, n, cols, &keep)?,
+            Some(quant) => quant.predict_proba_counted(features, n, cols, Some(&keep))?,
             None => {
                 let mut packed = Vec::with_capacity(keep.len() * cols);
                 for &i in &keep {
                     let i = i as usize;
                     packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
                 }
-                self.fp32.predict_proba(&packed, keep.len(), cols)?
+                (self.fp32.predict_proba(&packed, keep.len(), cols)?, 0)
             }
         };
         let own = self.k * (q + 5) + 1;
@@ -446,6 +453,7 @@ impl InferenceNet {
         Ok(Refinement {
             probs,
             skipped: n - keep.len(),
+            rechecked,
         })
     }
 

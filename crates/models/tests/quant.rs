@@ -223,7 +223,11 @@ fn reduced_precision_logits_are_close_to_fp32() {
         let n = 2000;
         let x = features(n, q, k, seed);
         let reference = fp32.predict_logits(&x, n, cols).unwrap();
-        let int8 = QuantNet::int8(&fp32, &ranges, Kernel::best(Reduced::Int8)).unwrap();
+        // int8 alone: random networks' logits are all near ties, which
+        // the recheck would hand to bf16.
+        let int8 = QuantNet::int8(&fp32, &ranges, Kernel::best(Reduced::Int8))
+            .unwrap()
+            .without_recheck();
         let bf16 = QuantNet::bf16(&fp32, Kernel::best(Reduced::Bf16));
         let (e8, s8) = compare(&int8.predict_logits(&x, n, cols).unwrap(), &reference, q);
         let (e16, s16) = compare(&bf16.predict_logits(&x, n, cols).unwrap(), &reference, q);
@@ -437,4 +441,119 @@ fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
     assert!(!auto.precision_name().starts_with("int8"));
     assert!(auto.skip_rule().is_none());
     println!("auto without calibration: {}", auto.precision_name());
+}
+
+/// The two largest of a logit row, largest first.
+fn top_two(row: &[f32]) -> (f32, f32) {
+    let mut v = row.to_vec();
+    v.sort_by(|a, b| b.total_cmp(a));
+    (v[0], v[1])
+}
+
+/// int8 runs again in bf16 exactly the rows whose two largest int8 logits
+/// lie within RECHECK_MARGIN: those rows get the bf16 network's logits bit
+/// for bit, the others keep int8's, and the count says how many.
+#[test]
+fn near_ties_are_rerun_in_bf16_and_only_they() {
+    let (q, k) = (20, 2);
+    let seed = 17;
+    println!("seed {seed}");
+    // The last layer's weights scaled up and its bias zeroed: a random
+    // network's logits differ by a few thousandths, mostly through the
+    // bias, so every row would be a near tie (139 of 900 are with this).
+    let fp32 = {
+        let small = net(q, k, &NetConfig::PAPER_HIDDEN, seed);
+        let mut layers = small.layers().to_vec();
+        let last = layers.last_mut().unwrap();
+        last.weight.iter_mut().for_each(|w| *w *= 100.0);
+        last.bias.fill(0.0);
+        FoldedNet::new(layers, &Device::flex())
+    };
+    let n = 900;
+    let cols = fp32.input_dim();
+    let x = features(n, q, k, seed);
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    for kernel in [Kernel::Portable, Kernel::best(Reduced::Int8)] {
+        let checked = QuantNet::int8(&fp32, &ranges, kernel).unwrap();
+        let plain = checked.clone().without_recheck();
+        let bf16 = QuantNet::bf16(&fp32, kernel);
+        let int8 = plain.predict_logits(&x, n, cols).unwrap();
+        let again = bf16.predict_logits(&x, n, cols).unwrap();
+        let got = checked.predict_logits(&x, n, cols).unwrap();
+        let mut close = 0;
+        for i in 0..n {
+            let (a, b) = top_two(&int8[i * q..(i + 1) * q]);
+            let want = if a - b < QuantNet::RECHECK_MARGIN {
+                close += 1;
+                &again[i * q..(i + 1) * q]
+            } else {
+                &int8[i * q..(i + 1) * q]
+            };
+            let row = &got[i * q..(i + 1) * q];
+            assert!(
+                row.iter()
+                    .zip(want)
+                    .all(|(u, v)| u.to_bits() == v.to_bits()),
+                "{kernel:?} row {i}: margin {}",
+                a - b
+            );
+        }
+        assert!(close > 20 && close < n, "{close} near ties of {n}");
+        let rows: Vec<u32> = (0..n as u32).rev().step_by(3).collect();
+        let (probs, counted) = checked
+            .predict_proba_counted(&x, n, cols, Some(&rows))
+            .unwrap();
+        let expected = rows
+            .iter()
+            .filter(|&&r| {
+                let (a, b) = top_two(&int8[r as usize * q..(r as usize + 1) * q]);
+                a - b < QuantNet::RECHECK_MARGIN
+            })
+            .count();
+        assert_eq!(counted, expected, "{kernel:?}");
+        assert_eq!(probs.len(), rows.len() * q);
+        println!("{kernel:?}: {close} of {n} rows rerun in bf16");
+    }
+}
+
+/// int8 with every layer named for bf16 is the bf16 network bit for bit
+/// (the layer boundaries pass unscaled bf16 activations), and a layer the
+/// network does not have is refused.
+#[test]
+fn int8_with_every_layer_in_bf16_is_bf16() {
+    let (q, k) = (20, 2);
+    let seed = 19;
+    println!("seed {seed}");
+    let fp32 = net(q, k, &[64, 96, 32], seed);
+    let n = 300;
+    let cols = fp32.input_dim();
+    let x = features(n, q, k, seed);
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    ranges.observe(&fp32, &x, n).unwrap();
+    for kernel in [Kernel::Portable, Kernel::best(Reduced::Int8)] {
+        let all = QuantNet::int8_except(&fp32, &ranges, &[1, 2, 3], kernel)
+            .unwrap()
+            .without_recheck();
+        let a = all.predict_logits(&x, n, cols).unwrap();
+        let b = QuantNet::bf16(&fp32, kernel)
+            .predict_logits(&x, n, cols)
+            .unwrap();
+        assert!(
+            a.iter().zip(&b).all(|(u, v)| u.to_bits() == v.to_bits()),
+            "{kernel:?}"
+        );
+        // One bf16 layer between int8 ones stays close to float32.
+        let mixed = QuantNet::int8_except(&fp32, &ranges, &[2], kernel)
+            .unwrap()
+            .without_recheck()
+            .predict_logits(&x, n, cols)
+            .unwrap();
+        let reference = fp32.predict_logits(&x, n, cols).unwrap();
+        let (err, same) = compare(&mixed, &reference, q);
+        println!("{kernel:?}: int8 with bf16 layer 2 vs fp32: error {err:.3}, argmax {same}");
+        assert!(err < 0.05 && same > 0.95, "{err} {same}");
+    }
+    let err = QuantNet::int8_except(&fp32, &ranges, &[4], Kernel::Portable).unwrap_err();
+    assert!(err.to_string().contains("layer 4"), "{err}");
 }

@@ -3,9 +3,9 @@
 //! feature rows and the fused epilogue (bias, ReLU, requantisation), each
 //! in AVX-512 and in plain Rust with the same bits (tested).
 
-use super::{Kernel, Out, Reduced, TileLayer, bf16_to_f32, elem_bytes, f32_to_bf16};
 #[cfg(test)]
 use super::AlignedBytes;
+use super::{Kernel, Out, Reduced, TileLayer, bf16_to_f32, elem_bytes, f32_to_bf16};
 use crate::amx;
 
 /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
@@ -288,6 +288,7 @@ mod tests {
         for (kind, out) in [
             (Reduced::Int8, Out::U8),
             (Reduced::Int8, Out::F32),
+            (Reduced::Int8, Out::Bf16),
             (Reduced::Bf16, Out::Bf16),
             (Reduced::Bf16, Out::U8),
         ] {

@@ -213,6 +213,9 @@ pub struct QuantNet {
     layers: Vec<TileLayer>,
     input_dim: usize,
     q: usize,
+    /// int8: the bf16 form of the same network, which runs again the rows
+    /// whose two largest int8 logits lie within [`QuantNet::RECHECK_MARGIN`].
+    recheck: Option<Box<QuantNet>>,
 }
 
 fn elem_bytes(p: Reduced) -> usize {
@@ -304,8 +307,30 @@ impl QuantNet {
     /// Rows per block (a multiple of 32).
     pub const BLOCK_ROWS: usize = 256;
 
+    /// int8 rows whose two largest logits differ by less than this are run
+    /// again in bf16. int8's rounding moves the logits by a few hundredths,
+    /// so only near ties change their argmax: on the demo's simulated 64 x
+    /// 2048 bench frames int8 alone gave 98.75 % / 99.19 % of float32's
+    /// labels (P²Net behind PointNet++ / PointNet), and with this margin
+    /// 99.73 % / 99.79 %, rerunning 4.0 % / 2.1 % of the rows (bf16 alone:
+    /// 99.92 %, at 1.8 times int8's time per row).
+    pub const RECHECK_MARGIN: f32 = 0.1;
+
     /// The int8 form of `net` with activation scales from `ranges`.
     pub fn int8(net: &FoldedNet, ranges: &ActivationRanges, kernel: Kernel) -> Result<QuantNet> {
+        Self::int8_except(net, ranges, &[], kernel)
+    }
+
+    /// [`QuantNet::int8`] with the layers listed in `bf16_layers` (0 =
+    /// the first, always bf16) in bf16 instead: a layer before a bf16 one
+    /// writes bf16 (unscaled) activations, a bf16 layer before an int8 one
+    /// writes u8 at the next layer's scale, as the first layer does.
+    pub fn int8_except(
+        net: &FoldedNet,
+        ranges: &ActivationRanges,
+        bf16_layers: &[usize],
+        kernel: Kernel,
+    ) -> Result<QuantNet> {
         ranges.check(net)?;
         let layers = net.layers();
         let last = layers.len() - 1;
@@ -314,15 +339,38 @@ impl QuantNet {
                 "int8 needs a network with a hidden layer".into(),
             ));
         }
+        if let Some(&l) = bf16_layers.iter().find(|&&l| l > last) {
+            return Err(ModelError::Input(format!(
+                "layer {l} named for bf16 in a network of {} layers",
+                last + 1
+            )));
+        }
+        let is_int8 = |l: usize| l > 0 && l <= last && !bf16_layers.contains(&l);
         let scales: Vec<Vec<f32>> = ranges.max.iter().map(|m| channel_scales(m)).collect();
-        let first = &layers[0];
-        let inv: Vec<f32> = scales[0].iter().map(|s| 1.0 / s).collect();
-        let bias: Vec<f32> = first.bias.iter().zip(&inv).map(|(b, i)| b * i).collect();
-        let mut tiles = vec![bf16_layer(first, true, &inv, &bias, Out::U8)];
-        for (l, layer) in layers.iter().enumerate().skip(1) {
+        let mut tiles = Vec::with_capacity(layers.len());
+        for (l, layer) in layers.iter().enumerate() {
+            let hidden = l < last;
+            // What this layer's epilogue writes: u8 at the next layer's
+            // input scale, bf16 activations, or the logits.
+            let out = match (hidden, is_int8(l + 1)) {
+                (false, _) => Out::F32,
+                (true, true) => Out::U8,
+                (true, false) => Out::Bf16,
+            };
+            let s_out = |j: usize| match out {
+                Out::U8 => scales[l][j] as f64,
+                Out::Bf16 | Out::F32 => 1.0,
+            };
+            if !is_int8(l) {
+                let mul: Vec<f32> = (0..layer.d_out).map(|j| 1.0 / s_out(j) as f32).collect();
+                let add: Vec<f32> = layer.bias.iter().zip(&mul).map(|(b, m)| b * m).collect();
+                tiles.push(bf16_layer(layer, l == 0, &mul, &add, out));
+                continue;
+            }
+            // The input is u8 at the previous layer's scales: folded into
+            // the weights before they are quantised per output column.
             let s_in = &scales[l - 1];
             let k_pad = round_up(layer.d_in, 64);
-            let hidden = l < last;
             let n_pad = if hidden {
                 round_up(layer.d_out, 64)
             } else {
@@ -340,14 +388,8 @@ impl QuantNet {
                 for (c, &v) in folded.iter().enumerate() {
                     plain[c * n_pad + j] = (v / sw).round_ties_even().clamp(-127.0, 127.0) as i8;
                 }
-                if hidden {
-                    let s_out = scales[l][j] as f64;
-                    mul[j] = (sw / s_out) as f32;
-                    add[j] = (layer.bias[j] as f64 / s_out) as f32;
-                } else {
-                    mul[j] = sw as f32;
-                    add[j] = layer.bias[j];
-                }
+                mul[j] = (sw / s_out(j)) as f32;
+                add[j] = (layer.bias[j] as f64 / s_out(j)) as f32;
             }
             let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
             tiles.push(TileLayer {
@@ -359,7 +401,7 @@ impl QuantNet {
                 plain_bf16: Vec::new(),
                 mul,
                 add,
-                out: if hidden { Out::U8 } else { Out::F32 },
+                out,
             });
         }
         Ok(QuantNet {
@@ -368,7 +410,15 @@ impl QuantNet {
             layers: tiles,
             input_dim: net.input_dim(),
             q: net.num_classes(),
+            recheck: Some(Box::new(QuantNet::bf16(net, kernel))),
         })
+    }
+
+    /// The same network without the bf16 recheck of near ties (int8 on
+    /// every row; for comparisons and tests).
+    pub fn without_recheck(mut self) -> QuantNet {
+        self.recheck = None;
+        self
     }
 
     /// The bf16 form of `net`.
@@ -389,6 +439,7 @@ impl QuantNet {
             layers: tiles,
             input_dim: net.input_dim(),
             q: net.num_classes(),
+            recheck: None,
         }
     }
 
@@ -409,6 +460,9 @@ impl QuantNet {
             )));
         }
         self.kernel = kernel;
+        if let Some(twin) = self.recheck.take() {
+            self.recheck = Some(Box::new(twin.with_kernel(kernel)?));
+        }
         Ok(self)
     }
 
@@ -422,12 +476,12 @@ impl QuantNet {
 
     /// Raw logits, row-major `n x q`.
     pub fn predict_logits(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        self.run(features, n, cols, None, false)
+        Ok(self.run(features, n, cols, None, false)?.0)
     }
 
     /// Softmax probabilities, row-major `n x q`.
     pub fn predict_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        self.run(features, n, cols, None, true)
+        Ok(self.run(features, n, cols, None, true)?.0)
     }
 
     /// Softmax probabilities of the listed rows of the `n x cols` feature
@@ -440,14 +494,28 @@ impl QuantNet {
         cols: usize,
         rows: &[u32],
     ) -> Result<Vec<f32>> {
-        if let Some(&bad) = rows.iter().find(|&&r| r as usize >= n) {
+        Ok(self.predict_proba_counted(features, n, cols, Some(rows))?.0)
+    }
+
+    /// Softmax probabilities of the listed rows (all rows for `None`), and
+    /// how many of them int8 ran again in bf16 (near ties).
+    pub fn predict_proba_counted(
+        &self,
+        features: &[f32],
+        n: usize,
+        cols: usize,
+        rows: Option<&[u32]>,
+    ) -> Result<(Vec<f32>, usize)> {
+        if let Some(&bad) = rows.into_iter().flatten().find(|&&r| r as usize >= n) {
             return Err(ModelError::Input(format!(
                 "row {bad} selected from a feature matrix of {n} rows"
             )));
         }
-        self.run(features, n, cols, Some(rows), true)
+        self.run(features, n, cols, rows, true)
     }
 
+    /// The logits (softmax probabilities with `probs`) of `rows` (all for
+    /// `None`), and how many rows the bf16 recheck ran again.
     fn run(
         &self,
         features: &[f32],
@@ -455,7 +523,7 @@ impl QuantNet {
         cols: usize,
         rows: Option<&[u32]>,
         probs: bool,
-    ) -> Result<Vec<f32>> {
+    ) -> Result<(Vec<f32>, usize)> {
         if cols != self.input_dim || features.len() != n * cols {
             return Err(ModelError::Input(format!(
                 "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
@@ -472,27 +540,51 @@ impl QuantNet {
             .map(|l| l.k_pad.max(l.n_pad))
             .max()
             .unwrap_or(64);
+        let logits_bytes = block * self.layers.last().map_or(64, |l| l.n_pad) * 4;
         let m = rows.map_or(n, |r| r.len());
         let mut out = vec![0.0f32; m * q];
-        out.par_chunks_mut(block * q).enumerate().for_each_init(
-            || Scratch::new(block, widest * 2),
-            |s, (b, out)| {
-                let count = out.len() / q;
-                let start = b * block;
-                match rows {
-                    None => self.input_bf16(&features[start * cols..], count, |r| r, s),
-                    Some(rows) => {
-                        let rows = &rows[start..start + count];
-                        self.input_bf16(features, count, |r| rows[r] as usize, s)
+        out.par_chunks_mut(block * q)
+            .enumerate()
+            .for_each(|(b, out)| {
+                Scratch::with(block * widest * 2, logits_bytes, |s| {
+                    let count = out.len() / q;
+                    let start = b * block;
+                    match rows {
+                        None => self.input_bf16(&features[start * cols..], count, |r| r, s),
+                        Some(rows) => {
+                            let rows = &rows[start..start + count];
+                            self.input_bf16(features, count, |r| rows[r] as usize, s)
+                        }
                     }
+                    self.block_forward(count, s, out);
+                })
+            });
+        let mut rechecked = 0;
+        if let Some(twin) = &self.recheck {
+            let close: Vec<u32> = out
+                .par_chunks_exact(q)
+                .enumerate()
+                .filter(|(_, logits)| top_two_margin(logits) < Self::RECHECK_MARGIN)
+                .map(|(i, _)| i as u32)
+                .collect();
+            if !close.is_empty() {
+                let source: Vec<u32> = match rows {
+                    None => close.clone(),
+                    Some(rows) => close.iter().map(|&i| rows[i as usize]).collect(),
+                };
+                let (again, _) = twin.run(features, n, cols, Some(&source), false)?;
+                for (k, &i) in close.iter().enumerate() {
+                    let i = i as usize;
+                    out[i * q..(i + 1) * q].copy_from_slice(&again[k * q..(k + 1) * q]);
                 }
-                self.block_forward(count, s, out);
-                if probs {
-                    crate::softmax::softmax_rows_fast(out, q);
-                }
-            },
-        );
-        Ok(out)
+                rechecked = close.len();
+            }
+        }
+        if probs {
+            out.par_chunks_mut(block * q)
+                .for_each(|rows| crate::softmax::softmax_rows_fast(rows, q));
+        }
+        Ok((out, rechecked))
     }
 
     /// The first layer's input: feature rows `row(0..count)` of `x`
@@ -555,6 +647,24 @@ impl QuantNet {
 #[repr(C, align(64))]
 struct CBlock([u8; 4096]);
 
+/// The largest logit minus the second largest (NaN with a NaN logit,
+/// infinite with fewer than two).
+fn top_two_margin(logits: &[f32]) -> f32 {
+    let (mut first, mut second) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
+    for &v in logits {
+        if v.is_nan() {
+            return f32::NAN;
+        }
+        if v > first {
+            second = first;
+            first = v;
+        } else if v > second {
+            second = v;
+        }
+    }
+    first - second
+}
+
 /// Per-thread buffers of one block, tile-aligned ([`AlignedBytes`]).
 struct Scratch {
     a: AlignedBytes,
@@ -563,13 +673,39 @@ struct Scratch {
     c: Box<CBlock>,
 }
 
+thread_local! {
+    /// Each thread's buffers, kept between calls: allocating and zeroing
+    /// them per rayon task cost more than the rows of a small call (the
+    /// bf16 recheck of a few thousand rows).
+    static SCRATCH: std::cell::RefCell<Option<Scratch>> = const { std::cell::RefCell::new(None) };
+}
+
 impl Scratch {
-    fn new(block: usize, widest_bytes: usize) -> Scratch {
+    fn new(activation_bytes: usize, logits_bytes: usize) -> Scratch {
         Scratch {
-            a: AlignedBytes::zeroed(block * widest_bytes),
-            b: AlignedBytes::zeroed(block * widest_bytes),
-            logits: AlignedBytes::zeroed(block * widest_bytes.max(64) * 4),
+            a: AlignedBytes::zeroed(activation_bytes),
+            b: AlignedBytes::zeroed(activation_bytes),
+            logits: AlignedBytes::zeroed(logits_bytes),
             c: Box::new(CBlock([0; 4096])),
         }
+    }
+
+    /// Runs `f` with this thread's buffers, grown to at least these sizes.
+    /// `f` must not re-enter (it runs no rayon work).
+    fn with<R>(
+        activation_bytes: usize,
+        logits_bytes: usize,
+        f: impl FnOnce(&mut Scratch) -> R,
+    ) -> R {
+        SCRATCH.with(|cell| {
+            let mut slot = cell.borrow_mut();
+            let fits = slot
+                .as_ref()
+                .is_some_and(|s| s.a.len() >= activation_bytes && s.logits.len() >= logits_bytes);
+            if !fits {
+                *slot = Some(Scratch::new(activation_bytes, logits_bytes));
+            }
+            f(slot.as_mut().expect("just made"))
+        })
     }
 }
