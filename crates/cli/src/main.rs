@@ -62,7 +62,32 @@ enum Command {
     Ablate(ablate::Args),
 }
 
+/// glibc gives freed blocks above its mmap threshold (128 KiB, adapting up
+/// to 32 MiB) back to the kernel and page-faults them in again on the next
+/// allocation, and burn allocates and frees tensors of megabytes at every
+/// training step. Keeping freed memory in the heap made an epoch of the
+/// demo's PointNet training 20 % faster (14.8-16.0 s -> 12.2-12.4 s, the
+/// same losses); P²Net's training and inference did not change.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    const M_TRIM_THRESHOLD: i32 = -1;
+    const M_MMAP_THRESHOLD: i32 = -3;
+    unsafe extern "C" {
+        fn mallopt(param: i32, value: i32) -> i32;
+    }
+    // SAFETY: mallopt only sets allocator parameters; called before any
+    // other thread exists. A refused value leaves glibc's default.
+    unsafe {
+        mallopt(M_MMAP_THRESHOLD, 32 << 20);
+        mallopt(M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}
+
 fn main() {
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),

@@ -69,27 +69,38 @@ impl Mlp {
     }
 }
 
-/// The maximum over the rows of `[n, c]` as `[1, c]`, by halving: the
-/// element-wise maximum of the two halves until one row is left (burn's
-/// `max_dim(0)` walks the columns with a stride and is two orders of
-/// magnitude slower on the CPU for `n = 50,000`, `c = 1024`).
+/// The maximum over the rows of `[n, c]` as `[1, c]`: each column's first
+/// largest row found on the host, then a `gather` of those rows, whose
+/// backward sends the gradient to them alone (as max's does). burn's
+/// `max_dim(0)` walks the columns with a stride (two orders of magnitude
+/// slower for `n = 50,000`, `c = 1024`), and the element-wise maximum of
+/// halves, used before, cost 41-48 ms forward and backward for `n = 8192`,
+/// `c = 512` against 10-11 ms for this (a sixth of a PointNet training
+/// step); the copy to the host is one pass over the tensor.
 pub fn max_rows(x: Tensor<2>) -> Tensor<2> {
-    let mut x = x;
-    loop {
-        let [n, c] = x.dims();
-        if n <= 1 {
-            return x;
-        }
-        let half = n / 2;
-        let a = x.clone().slice([0..half, 0..c]);
-        let b = x.clone().slice([half..2 * half, 0..c]);
-        let m = a.max_pair(b);
-        x = if n % 2 == 1 {
-            Tensor::cat(vec![m, x.slice([2 * half..n, 0..c])], 0)
-        } else {
-            m
-        };
+    let [n, c] = x.dims();
+    if n <= 1 {
+        return x;
     }
+    let values: Vec<f32> = x
+        .clone()
+        .detach()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float32 data after convert");
+    let mut best = values[..c].to_vec();
+    let mut at = vec![0i64; c];
+    for (r, row) in values.chunks_exact(c).enumerate().skip(1) {
+        for ((b, a), &v) in best.iter_mut().zip(at.iter_mut()).zip(row) {
+            if v > *b {
+                *b = v;
+                *a = r as i64;
+            }
+        }
+    }
+    let index = Tensor::<2, Int>::from_data(TensorData::new(at, [1, c]), &x.device());
+    x.gather(0, index)
 }
 
 fn scale(widths: &[usize], f: f64) -> Vec<usize> {
@@ -578,6 +589,35 @@ mod tests {
             let a = max_rows(x.clone()).into_data();
             let b = x.max_dim(0).into_data();
             assert_eq!(a, b, "n = {n}");
+        }
+    }
+
+    /// The gradient of `max_rows` reaches each column's largest row only,
+    /// with the column's upstream gradient (brute force over the rows).
+    #[test]
+    fn max_rows_gradient_goes_to_each_largest_row() {
+        let device = Device::flex().autodiff();
+        let (n, c) = (37usize, 6usize);
+        let v: Vec<f32> = (0..n * c)
+            .map(|i| ((i * 7919) % 1009) as f32 * 0.01 - 5.0)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(v.clone(), [n, c]), &device).require_grad();
+        let up: Vec<f32> = (0..c).map(|j| 1.0 + j as f32).collect();
+        let w = Tensor::<2>::from_data(TensorData::new(up.clone(), [1, c]), &device);
+        let grads = (max_rows(x.clone()) * w).sum().backward();
+        let g: Vec<f32> = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap();
+        for j in 0..c {
+            let top = (0..n).fold(0, |b, r| if v[r * c + j] > v[b * c + j] { r } else { b });
+            for r in 0..n {
+                let want = if r == top { up[j] } else { 0.0 };
+                assert_eq!(g[r * c + j], want, "row {r} column {j}");
+            }
         }
     }
 }
