@@ -47,7 +47,7 @@ pub struct Args {
     pub tolerance: f64,
     /// ... and, with the int8 network, must leave at least this fraction of
     /// labels as the float32 network on every point gives them
-    #[arg(long, value_name = "F", default_value_t = 0.995, value_parser = args::float_in(0.0, 1.0))]
+    #[arg(long, value_name = "F", default_value_t = 0.998, value_parser = args::float_in(0.0, 1.0))]
     pub min_agreement: f64,
     #[command(flatten)]
     pub config: ConfigArg,

@@ -379,10 +379,10 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
             .find(|t| t["rule"].as_object() == Some(rule))
             .unwrap();
         assert!(chosen["miou"].as_f64().unwrap() >= full - 0.001);
-        assert!(chosen["agreement"].as_f64().unwrap() >= 0.995);
+        assert!(chosen["agreement"].as_f64().unwrap() >= 0.998);
         for t in trials {
             if t["miou"].as_f64().unwrap() >= full - 0.001
-                && t["agreement"].as_f64().unwrap() >= 0.995
+                && t["agreement"].as_f64().unwrap() >= 0.998
             {
                 assert!(t["skipped"].as_f64() <= chosen["skipped"].as_f64());
             }

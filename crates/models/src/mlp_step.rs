@@ -126,9 +126,10 @@ fn column_moments(data: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
         .map(|block| {
             let (mut s1, mut s2) = (vec![0.0f32; c], vec![0.0f32; c]);
             for row in block.chunks_exact(c) {
-                for j in 0..c {
-                    s1[j] += row[j];
-                    s2[j] += row[j] * row[j];
+                // Zipped, not indexed: no bounds checks, so it vectorises.
+                for ((a, b), &v) in s1.iter_mut().zip(s2.iter_mut()).zip(row) {
+                    *a += v;
+                    *b += v * v;
                 }
             }
             (s1, s2)
@@ -213,8 +214,8 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
             .zip(z.par_chunks(ROWS * c))
             .for_each(|(a, z)| {
                 for (ar, zr) in a.chunks_exact_mut(c).zip(z.chunks_exact(c)) {
-                    for j in 0..c {
-                        ar[j] = (zr[j] * scale[j] + shift[j]).max(0.0);
+                    for ((a, &z), (&k, &b)) in ar.iter_mut().zip(zr).zip(scale.iter().zip(&shift)) {
+                        *a = (z * k + b).max(0.0);
                     }
                 }
             });
@@ -293,11 +294,15 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                     .zip(a.chunks_exact(c))
                     .zip(z.chunks_exact(c))
                 {
-                    for j in 0..c {
-                        let v = if ar[j] > 0.0 { dr[j] } else { 0.0 };
-                        dr[j] = v;
-                        sb[j] += v;
-                        sg[j] += v * (zr[j] - mean[j]) * inv_std[j];
+                    let sums = sb.iter_mut().zip(sg.iter_mut());
+                    let stats = mean.iter().zip(inv_std);
+                    for (((d, (&a, &z)), (b, g)), (&m, &s)) in
+                        dr.iter_mut().zip(ar.iter().zip(zr)).zip(sums).zip(stats)
+                    {
+                        let v = if a > 0.0 { *d } else { 0.0 };
+                        *d = v;
+                        *b += v;
+                        *g += v * (z - m) * s;
                     }
                 }
                 (sb, sg)
@@ -313,9 +318,13 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
             .zip(z.par_chunks(ROWS * c))
             .for_each(|(d, z)| {
                 for (dr, zr) in d.chunks_exact_mut(c).zip(z.chunks_exact(c)) {
-                    for j in 0..c {
-                        let xhat = (zr[j] - mean[j]) * inv_std[j];
-                        dr[j] = k1[j] * (dr[j] - mb[j] - xhat * mg[j]);
+                    let coef = k1.iter().zip(&mb).zip(&mg);
+                    let stats = mean.iter().zip(inv_std);
+                    for (((d, &z), ((&k, &b), &g)), (&m, &s)) in
+                        dr.iter_mut().zip(zr).zip(coef).zip(stats)
+                    {
+                        let xhat = (z - m) * s;
+                        *d = k * (*d - b - xhat * g);
                     }
                 }
             });
