@@ -76,11 +76,41 @@ pub struct Args {
     /// more frames per step make larger matrix products, fewer steps
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = args::int_in(1, 64))]
     pub frames_per_step: usize,
+    /// Loss weight per class: none (the paper) or inverse-sqrt (1 /
+    /// sqrt(share of the training points), mean 1 over them), so that rare
+    /// classes are not learned away; recorded in config.json
+    #[arg(long, value_enum, default_value_t = ClassWeights::None)]
+    pub class_weights: ClassWeights,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary at the end
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--class-weights`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClassWeights {
+    None,
+    InverseSqrt,
+}
+
+/// Points of every train id in the labels of the training frames.
+fn train_id_counts(
+    seqs: &[(Sequence, SequencePoses)],
+    q: usize,
+    map: &RawToTrain,
+) -> Result<Vec<u64>> {
+    let mut counts = vec![0u64; q];
+    for (seq, _) in seqs {
+        for &frame in &seq.frames {
+            let raw = p2net_kitti::read_labels(&seq.label_path(frame), None)?;
+            for l in raw {
+                counts[map.get(p2net_kitti::semantic_id(l)).unwrap_or(0) as usize] += 1;
+            }
+        }
+    }
+    Ok(counts)
 }
 
 struct KittiFrames {
@@ -108,6 +138,7 @@ impl TrainSource<TrainFrame> for KittiFrames {
             cols: f.cols,
             features: f.data,
             labels,
+            class_weights: None,
         }))
     }
 }
@@ -157,6 +188,12 @@ pub fn run(args: Args) -> Result<()> {
             val_stride: args.val_stride,
             prefetch: args.prefetch,
             frames_per_step: args.frames_per_step,
+            class_weights: match args.class_weights {
+                ClassWeights::None => None,
+                ClassWeights::InverseSqrt => Some(p2net_models::inverse_sqrt_weights(
+                    &train_id_counts(&seqs, q, &config.raw_to_train())?,
+                )),
+            },
         },
         label_config_fingerprint: config.fingerprint(),
         train_sequences: train_ids.clone(),

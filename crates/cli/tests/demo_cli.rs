@@ -127,7 +127,8 @@ fn tiny_demo_writes_the_report_and_resumes() {
             "prev1",
             "prev3",
             "neighbours3",
-            "spatial8"
+            "spatial8",
+            "spatial8-balanced"
         ]
     );
     assert!(

@@ -563,3 +563,90 @@ fn training_without_validation_says_so_instead_of_nan() {
     assert!(text.contains("no validation"), "{text}");
     assert!(!text.contains("NaN"), "{text}");
 }
+
+/// `--class-weights inverse-sqrt` records in config.json one weight per
+/// train id, computed here again from the label files: 1 / sqrt(share)
+/// for the classes present, mean 1 over the training points, 1 for the
+/// rest. Resuming without the flag is refused (other training settings).
+#[test]
+fn class_weights_follow_the_training_labels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("data");
+    let s = tmp.path().join("scores");
+    let run = tmp.path().join("run");
+    run_ok(p2net().args([
+        "simulate",
+        "--out",
+        d.to_str().unwrap(),
+        "--sequences",
+        "00",
+        "--frames",
+        "3",
+        "--beams",
+        "8",
+        "--azimuth-steps",
+        "256",
+    ]));
+    write_noisy_scores(&d, &s, &["00"], 2);
+    let train = |extra: &[&str]| {
+        let mut cmd = p2net();
+        cmd.args([
+            "train",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--scores",
+            s.to_str().unwrap(),
+            "--train",
+            "00",
+            "--val",
+            "",
+            "--epochs",
+            "1",
+            "--points",
+            "500",
+            "--hidden",
+            "16",
+            "--out",
+            run.to_str().unwrap(),
+        ])
+        .args(extra);
+        cmd
+    };
+    run_ok(&mut train(&["--class-weights", "inverse-sqrt"]));
+    let config = json(&std::fs::read_to_string(run.join("config.json")).unwrap());
+    let got: Vec<f64> = config["train"]["class_weights"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let labels = LabelConfig::semantic_kitti();
+    let map = labels.raw_to_train();
+    let mut counts = vec![0f64; labels.num_classes()];
+    let dir = d.join("sequences/00/labels");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        for raw in p2net_kitti::read_labels(&entry.unwrap().path(), None).unwrap() {
+            counts[map.get(p2net_kitti::semantic_id(raw)).unwrap_or(0) as usize] += 1.0;
+        }
+    }
+    let total: f64 = counts[1..].iter().sum();
+    let raw: Vec<f64> = (0..counts.len())
+        .map(|c| {
+            if c > 0 && counts[c] > 0.0 {
+                (total / counts[c]).sqrt()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mean = counts.iter().zip(&raw).map(|(n, w)| n * w).sum::<f64>() / total;
+    assert_eq!(got.len(), counts.len());
+    let present = raw.iter().filter(|&&w| w > 0.0).count();
+    assert!(present >= 3, "{present} classes in the simulated labels");
+    for (c, (&g, &w)) in got.iter().zip(&raw).enumerate() {
+        let want = if w > 0.0 { w / mean } else { 1.0 };
+        assert!((g - want).abs() <= 1e-5 * want, "class {c}: {g} vs {want}");
+    }
+    let err = run_err(&mut train(&["--resume"]));
+    assert!(err.contains("training settings"), "{err}");
+}

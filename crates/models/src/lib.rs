@@ -53,7 +53,7 @@ mod train;
 
 pub use engine::rundir::{
     BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, RunConfig, TrainSettings,
-    Which,
+    Which, inverse_sqrt_weights,
 };
 pub use engine::{
     EpochReport, Estimate, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary,

@@ -237,8 +237,25 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
     let mut g = take(n * q);
     matmul(n, q, d_last, &mut g, &acts[last], false, w_last, false);
 
-    // Softmax cross-entropy; g becomes d loss / d logits.
-    let labelled = batch.labels.iter().filter(|&&l| l != 0).count().max(1) as f64;
+    // Softmax cross-entropy, each labelled point weighted by its class's
+    // weight (1 without class weights) and the sum divided by the weights'
+    // sum, as burn's weighted loss; g becomes d loss / d logits.
+    let weight = |label: u32| -> f64 {
+        batch
+            .class_weights
+            .as_ref()
+            .map_or(1.0, |w| w[label as usize] as f64)
+    };
+    let labelled = match &batch.class_weights {
+        None => batch.labels.iter().filter(|&&l| l != 0).count() as f64,
+        Some(_) => batch
+            .labels
+            .iter()
+            .filter(|&&l| l != 0)
+            .map(|&l| weight(l))
+            .sum(),
+    };
+    let labelled = if labelled > 0.0 { labelled } else { 1.0 };
     let nll: f64 = g
         .par_chunks_mut(q)
         .zip(batch.labels.par_iter())
@@ -247,6 +264,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 row.fill(0.0);
                 return 0.0;
             }
+            let w = weight(label);
             for (v, b) in row.iter_mut().zip(&biases[last]) {
                 *v += b;
             }
@@ -257,12 +275,12 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 s += *v as f64;
             }
             let p_label = row[label as usize] as f64 / s;
-            let inv = (1.0 / (s * labelled)) as f32;
+            let inv = (w / (s * labelled)) as f32;
             for v in row.iter_mut() {
                 *v *= inv;
             }
-            row[label as usize] -= (1.0 / labelled) as f32;
-            -p_label.max(f64::MIN_POSITIVE).ln()
+            row[label as usize] -= (w / labelled) as f32;
+            -w * p_label.max(f64::MIN_POSITIVE).ln()
         })
         .sum();
     out.loss = nll / labelled;
@@ -430,8 +448,19 @@ mod tests {
     /// statistics after the step.
     #[test]
     fn gradients_match_burn_autodiff() {
+        matches_burn_autodiff(None);
+    }
+
+    /// The same with class weights (burn's weighted cross-entropy: the sum
+    /// of weighted losses over the sum of the weights).
+    #[test]
+    fn weighted_gradients_match_burn_autodiff() {
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]));
+    }
+
+    fn matches_burn_autodiff(class_weights: Option<Vec<f32>>) {
         let seed = 7;
-        println!("seed {seed}");
+        println!("seed {seed}, class weights {class_weights:?}");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = NetConfig {
             q: 5,
@@ -446,6 +475,7 @@ mod tests {
             cols,
             features: (0..n * cols).map(|_| rng.random_range(-2.0..2.0)).collect(),
             labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
+            class_weights: class_weights.as_deref().map(Into::into),
         };
         let ad = Device::flex().autodiff();
         let model = P2Net::new(&config, &ad, 3).unwrap();
@@ -460,6 +490,7 @@ mod tests {
                 .map(|_| rng.random_range(-9.0..9.0))
                 .collect(),
             labels: (0..n + 37).map(|_| rng.random_range(0..5u32)).collect(),
+            class_weights: None,
         };
         let _ = gradients(&model, &other);
         let again = gradients(&model, &batch);
@@ -489,6 +520,7 @@ mod tests {
         }
         let loss = CrossEntropyLossConfig::new()
             .with_pad_tokens(Some(vec![0]))
+            .with_weights(class_weights.clone())
             .init(&ad)
             .forward(h, y);
         let loss_value = loss.clone().into_scalar::<f32>() as f64;

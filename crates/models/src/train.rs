@@ -2,6 +2,7 @@
 //! ([`TrainFrame`]), several frames of a step are stacked into one batch.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use burn::nn::loss::CrossEntropyLossConfig;
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -12,7 +13,7 @@ use crate::engine::{
     Batch, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary, Trainable,
     autodiff_step, train_run,
 };
-use crate::error::Result;
+use crate::error::{ModelError, Result};
 use crate::infer::FoldedNet;
 use crate::net::{NetConfig, P2Net};
 
@@ -25,6 +26,9 @@ pub struct TrainFrame {
     pub cols: usize,
     pub features: Vec<f32>,
     pub labels: Vec<u32>,
+    /// The run's loss weight per train id (`TrainSettings::class_weights`),
+    /// set by [`train`] on every frame; `None`: unweighted.
+    pub class_weights: Option<Arc<[f32]>>,
 }
 
 impl TrainFrame {
@@ -39,6 +43,7 @@ impl TrainFrame {
             cols: self.cols,
             features,
             labels: keep.iter().map(|&i| self.labels[i]).collect(),
+            class_weights: self.class_weights.clone(),
         }
     }
 }
@@ -69,6 +74,7 @@ impl Batch for TrainFrame {
             cols,
             features: Vec::with_capacity(parts.iter().map(|p| p.features.len()).sum()),
             labels: Vec::with_capacity(parts.iter().map(|p| p.n).sum()),
+            class_weights: parts.first().and_then(|p| p.class_weights.clone()),
         };
         for p in parts {
             all.n += p.n;
@@ -112,6 +118,7 @@ impl Trainable for P2Net {
         );
         let loss = CrossEntropyLossConfig::new()
             .with_pad_tokens(Some(vec![0]))
+            .with_weights(batch.class_weights.as_ref().map(|w| w.to_vec()))
             .init(device)
             .forward(self.forward(x), y);
         autodiff_step(loss, |grads| {
@@ -143,6 +150,7 @@ struct Checked<'a> {
     inner: &'a dyn FrameSource,
     cols: usize,
     q: usize,
+    class_weights: Option<Arc<[f32]>>,
 }
 
 impl TrainSource<TrainFrame> for Checked<'_> {
@@ -172,7 +180,9 @@ impl TrainSource<TrainFrame> for Checked<'_> {
         if let Some(&l) = frame.labels.iter().find(|&&l| l as usize >= self.q) {
             return Err(format!("train id {l} outside 0..{}", self.q).into());
         }
-        Ok(sampler.apply(frame))
+        let mut frame = sampler.apply(frame);
+        frame.class_weights = self.class_weights.clone();
+        Ok(frame)
     }
 }
 
@@ -189,10 +199,24 @@ pub fn train(
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<TrainSummary> {
     config.net.validate()?;
+    let class_weights = match &config.train.class_weights {
+        None => None,
+        Some(w) if w.len() == config.net.q && w.iter().all(|v| v.is_finite() && *v > 0.0) => {
+            Some(Arc::from(w.as_slice()))
+        }
+        Some(w) => {
+            return Err(ModelError::Input(format!(
+                "class_weights: {} values for {} classes, each must be finite and above 0",
+                w.len(),
+                config.net.q
+            )));
+        }
+    };
     let checked = Checked {
         inner: source,
         cols: config.net.input_dim(),
         q: config.net.q,
+        class_weights,
     };
     let plain = device.clone().inner();
     let mut validate_folded = |epoch: usize, net: &P2Net| validate(epoch, &net.fold(&plain));

@@ -53,6 +53,8 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
                         val_stride: 1 + (seed % 3) as usize,
                         prefetch,
                         frames_per_step: 1 + (seed % 4) as usize,
+                        class_weights: (seed % 2 == 0)
+                            .then(|| (0..q).map(|c| 0.5 + c as f32 * 0.25).collect()),
                     },
                     label_config_fingerprint: fp,
                     train_sequences: train,

@@ -52,6 +52,7 @@ impl TrainSource<TrainFrame> for Random {
                 .map(|_| rng.random_range(0.0..1.0))
                 .collect(),
             labels: (0..n).map(|_| rng.random_range(0..20)).collect(),
+            class_weights: None,
         }))
     }
 }

@@ -232,6 +232,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
         cols: F,
         features,
         labels,
+        class_weights: None,
     }
 }
 
@@ -263,6 +264,7 @@ fn toy_config(epochs: usize) -> RunConfig {
             val_stride: 1,
             prefetch: 2,
             frames_per_step: 1,
+            class_weights: None,
         },
         label_config_fingerprint: "toy-fingerprint".into(),
         train_sequences: vec!["00".into()],

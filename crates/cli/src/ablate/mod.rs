@@ -34,7 +34,7 @@ use timing::time_row;
 
 /// The named variants: (name, `p2net train` flags). `paper` is the paper's
 /// configuration (K = 2, one neighbour per previous frame, no spatial).
-pub const NAMED: [(&str, &str); 8] = [
+pub const NAMED: [(&str, &str); 10] = [
     ("paper", ""),
     ("prev1", "--prev 1"),
     ("prev3", "--prev 3"),
@@ -46,6 +46,9 @@ pub const NAMED: [(&str, &str); 8] = [
         "prev3-neighbours3-spatial8",
         "--prev 3 --neighbours 3 --spatial 8",
     ),
+    // The loss weighted by class (rare classes count more per point).
+    ("balanced", "--class-weights inverse-sqrt"),
+    ("spatial8-balanced", "--spatial 8 --class-weights inverse-sqrt"),
 ];
 
 /// The baselines, always rows of the table: `p2net refine --method NAME`.
@@ -93,7 +96,8 @@ pub struct Args {
     pub out: PathBuf,
     /// Comma-separated variants: names (paper, prev1, prev3, prev5,
     /// neighbours3, spatial8, neighbours3-spatial8,
-    /// prev3-neighbours3-spatial8) or `p2net train` flag sets such as
+    /// prev3-neighbours3-spatial8, balanced, spatial8-balanced) or `p2net
+    /// train` flag sets such as
     /// "--prev 4 --spatial 4" [default: all named ones]. The baselines and
     /// `paper` are always rows.
     #[arg(

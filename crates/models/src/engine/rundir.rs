@@ -66,6 +66,41 @@ pub struct TrainSettings {
     /// Frames whose sampled points form one step's batch (1 = the paper).
     #[serde(default = "one")]
     pub frames_per_step: usize,
+    /// P²Net: the loss weight of every train id (`None`: unweighted, the
+    /// paper); see [`inverse_sqrt_weights`]. Absent from the config.json
+    /// of unweighted runs, so theirs stay as they were.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class_weights: Option<Vec<f32>>,
+}
+
+/// Loss weights from the number of training points of each train id
+/// (`counts[0]`, the ignored class, is not used): `1 / sqrt(share)` for the
+/// classes present, scaled so that the mean weight over the training
+/// points is 1 (the loss keeps its scale, and so the learning rate its
+/// meaning); 1 for absent classes (no point carries them). A class with a
+/// hundredth of another's points counts ten times as much per point.
+pub fn inverse_sqrt_weights(counts: &[u64]) -> Vec<f32> {
+    let total: u64 = counts.iter().skip(1).sum();
+    let raw: Vec<f64> = counts
+        .iter()
+        .enumerate()
+        .map(|(c, &n)| {
+            if c == 0 || n == 0 || total == 0 {
+                0.0
+            } else {
+                (total as f64 / n as f64).sqrt()
+            }
+        })
+        .collect();
+    let mean: f64 = counts
+        .iter()
+        .zip(&raw)
+        .map(|(&n, &w)| n as f64 * w)
+        .sum::<f64>()
+        / total.max(1) as f64;
+    raw.iter()
+        .map(|&w| if w > 0.0 { (w / mean) as f32 } else { 1.0 })
+        .collect()
 }
 
 fn one() -> usize {
@@ -87,6 +122,7 @@ impl Default for TrainSettings {
             val_stride: 1,
             prefetch: 2,
             frames_per_step: 1,
+            class_weights: None,
         }
     }
 }
@@ -365,4 +401,24 @@ pub(crate) fn module_load_state<M: Module>(m: M, bytes: Vec<u8>) -> std::result:
     let record =
         ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format!("{e:?}"))?;
     m.try_load_record(record).map_err(|e| format!("{e:?}"))
+}
+
+#[cfg(test)]
+mod weight_tests {
+    /// Weights against their definition: ratios are square roots of the
+    /// count ratios, the mean over the training points is 1, the ignored
+    /// and absent classes get 1.
+    #[test]
+    fn inverse_sqrt_weights_by_definition() {
+        let counts = [5u64, 100, 25, 0, 1];
+        let w = super::inverse_sqrt_weights(&counts);
+        assert_eq!(w.len(), 5);
+        assert_eq!((w[0], w[3]), (1.0, 1.0));
+        assert!((w[4] / w[1] - 10.0).abs() < 1e-5, "{w:?}");
+        assert!((w[2] / w[1] - 2.0).abs() < 1e-5, "{w:?}");
+        let mean: f64 = [1, 2, 4].iter().map(|&c| counts[c] as f64 * w[c] as f64).sum::<f64>() / 126.0;
+        assert!((mean - 1.0).abs() < 1e-6, "{mean}");
+        // No labelled point at all: every weight 1.
+        assert_eq!(super::inverse_sqrt_weights(&[3, 0, 0]), vec![1.0; 3]);
+    }
 }
