@@ -48,7 +48,10 @@ pub const NAMED: [(&str, &str); 10] = [
     ),
     // The loss weighted by class (rare classes count more per point).
     ("balanced", "--class-weights inverse-sqrt"),
-    ("spatial8-balanced", "--spatial 8 --class-weights inverse-sqrt"),
+    (
+        "spatial8-balanced",
+        "--spatial 8 --class-weights inverse-sqrt",
+    ),
 ];
 
 /// The baselines, always rows of the table: `p2net refine --method NAME`.

@@ -416,7 +416,11 @@ mod weight_tests {
         assert_eq!((w[0], w[3]), (1.0, 1.0));
         assert!((w[4] / w[1] - 10.0).abs() < 1e-5, "{w:?}");
         assert!((w[2] / w[1] - 2.0).abs() < 1e-5, "{w:?}");
-        let mean: f64 = [1, 2, 4].iter().map(|&c| counts[c] as f64 * w[c] as f64).sum::<f64>() / 126.0;
+        let mean: f64 = [1, 2, 4]
+            .iter()
+            .map(|&c| counts[c] as f64 * w[c] as f64)
+            .sum::<f64>()
+            / 126.0;
         assert!((mean - 1.0).abs() < 1e-6, "{mean}");
         // No labelled point at all: every weight 1.
         assert_eq!(super::inverse_sqrt_weights(&[3, 0, 0]), vec![1.0; 3]);
