@@ -10,13 +10,14 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use p2net_kitti::{Dataset, LabelConfig, Scores};
+use p2net_kitti::{Dataset, LabelConfig, Scores, Sequence, SequencePoses};
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{
     ActivationRanges, CONFIDENCE_GRID, Calibration, DISTANCE_GRID, Kernel, P2NET_VERSION, Reduced,
     SkipChoice, SkipRule, SkipTrial, Which, agreement, file_checksum,
 };
 use p2net_refiner::{Method, Prepared, Refiner, RefinerOptions, prepare_sequence};
+use p2net_temporal::Features;
 
 use crate::args;
 use crate::common::{ConfigArg, progress};
@@ -54,6 +55,33 @@ pub struct Args {
     /// Print the calibration as JSON
     #[arg(long)]
     pub json: bool,
+}
+
+/// `each(sequence, frame, features)` for the calibrated frames (every
+/// `stride`-th) of `seqs`; every frame passes through the refiner's stream.
+fn each_calibration_frame(
+    refiner: &mut Refiner,
+    seqs: &[(Sequence, SequencePoses)],
+    scores: &Dataset,
+    stride: usize,
+    mut each: impl FnMut(&Sequence, u32, &Features) -> Result<()>,
+) -> Result<()> {
+    for (seq, poses) in seqs {
+        prepare_sequence(
+            refiner,
+            seq,
+            poses,
+            scores,
+            stride,
+            |frame, p| -> Result<()> {
+                match p {
+                    Some(Prepared::Features(f)) => each(seq, frame, &f),
+                    _ => Ok(()),
+                }
+            },
+        )?;
+    }
+    Ok(())
 }
 
 /// Every rule of the grid.
@@ -121,32 +149,26 @@ pub fn run(args: Args) -> Result<()> {
     let mut ranges = ActivationRanges::zeros(net);
     let mut reference: Vec<Vec<u16>> = Vec::new();
     let (mut frames, mut points) = (0usize, 0u64);
-    for (seq, poses) in &seqs {
-        prepare_sequence(
-            &mut refiner,
-            seq,
-            poses,
-            &scores_ds,
-            args.frame_stride,
-            |frame, p| -> Result<()> {
-                let Some(Prepared::Features(f)) = p else {
-                    return Ok(());
-                };
-                ranges.observe(net, &f.data, f.n)?;
-                let probs = net.predict_proba(&f.data, f.n, f.cols)?;
-                let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
-                let gt = ground_truth(seq, frame, f.n, &map)?;
-                for (&r, &g) in refined.iter().zip(&gt) {
-                    full.add(r, g as usize);
-                }
-                reference.push(refined.iter().map(|&c| c as u16).collect());
-                frames += 1;
-                points += f.n as u64;
-                bar.inc(1);
-                Ok(())
-            },
-        )?;
-    }
+    each_calibration_frame(
+        &mut refiner,
+        &seqs,
+        &scores_ds,
+        args.frame_stride,
+        |seq, frame, f| {
+            ranges.observe(net, &f.data, f.n)?;
+            let probs = net.predict_proba(&f.data, f.n, f.cols)?;
+            let refined = Scores::new(f.n, q, probs).argmax_among(&classes);
+            let gt = ground_truth(seq, frame, f.n, &map)?;
+            for (&r, &g) in refined.iter().zip(&gt) {
+                full.add(r, g as usize);
+            }
+            reference.push(refined.iter().map(|&c| c as u16).collect());
+            frames += 1;
+            points += f.n as u64;
+            bar.inc(1);
+            Ok(())
+        },
+    )?;
     anyhow::ensure!(points > 0, "no points in {}", ids.join(","));
 
     // Pass 2: every rule with the int8 network as `--precision auto` runs
@@ -163,50 +185,44 @@ pub fn run(args: Args) -> Result<()> {
     let mut changed = vec![0u64; rules.len()];
     let mut int8_changed = 0u64;
     let mut next = reference.iter();
-    for (seq, poses) in &seqs {
-        prepare_sequence(
-            &mut refiner,
-            seq,
-            poses,
-            &scores_ds,
-            args.frame_stride,
-            |frame, p| -> Result<()> {
-                let Some(Prepared::Features(f)) = p else {
-                    return Ok(());
-                };
-                let fp32 = next
-                    .next()
-                    .filter(|r| r.len() == f.n)
-                    .context("internal: pass 2 saw other frames than pass 1")?;
-                let probs = int8.predict_proba(&f.data, f.n, f.cols)?;
-                let fast = Scores::new(f.n, q, probs).argmax_among(&classes);
-                let own_at = f.own_block() + 1;
-                let own_scores: Vec<f32> = (0..f.n)
-                    .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
-                    .collect();
-                let own = Scores::new(f.n, q, own_scores).argmax_among(&classes);
-                let gt = ground_truth(seq, frame, f.n, &map)?;
-                for i in 0..f.n {
-                    let g = gt[i] as usize;
-                    let reference = fp32[i] as usize;
-                    int8_changed += (fast[i] != reference) as u64;
-                    let agreed = agreement(f.row(i), q, k);
-                    for (r, rule) in rules.iter().enumerate() {
-                        let label = if rule.skips(agreed) {
-                            skipped[r] += 1;
-                            own[i]
-                        } else {
-                            fast[i]
-                        };
-                        changed[r] += (label != reference) as u64;
-                        with_rule[r].add(label, g);
-                    }
+    each_calibration_frame(
+        &mut refiner,
+        &seqs,
+        &scores_ds,
+        args.frame_stride,
+        |seq, frame, f| {
+            let fp32 = next
+                .next()
+                .filter(|r| r.len() == f.n)
+                .context("internal: pass 2 saw other frames than pass 1")?;
+            let probs = int8.predict_proba(&f.data, f.n, f.cols)?;
+            let fast = Scores::new(f.n, q, probs).argmax_among(&classes);
+            let own_at = f.own_block() + 1;
+            let own_scores: Vec<f32> = (0..f.n)
+                .flat_map(|i| f.row(i)[own_at..own_at + q].iter().copied())
+                .collect();
+            let own = Scores::new(f.n, q, own_scores).argmax_among(&classes);
+            let gt = ground_truth(seq, frame, f.n, &map)?;
+            for i in 0..f.n {
+                let g = gt[i] as usize;
+                let reference = fp32[i] as usize;
+                int8_changed += (fast[i] != reference) as u64;
+                let agreed = agreement(f.row(i), q, k);
+                for (r, rule) in rules.iter().enumerate() {
+                    let label = if rule.skips(agreed) {
+                        skipped[r] += 1;
+                        own[i]
+                    } else {
+                        fast[i]
+                    };
+                    changed[r] += (label != reference) as u64;
+                    with_rule[r].add(label, g);
                 }
-                bar.inc(1);
-                Ok(())
-            },
-        )?;
-    }
+            }
+            bar.inc(1);
+            Ok(())
+        },
+    )?;
     bar.finish_and_clear();
     let full_miou = full.report(&ignore).miou;
     let trials: Vec<SkipTrial> = rules

@@ -517,13 +517,11 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
     );
 }
 
-/// Regression: a run without validation sequences printed "val mIoU NaN %"
-/// per epoch and "best validation mIoU NaN %" at the end.
-#[test]
-fn training_without_validation_says_so_instead_of_nan() {
-    let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().join("data");
-    let s = tmp.path().join("scores");
+/// Sequence 00 of three small simulated frames under `root/data`, with the
+/// noisy segmenter's scores under `root/scores`.
+fn tiny_noisy_sequence(root: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let d = root.join("data");
+    let s = root.join("scores");
     run_ok(p2net().args([
         "simulate",
         "--out",
@@ -538,6 +536,15 @@ fn training_without_validation_says_so_instead_of_nan() {
         "256",
     ]));
     write_noisy_scores(&d, &s, &["00"], 2);
+    (d, s)
+}
+
+/// Regression: a run without validation sequences printed "val mIoU NaN %"
+/// per epoch and "best validation mIoU NaN %" at the end.
+#[test]
+fn training_without_validation_says_so_instead_of_nan() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, s) = tiny_noisy_sequence(tmp.path());
     let out = p2net()
         .args([
             "train",
@@ -571,23 +578,8 @@ fn training_without_validation_says_so_instead_of_nan() {
 #[test]
 fn class_weights_follow_the_training_labels() {
     let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().join("data");
-    let s = tmp.path().join("scores");
+    let (d, s) = tiny_noisy_sequence(tmp.path());
     let run = tmp.path().join("run");
-    run_ok(p2net().args([
-        "simulate",
-        "--out",
-        d.to_str().unwrap(),
-        "--sequences",
-        "00",
-        "--frames",
-        "3",
-        "--beams",
-        "8",
-        "--azimuth-steps",
-        "256",
-    ]));
-    write_noisy_scores(&d, &s, &["00"], 2);
     let train = |extra: &[&str]| {
         let mut cmd = p2net();
         cmd.args([
