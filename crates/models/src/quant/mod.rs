@@ -543,12 +543,15 @@ impl QuantNet {
         let logits_bytes = block * self.layers.last().map_or(64, |l| l.n_pad) * 4;
         let m = rows.map_or(n, |r| r.len());
         let mut out = vec![0.0f32; m * q];
-        out.par_chunks_mut(block * q)
+        // Each block's near ties are found while its logits are in cache,
+        // before its softmax; their rows are run again below.
+        let close: Vec<u32> = out
+            .par_chunks_mut(block * q)
             .enumerate()
-            .for_each(|(b, out)| {
+            .flat_map_iter(|(b, out)| {
+                let count = out.len() / q;
+                let start = b * block;
                 Scratch::with(block * widest * 2, logits_bytes, |s| {
-                    let count = out.len() / q;
-                    let start = b * block;
                     match rows {
                         None => self.input_bf16(&features[start * cols..], count, |r| r, s),
                         Some(rows) => {
@@ -557,34 +560,36 @@ impl QuantNet {
                         }
                     }
                     self.block_forward(count, s, out);
-                })
-            });
-        let mut rechecked = 0;
-        if let Some(twin) = &self.recheck {
-            let close: Vec<u32> = out
-                .par_chunks_exact(q)
-                .enumerate()
-                .filter(|(_, logits)| top_two_margin(logits) < Self::RECHECK_MARGIN)
-                .map(|(i, _)| i as u32)
-                .collect();
-            if !close.is_empty() {
-                let source: Vec<u32> = match rows {
-                    None => close.clone(),
-                    Some(rows) => close.iter().map(|&i| rows[i as usize]).collect(),
+                });
+                let close: Vec<u32> = match self.recheck {
+                    None => Vec::new(),
+                    Some(_) => out
+                        .chunks_exact(q)
+                        .enumerate()
+                        .filter(|(_, logits)| top_two_margin(logits) < Self::RECHECK_MARGIN)
+                        .map(|(i, _)| (start + i) as u32)
+                        .collect(),
                 };
-                let (again, _) = twin.run(features, n, cols, Some(&source), false)?;
-                for (k, &i) in close.iter().enumerate() {
-                    let i = i as usize;
-                    out[i * q..(i + 1) * q].copy_from_slice(&again[k * q..(k + 1) * q]);
+                if probs {
+                    crate::softmax::softmax_rows_fast(out, q);
                 }
-                rechecked = close.len();
+                close
+            })
+            .collect();
+        if let Some(twin) = &self.recheck
+            && !close.is_empty()
+        {
+            let source: Vec<u32> = match rows {
+                None => close.clone(),
+                Some(rows) => close.iter().map(|&i| rows[i as usize]).collect(),
+            };
+            let (again, _) = twin.run(features, n, cols, Some(&source), probs)?;
+            for (k, &i) in close.iter().enumerate() {
+                let i = i as usize;
+                out[i * q..(i + 1) * q].copy_from_slice(&again[k * q..(k + 1) * q]);
             }
         }
-        if probs {
-            out.par_chunks_mut(block * q)
-                .for_each(|rows| crate::softmax::softmax_rows_fast(rows, q));
-        }
-        Ok((out, rechecked))
+        Ok((out, close.len()))
     }
 
     /// The first layer's input: feature rows `row(0..count)` of `x`
