@@ -393,15 +393,6 @@ impl InferenceNet {
         self.q
     }
 
-    /// Softmax probabilities (`n x q`) of the network at this precision on
-    /// every row, no skipping.
-    pub fn network_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        match &self.quant {
-            None => self.fp32.predict_proba(features, n, cols),
-            Some(q) => q.predict_proba(features, n, cols),
-        }
-    }
-
     /// Refined probabilities of one frame's feature matrix (`n x cols`):
     /// skipped rows keep their own scores `c_t`, the others go through the
     /// network.

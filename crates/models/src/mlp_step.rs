@@ -246,15 +246,13 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
             .as_ref()
             .map_or(1.0, |w| w[label as usize] as f64)
     };
-    let labelled = match &batch.class_weights {
-        None => batch.labels.iter().filter(|&&l| l != 0).count() as f64,
-        Some(_) => batch
-            .labels
-            .iter()
-            .filter(|&&l| l != 0)
-            .map(|&l| weight(l))
-            .sum(),
-    };
+    // (Unweighted, a sum of ones: the count, exactly.)
+    let labelled: f64 = batch
+        .labels
+        .iter()
+        .filter(|&&l| l != 0)
+        .map(|&l| weight(l))
+        .sum();
     let labelled = if labelled > 0.0 { labelled } else { 1.0 };
     let nll: f64 = g
         .par_chunks_mut(q)
