@@ -104,10 +104,10 @@ fn train_id_counts(
     let mut counts = vec![0u64; q];
     for (seq, _) in seqs {
         for &frame in &seq.frames {
-            let raw = p2net_kitti::read_labels(&seq.label_path(frame), None)?;
-            for l in raw {
-                counts[map.get(p2net_kitti::semantic_id(l)).unwrap_or(0) as usize] += 1;
-            }
+            map.count_into(
+                &p2net_kitti::read_labels(&seq.label_path(frame), None)?,
+                &mut counts,
+            );
         }
     }
     Ok(counts)

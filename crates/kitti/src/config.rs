@@ -229,6 +229,16 @@ impl RawToTrain {
         self.lut.get(rawid as usize).copied()
     }
 
+    /// Adds to `counts[c]` the points of `labels` (raw label words, the
+    /// instance in the upper half ignored) whose train id is `c`; ids the
+    /// map lacks, or beyond `counts`, count as 0.
+    pub fn count_into(&self, labels: &[u32], counts: &mut [u64]) {
+        for &word in labels {
+            let train = self.get(crate::semantic_id(word)).unwrap_or(0) as usize;
+            counts[if train < counts.len() { train } else { 0 }] += 1;
+        }
+    }
+
     pub fn table_len(&self) -> usize {
         self.lut.len()
     }

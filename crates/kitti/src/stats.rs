@@ -69,15 +69,7 @@ impl ScanStats {
             self.zero_remission += u64::from(r == 0.0);
             self.remission_hist[bin(r as f64 * REMISSION_BINS as f64, REMISSION_BINS)] += 1;
         }
-        for &word in labels.unwrap_or(&[]) {
-            let train = lut.get(word & 0xFFFF).unwrap_or(0) as usize;
-            let c = if train < self.class_points.len() {
-                train
-            } else {
-                0
-            };
-            self.class_points[c] += 1;
-        }
+        lut.count_into(labels.unwrap_or(&[]), &mut self.class_points);
     }
 
     /// Adds everything `other` counted.
