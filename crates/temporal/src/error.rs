@@ -13,6 +13,8 @@ pub enum TemporalError {
     Scan { what: String, msg: String },
     #[error("K = {0} previous frames: need at least 1")]
     BadPrev(usize),
+    #[error("rangenet-knn: {0}")]
+    RangenetKnn(String),
     #[error("feature layout: {0}")]
     Layout(String),
     #[error("frame {frame} is not in sequence {sequence} (it has frames {first}..={last})")]

@@ -1,7 +1,9 @@
 //! Temporal correspondence for P²Net: previous frames aligned into frame t
 //! with float64 poses, the exact Euclidean nearest neighbour of every point
 //! of frame t in each of its K previous frames, the P²Net input feature
-//! (DESIGN.md, "The method", item 4) and two non-learned baselines.
+//! (DESIGN.md, "The method", item 4) and the non-learned baselines (among
+//! them the RangeNet++ kNN post-processing and its temporal version,
+//! `rangenet.rs`).
 //!
 //! Frames are processed in order by a [`CorrespondenceStream`] (or the thin
 //! [`FeatureStream`] on top of it): each frame's kd-tree is built once, in
@@ -64,6 +66,7 @@ mod features;
 mod io;
 mod leaf_tree;
 mod nn;
+mod rangenet;
 mod ranked;
 mod stream;
 pub mod synthetic;
@@ -77,6 +80,10 @@ pub use features::{
 };
 pub use io::{load_frame, uniform_scores, validate_scan, validate_scores};
 pub use nn::{FrameTree, LEAF_BUCKET, Neighbours, brute_force_nearest, tree_rotation};
+pub use rangenet::{
+    MAX_KNN, MAX_SEARCH, ProjectedPoints, RangeImage, RangeProjection, RangenetKnn,
+    RangenetKnnStream, argmax_labels, rangenet_knn,
+};
 pub use ranked::{RankedNeighbours, nearest_excluding};
 pub use stream::{
     CorrespondenceStream, Correspondences, FeatureStream, Frame, Slot, StageTimes, StreamStep,
