@@ -7,7 +7,9 @@
 //! and starts every search from scratch. This tree differs in three ways,
 //! each chosen for that query stream:
 //! - leaves of up to [`LEAF`] points stored as x, y, z columns, scanned 16
-//!   points at a time with AVX-512 where the CPU has it;
+//!   points at a time with AVX-512 or 8 at a time with AVX2, by the tier
+//!   `p2net_cpu` selected (`P2NET_CPU` honoured), the same answers bit for
+//!   bit on every tier (tested against brute force);
 //! - every split cuts the widest side of its cell at the median of its
 //!   points, so cells stay compact on the ground plane and on walls;
 //! - a search may start from a hint: the point found for the previous query
@@ -44,7 +46,28 @@ pub(crate) struct LeafTree {
     z: Vec<f32>,
     /// The caller's index of the point in each slot.
     index: Vec<u32>,
-    avx512: bool,
+    /// The leaf scan: scalar, AVX2 or AVX-512 (never above the CPU's).
+    scan: Scan,
+}
+
+/// Which leaf scan runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Scan {
+    Scalar,
+    Avx2,
+    Avx512,
+}
+
+impl Scan {
+    /// The scan of a tier (AMX machines scan with AVX-512).
+    pub(crate) fn of(tier: p2net_cpu::CpuTier) -> Scan {
+        use p2net_cpu::CpuTier;
+        match tier {
+            CpuTier::Scalar => Scan::Scalar,
+            CpuTier::Avx2 => Scan::Avx2,
+            CpuTier::Avx512 | CpuTier::Amx => Scan::Avx512,
+        }
+    }
 }
 
 /// A point and its caller's index, while building.
@@ -93,15 +116,19 @@ impl LeafTree {
             y: column(1),
             z: column(2),
             index: items.iter().map(|it| it.i).collect(),
-            avx512: avx512_available(),
+            scan: Scan::of(p2net_cpu::selected_or_native()),
         }
     }
 
-    /// Without AVX-512 even where the CPU has it (for tests).
+    /// The same tree scanning its leaves as `tier` does (for tests and
+    /// comparisons); `None` where this CPU lacks the tier.
     #[cfg(test)]
-    pub(crate) fn portable(mut self) -> LeafTree {
-        self.avx512 = false;
-        self
+    pub(crate) fn with_tier(mut self, tier: p2net_cpu::CpuTier) -> Option<LeafTree> {
+        if !tier.supported() {
+            return None;
+        }
+        self.scan = Scan::of(tier);
+        Some(self)
     }
 
     /// The nearest point of every query: its index and squared distance,
@@ -109,12 +136,16 @@ impl LeafTree {
     /// one's answer, so consecutive queries should be close in space.
     pub(crate) fn nearest_run(&self, queries: &[[f32; 3]], index: &mut [u32], dist2: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
-        if self.avx512 {
-            // SAFETY: self.avx512 is only true when the CPU has AVX-512 F.
-            unsafe { self.nearest_run_avx512(queries, index, dist2) };
-            return;
+        match self.scan {
+            // SAFETY: Scan::Avx512 is only set for a tier the CPU runs
+            // (p2net_cpu), which implies AVX-512 F.
+            Scan::Avx512 => unsafe { self.nearest_run_avx512(queries, index, dist2) },
+            // SAFETY: likewise, the AVX2 tier implies AVX2.
+            Scan::Avx2 => unsafe { self.nearest_run_avx2(queries, index, dist2) },
+            Scan::Scalar => self.nearest_run_with::<SCALAR>(queries, index, dist2),
         }
-        self.nearest_run_with::<false>(queries, index, dist2);
+        #[cfg(not(target_arch = "x86_64"))]
+        self.nearest_run_with::<SCALAR>(queries, index, dist2);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -125,11 +156,17 @@ impl LeafTree {
         index: &mut [u32],
         dist2: &mut [f32],
     ) {
-        self.nearest_run_with::<true>(queries, index, dist2);
+        self.nearest_run_with::<AVX512>(queries, index, dist2);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn nearest_run_avx2(&self, queries: &[[f32; 3]], index: &mut [u32], dist2: &mut [f32]) {
+        self.nearest_run_with::<AVX2>(queries, index, dist2);
     }
 
     #[inline(always)]
-    fn nearest_run_with<const AVX512: bool>(
+    fn nearest_run_with<const SCAN: u8>(
         &self,
         queries: &[[f32; 3]],
         index: &mut [u32],
@@ -147,7 +184,7 @@ impl LeafTree {
                     slot: u32::MAX,
                 },
             };
-            let best = self.search::<AVX512>(q, start);
+            let best = self.search::<SCAN>(q, start);
             hint = Some(best.slot);
             *i = self.index[best.slot as usize];
             *d = best.d2;
@@ -161,7 +198,7 @@ impl LeafTree {
     }
 
     #[inline(always)]
-    fn search<const AVX512: bool>(&self, q: &[f32; 3], mut best: Best) -> Best {
+    fn search<const SCAN: u8>(&self, q: &[f32; 3], mut best: Best) -> Best {
         let first_leaf = (1usize << self.levels) - 1;
         let mut stack = [(0u32, 0.0f32, [0.0f32; 3]); MAX_LEVELS];
         let mut sp = 0;
@@ -190,12 +227,13 @@ impl LeafTree {
                 self.leaf_start[leaf + 1] as usize,
             );
             #[cfg(target_arch = "x86_64")]
-            if AVX512 {
-                // SAFETY: AVX512 is only set by nearest_run_avx512; s..e is
-                // a leaf of at most LEAF slots.
-                unsafe { self.scan_avx512(q, s, e, &mut best) };
-            } else {
-                self.scan_scalar(q, s, e, &mut best);
+            match SCAN {
+                // SAFETY: AVX512 is only passed by nearest_run_avx512; s..e
+                // is a leaf of at most LEAF slots.
+                AVX512 => unsafe { self.scan_avx512(q, s, e, &mut best) },
+                // SAFETY: AVX2 is only passed by nearest_run_avx2; as above.
+                AVX2 => unsafe { self.scan_avx2(q, s, e, &mut best) },
+                _ => self.scan_scalar(q, s, e, &mut best),
             }
             #[cfg(not(target_arch = "x86_64"))]
             self.scan_scalar(q, s, e, &mut best);
@@ -266,7 +304,62 @@ impl LeafTree {
             j += 16;
         }
     }
+
+    /// [`LeafTree::scan_scalar`] 8 slots at a time with AVX2: the same
+    /// arithmetic (subtract, multiply, add; no fused multiply-add), so the
+    /// same distances; the lowest slot wins a tie within the leaf.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn scan_avx2(&self, q: &[f32; 3], s: usize, e: usize, best: &mut Best) {
+        use std::arch::x86_64::*;
+        let (qx, qy, qz) = (
+            _mm256_set1_ps(q[0]),
+            _mm256_set1_ps(q[1]),
+            _mm256_set1_ps(q[2]),
+        );
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut j = s;
+        while j < e {
+            let lanes = (e - j).min(8) as i32;
+            // All ones in the lanes below `lanes`.
+            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes), lane);
+            // SAFETY: maskload reads only the lanes j..j + lanes, inside the
+            // columns.
+            let d = unsafe {
+                let dx = _mm256_sub_ps(qx, _mm256_maskload_ps(self.x.as_ptr().add(j), mask));
+                let dy = _mm256_sub_ps(qy, _mm256_maskload_ps(self.y.as_ptr().add(j), mask));
+                let dz = _mm256_sub_ps(qz, _mm256_maskload_ps(self.z.as_ptr().add(j), mask));
+                let d = _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                    _mm256_mul_ps(dz, dz),
+                );
+                _mm256_blendv_ps(inf, d, _mm256_castsi256_ps(mask))
+            };
+            let closer = _mm256_cmp_ps::<_CMP_LT_OQ>(d, _mm256_set1_ps(best.d2));
+            if _mm256_movemask_ps(closer) != 0 {
+                // The smallest lane: min over halves, pairs, neighbours.
+                let m = _mm256_min_ps(d, _mm256_permute2f128_ps::<1>(d, d));
+                let m = _mm256_min_ps(m, _mm256_permute_ps::<0b01_00_11_10>(m));
+                let m = _mm256_min_ps(m, _mm256_permute_ps::<0b10_11_00_01>(m));
+                let at = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(d, m));
+                *best = Best {
+                    d2: _mm256_cvtss_f32(m),
+                    slot: (j + at.trailing_zeros() as usize) as u32,
+                };
+            }
+            j += 8;
+        }
+    }
 }
+
+/// The `SCAN` argument of the generic search.
+const SCALAR: u8 = 0;
+#[cfg(target_arch = "x86_64")]
+const AVX2: u8 = 1;
+#[cfg(target_arch = "x86_64")]
+const AVX512: u8 = 2;
 
 /// Splits every cell of one level at the median of the widest side of
 /// its box, level by level. The root's box is the points' bounding box; a
@@ -349,17 +442,6 @@ fn split_cell(cell: &mut [Item], b: &Cell) -> (u8, f32) {
     (a as u8, cell[mid].p[a])
 }
 
-fn avx512_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,16 +473,15 @@ mod tests {
     /// Both leaf scans give brute force's distance for every query, and the
     /// index they report is at that distance.
     fn check(points: &[[f32; 3]], queries: &[[f32; 3]], what: &str) {
-        for tree in [LeafTree::build(points), LeafTree::build(points).portable()] {
+        let trees = p2net_cpu::CpuTier::available()
+            .into_iter()
+            .filter_map(|t| LeafTree::build(points).with_tier(t));
+        for tree in trees {
             let (mut idx, mut d2) = (vec![0u32; queries.len()], vec![0f32; queries.len()]);
             tree.nearest_run(queries, &mut idx, &mut d2);
             for (k, q) in queries.iter().enumerate() {
                 let want = brute(points, q);
-                assert_eq!(
-                    d2[k], want,
-                    "{what}, avx512 {}: query {k} {q:?}",
-                    tree.avx512
-                );
+                assert_eq!(d2[k], want, "{what}, scan {:?}: query {k} {q:?}", tree.scan);
                 let p = points[idx[k] as usize];
                 assert_eq!(brute(&[p], q), want, "{what}: query {k}: index {}", idx[k]);
             }
@@ -449,6 +530,47 @@ mod tests {
         check(&mixed, &qs, "identical points and a line");
         check(&[[0.5, 0.5, 0.5]], &qs, "one point");
         check(&line[..LEAF + 1], &qs, "one leaf and one point");
+    }
+
+    /// Every tier gives the scalar scan's answers, index and distance bit
+    /// for bit; the tiers this CPU lacks are reported as skipped.
+    #[test]
+    fn every_tier_answers_as_the_scalar_scan() {
+        use p2net_cpu::{CpuTier, tier_or_skip};
+        let mut r = Lcg(11);
+        let pts: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                [
+                    r.unit() * 60.0 - 30.0,
+                    r.unit() * 60.0 - 30.0,
+                    r.unit() * 3.0,
+                ]
+            })
+            .collect();
+        let mut qs: Vec<[f32; 3]> = (0..5000)
+            .map(|_| {
+                [
+                    r.unit() * 60.0 - 30.0,
+                    r.unit() * 60.0 - 30.0,
+                    r.unit() * 3.0,
+                ]
+            })
+            .collect();
+        qs.extend_from_slice(&pts[..3000]);
+        let run = |tree: &LeafTree| {
+            let (mut idx, mut d2) = (vec![0u32; qs.len()], vec![0f32; qs.len()]);
+            tree.nearest_run(&qs, &mut idx, &mut d2);
+            (idx, d2.iter().map(|d| d.to_bits()).collect::<Vec<_>>())
+        };
+        let scalar = run(&LeafTree::build(&pts).with_tier(CpuTier::Scalar).unwrap());
+        for tier in [CpuTier::Avx2, CpuTier::Avx512] {
+            let name = format!("leaf_tree::every_tier_answers_as_the_scalar_scan[{tier}]");
+            let Some(tier) = tier_or_skip(tier, &name) else {
+                continue;
+            };
+            let tree = LeafTree::build(&pts).with_tier(tier).unwrap();
+            assert_eq!(run(&tree), scalar, "{tier}");
+        }
     }
 
     #[test]
