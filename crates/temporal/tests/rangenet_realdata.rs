@@ -44,11 +44,14 @@ fn reproduces_the_reference_knn_labels_on_real_frames() {
     let params = RangenetKnn::mininet();
     let mut worst = 1.0f64;
     let mut frames = 0;
+    let mut ms = Vec::new();
     for id in ["00", "01"] {
         let seq = ds.sequence(id).unwrap();
         for &f in &seq.frames {
             let (scan, sc) = load_frame(&seq, Some(&scores), f, q).unwrap();
+            let t0 = std::time::Instant::now();
             let ours = rangenet_knn(&scan.xyz, &sc, &params).unwrap();
+            ms.push(t0.elapsed().as_secs_f64() * 1e3);
             let reference = mininet
                 .join("knn/sequences")
                 .join(id)
@@ -71,6 +74,12 @@ fn reproduces_the_reference_knn_labels_on_real_frames() {
         }
     }
     println!("worst frame: {:.4} % over {frames} frames", 100.0 * worst);
+    ms.sort_by(f64::total_cmp);
+    println!(
+        "wall time per frame (median, {} rayon threads): {:.1} ms",
+        rayon::current_num_threads(),
+        ms[ms.len() / 2]
+    );
     assert_eq!(frames, 20);
     assert!(worst >= MIN_AGREEMENT, "worst agreement {worst}");
 }
@@ -91,14 +100,16 @@ fn temporal_version_runs_on_real_frames() {
     let mut stream = RangenetKnnStream::new(params, 2).unwrap();
     for &f in &seq.frames[..4] {
         let (scan, sc) = load_frame(&seq, Some(&scores), f, q).unwrap();
+        let t0 = std::time::Instant::now();
         let temporal = stream
             .push(poses.world_from_velo(f as usize), &scan.xyz, &sc)
             .unwrap();
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
         let single = rangenet_knn(&scan.xyz, &sc, &params).unwrap();
         let differ = temporal.iter().zip(&single).filter(|(a, b)| a != b).count();
         let share = differ as f64 / scan.len() as f64;
         println!(
-            "frame {f}: temporal differs from single-frame on {differ} points ({:.3} %)",
+            "frame {f}: temporal differs from single-frame on {differ} points ({:.3} %), {ms:.1} ms",
             100.0 * share
         );
         if f == seq.frames[0] {
