@@ -156,7 +156,7 @@ impl RangeProjection {
     /// vertical field of view: `None` there instead of the border row.
     fn project_within(&self, p: &[f32; 3]) -> Option<(f32, usize)> {
         let (range, row, col) = self.raw_pixel(p);
-        if !(row >= 0.0 && row < self.height as f32) || !range.is_finite() {
+        if !(row >= 0.0 && row < self.height as f32 && range.is_finite()) {
             return None;
         }
         let col = col.min((self.width - 1) as f32).max(0.0) as usize;
@@ -313,7 +313,7 @@ impl RangenetKnn {
     pub fn validate(&self, layers: usize) -> Result<()> {
         let bad = |msg: String| Err(TemporalError::RangenetKnn(msg));
         self.projection.validate()?;
-        if self.search % 2 == 0 || !(1..=MAX_SEARCH).contains(&self.search) {
+        if self.search.is_multiple_of(2) || !(1..=MAX_SEARCH).contains(&self.search) {
             return bad(format!(
                 "search window {}: must be odd, in 1..={MAX_SEARCH}",
                 self.search
