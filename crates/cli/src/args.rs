@@ -22,6 +22,7 @@
 //! | width or size multiplier | [`multiplier`] | finite, in (0, [`MAX_MULTIPLIER`]] |
 //! | a layer width | [`layer_width`] | 1..=[`MAX_LAYER_WIDTH`] |
 //! | any other integer range | [`int_in`]`(lo, hi)` | lo..=hi |
+//! | a window side (`--search`) | [`odd_in`]`(lo, hi)` | odd, lo..=hi |
 //! | any other float range | [`float_in`]`(lo, hi)`, [`f32_in`] | lo..=hi, finite |
 //! | a shard of a job array (`--shard I/N`) | `p2net_kitti::Shard`'s `FromStr` | 0 <= I < N |
 //!
@@ -64,6 +65,15 @@ pub fn int_in(lo: usize, hi: usize) -> impl Parser<usize> {
         } else {
             Err(format!("must be an integer in {lo}..={hi}"))
         }
+    }
+}
+
+/// An odd integer in `lo..=hi` (the side of a window with a centre).
+pub fn odd_in(lo: usize, hi: usize) -> impl Parser<usize> {
+    let parse = int_in(lo, hi);
+    move |s: &str| match parse(s) {
+        Ok(v) if v % 2 == 1 => Ok(v),
+        _ => Err(format!("must be an odd integer in {lo}..={hi}")),
     }
 }
 
@@ -199,6 +209,12 @@ mod tests {
         assert!(multiplier("16.5").is_err() && multiplier("0").is_err());
         assert_eq!(layer_width("128"), Ok(128));
         assert!(layer_width("0").is_err() && layer_width("65537").is_err());
+
+        let odd = odd_in(1, 63);
+        assert_eq!(odd("7"), Ok(7));
+        for bad in ["0", "4", "65", "-1", "x"] {
+            assert_eq!(odd(bad).unwrap_err(), "must be an odd integer in 1..=63");
+        }
 
         let p = int_in(8, 16384);
         assert_eq!(p("8"), Ok(8));

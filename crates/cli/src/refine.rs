@@ -17,7 +17,7 @@ use p2net_kitti::{
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{FoldedNet, InferenceOptions, Precision, SkipMode, Which};
 use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
-use p2net_temporal::{DEFAULT_PREV, load_frame};
+use p2net_temporal::{DEFAULT_PREV, RangeProjection, RangenetKnn, load_frame};
 
 use crate::common::{ConfigArg, ShardArg, progress};
 
@@ -29,6 +29,10 @@ pub enum Method {
     TemporalVote,
     /// Single-frame 3D kNN vote (RangeNet++-style post-processing)
     KnnVote,
+    /// The RangeNet++ kNN post-processing (range-image window vote; --knn, --search, --sigma, --cutoff)
+    RangenetKnn,
+    /// The RangeNet++ kNN vote, the aligned previous frames (--prev) voting too
+    RangenetKnnTemporal,
     /// The trained P²Net (--model)
     P2net,
 }
@@ -39,6 +43,8 @@ impl From<Method> for p2net_refiner::Method {
             Method::None => p2net_refiner::Method::None,
             Method::TemporalVote => p2net_refiner::Method::TemporalVote,
             Method::KnnVote => p2net_refiner::Method::KnnVote,
+            Method::RangenetKnn => p2net_refiner::Method::RangenetKnn,
+            Method::RangenetKnnTemporal => p2net_refiner::Method::RangenetKnnTemporal,
             Method::P2net => p2net_refiner::Method::P2net,
         }
     }
@@ -82,6 +88,80 @@ impl FastArgs {
     }
 }
 
+/// The RangeNet++ kNN's flags (`--method rangenet-knn` and
+/// `rangenet-knn-temporal`); the defaults are RangeNet++'s, the projection
+/// the HDL-64's.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct RangenetArgs {
+    /// rangenet-knn: neighbours that vote (at most --search squared, times 1 + --prev for the temporal one)
+    #[arg(long, value_name = "K", default_value_t = 5, value_parser = args::int_in(1, p2net_temporal::MAX_KNN))]
+    pub knn: usize,
+    /// rangenet-knn: side of the range-image window searched (odd)
+    #[arg(long, value_name = "S", default_value_t = 5, value_parser = args::odd_in(1, p2net_temporal::MAX_SEARCH))]
+    pub search: usize,
+    /// rangenet-knn: width in pixels of the Gaussian that weighs the window
+    #[arg(long, value_name = "F", default_value_t = 1.0, value_parser = args::f32_in(0.01, 100.0))]
+    pub sigma: f32,
+    /// rangenet-knn: neighbours farther than this (weighted range difference, metres) do not vote
+    #[arg(long, value_name = "M", default_value_t = 1.0, value_parser = args::distance)]
+    pub cutoff: f32,
+    /// rangenet-knn: range-image rows (64 for the HDL-64)
+    #[arg(long, value_name = "H", default_value_t = 64, value_parser = args::int_in(1, 65_536))]
+    pub proj_h: usize,
+    /// rangenet-knn: range-image columns
+    #[arg(long, value_name = "W", default_value_t = 2048, value_parser = args::int_in(1, 65_536))]
+    pub proj_w: usize,
+    /// rangenet-knn: upper edge of the vertical field of view, degrees
+    #[arg(long, value_name = "DEG", default_value_t = 3.0, value_parser = args::f32_in(-90.0, 90.0), allow_negative_numbers = true)]
+    pub fov_up: f32,
+    /// rangenet-knn: lower edge of the vertical field of view, degrees
+    #[arg(long, value_name = "DEG", default_value_t = -25.0, value_parser = args::f32_in(-90.0, 90.0), allow_negative_numbers = true)]
+    pub fov_down: f32,
+}
+
+impl RangenetArgs {
+    /// The parameters, checked across flags (the field of view's order,
+    /// k against the window) as clap checks each flag: exit code 2 and the
+    /// flags named.
+    pub fn params(&self, prev_layers: usize) -> RangenetKnn {
+        let params = RangenetKnn {
+            k: self.knn,
+            search: self.search,
+            sigma: self.sigma,
+            cutoff: self.cutoff,
+            projection: RangeProjection {
+                height: self.proj_h,
+                width: self.proj_w,
+                fov_up: self.fov_up,
+                fov_down: self.fov_down,
+            },
+        };
+        let conflict = |msg: String| -> ! {
+            clap::Error::raw(clap::error::ErrorKind::ArgumentConflict, format!("{msg}\n")).exit()
+        };
+        if self.fov_up <= self.fov_down {
+            conflict(format!(
+                "--fov-up {} must be above --fov-down {}",
+                self.fov_up, self.fov_down
+            ));
+        }
+        let most = (1 + prev_layers) * self.search * self.search;
+        if self.knn > most {
+            conflict(format!(
+                "--knn {} is more than the {most} pixels searched (--search {} squared{})",
+                self.knn,
+                self.search,
+                if prev_layers > 0 {
+                    format!(", times 1 + --prev {prev_layers}")
+                } else {
+                    String::new()
+                }
+            ));
+        }
+        params
+    }
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Run directory of `p2net train` (needed for --method p2net)
@@ -110,7 +190,7 @@ pub struct Args {
     /// Which weights of the run
     #[arg(long, value_enum, default_value_t = WhichArg::Best)]
     pub weights: WhichArg,
-    /// Previous frames for temporal-vote (P²Net uses its model's K)
+    /// Previous frames for temporal-vote and rangenet-knn-temporal (P²Net uses its model's K)
     #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out
@@ -121,6 +201,8 @@ pub struct Args {
     pub batch: usize,
     #[command(flatten)]
     pub fast: FastArgs,
+    #[command(flatten)]
+    pub rangenet: RangenetArgs,
     #[command(flatten)]
     pub shard: ShardArg,
     #[command(flatten)]
@@ -184,6 +266,13 @@ fn out_path(out: &Path, seq: &str, sub: &str, frame: u32, ext: &str) -> PathBuf 
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Checked across flags before anything is read, like each flag alone.
+    let temporal_layers = if args.method == Method::RangenetKnnTemporal {
+        args.prev
+    } else {
+        0
+    };
+    let rangenet = args.rangenet.params(temporal_layers);
     let config: LabelConfig = args.config.load()?;
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
@@ -195,6 +284,7 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--method p2net needs --model RUN (a `p2net train` run directory)");
     }
     let options = RefinerOptions {
+        rangenet,
         method: args.method.into(),
         device: args.device.clone(),
         weights: args.weights.into(),

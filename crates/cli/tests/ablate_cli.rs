@@ -145,6 +145,8 @@ fn ablation_rows_match_the_plain_commands() {
             "none",
             "temporal-vote",
             "knn-vote",
+            "rangenet-knn",
+            "rangenet-knn-temporal",
             "paper",
             "prev1",
             "neighbours-2-spatial-3"

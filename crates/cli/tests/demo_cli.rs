@@ -123,6 +123,8 @@ fn tiny_demo_writes_the_report_and_resumes() {
             "none",
             "temporal-vote",
             "knn-vote",
+            "rangenet-knn",
+            "rangenet-knn-temporal",
             "paper",
             "prev1",
             "prev3",

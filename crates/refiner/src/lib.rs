@@ -41,7 +41,8 @@ use p2net_models::{
     FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, device_from_name, load_inference,
 };
 use p2net_temporal::{
-    CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, knn_vote,
+    CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, RangenetKnn,
+    RangenetKnnStream, knn_vote, rangenet_knn,
 };
 
 pub use error::{RefinerError, Result};
@@ -57,15 +58,23 @@ pub enum Method {
     TemporalVote,
     /// Single-frame 3D kNN vote (RangeNet++-style post-processing).
     KnnVote,
+    /// The RangeNet++ kNN post-processing itself (range-image window vote,
+    /// as the reference implementation).
+    RangenetKnn,
+    /// The RangeNet++ kNN vote with the aligned previous frames' range
+    /// images as further windows (`p2net_temporal::RangenetKnnStream`).
+    RangenetKnnTemporal,
     /// The trained P²Net.
     P2net,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 6] = [
         Method::None,
         Method::TemporalVote,
         Method::KnnVote,
+        Method::RangenetKnn,
+        Method::RangenetKnnTemporal,
         Method::P2net,
     ];
 
@@ -75,6 +84,8 @@ impl Method {
             Method::None => "none",
             Method::TemporalVote => "temporal-vote",
             Method::KnnVote => "knn-vote",
+            Method::RangenetKnn => "rangenet-knn",
+            Method::RangenetKnnTemporal => "rangenet-knn-temporal",
             Method::P2net => "p2net",
         }
     }
@@ -96,7 +107,8 @@ impl std::str::FromStr for Method {
             .ok_or_else(|| RefinerError::Option {
                 what: "method".into(),
                 msg: format!(
-                    "unknown method {s:?} (expected one of none, temporal-vote, knn-vote, p2net)"
+                    "unknown method {s:?} (expected one of {})",
+                    Method::ALL.map(Method::name).join(", ")
                 ),
             })
     }
@@ -110,7 +122,8 @@ pub struct RefinerOptions {
     pub device: String,
     /// Which weights of the run directory (P²Net).
     pub weights: Which,
-    /// Previous frames for temporal-vote (P²Net uses its model's K).
+    /// Previous frames for temporal-vote and rangenet-knn-temporal (P²Net
+    /// uses its model's K).
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out.
     pub max_dist: f32,
@@ -120,6 +133,9 @@ pub struct RefinerOptions {
     pub fast: InferenceOptions,
     /// knn-vote's neighbours, cut-off and vote.
     pub knn: KnnVote,
+    /// rangenet-knn's (and its temporal version's) neighbours, window,
+    /// sigma, cut-off and range-image projection.
+    pub rangenet: RangenetKnn,
     /// The label configuration: q, the scored classes and the raw ids the
     /// labels are written as.
     pub config: LabelConfig,
@@ -136,6 +152,7 @@ impl Default for RefinerOptions {
             batch: FoldedNet::DEFAULT_BATCH_ROWS,
             fast: InferenceOptions::default(),
             knn: KnnVote::default(),
+            rangenet: RangenetKnn::default(),
             config: LabelConfig::semantic_kitti(),
         }
     }
@@ -274,6 +291,8 @@ pub struct Refiner {
     layout: FeatureLayout,
     /// The K previous frames (temporal-vote, P²Net).
     stream: Option<CorrespondenceStream>,
+    /// The previous frames' points and labels (rangenet-knn-temporal).
+    rangenet: Option<RangenetKnnStream>,
     scorer: Scorer,
     run_config: Option<RunConfig>,
     pushed: usize,
@@ -348,6 +367,16 @@ impl Refiner {
                 msg: format!("{} is not a distance in metres (>= 0)", options.max_dist),
             });
         }
+        let rangenet = match options.method {
+            Method::RangenetKnn => {
+                options.rangenet.validate(1)?;
+                None
+            }
+            Method::RangenetKnnTemporal => {
+                Some(RangenetKnnStream::new(options.rangenet, options.prev)?)
+            }
+            _ => None,
+        };
         let (run_config, net) = match net {
             Some((rc, n)) => (Some(rc), Some(Arc::new(n.with_batch_rows(options.batch)))),
             None => (None, None),
@@ -365,6 +394,7 @@ impl Refiner {
             k,
             layout,
             stream: None,
+            rangenet,
             scorer,
             run_config,
             pushed: 0,
@@ -382,9 +412,12 @@ impl Refiner {
         self.q
     }
 
-    /// Previous frames used (0 for none and knn-vote).
+    /// Previous frames used (0 for none, knn-vote and rangenet-knn).
     pub fn prev_frames(&self) -> usize {
-        self.k
+        match self.method {
+            Method::RangenetKnnTemporal => self.options.prev,
+            _ => self.k,
+        }
     }
 
     /// The feature P²Net takes (its run's layout); the paper's for the
@@ -416,6 +449,9 @@ impl Refiner {
     pub fn reset(&mut self) {
         self.stream = (self.k > 0)
             .then(|| CorrespondenceStream::with_layout(self.layout).expect("a checked layout"));
+        if let Some(r) = self.rangenet.as_mut() {
+            r.reset();
+        }
         self.pushed = 0;
     }
 
@@ -456,6 +492,24 @@ impl Refiner {
                     let f = Frame::new(what, world_from_velo, scan, scores)?;
                     Prepared::Scores(knn_vote(&f, &self.options.knn))
                 } else {
+                    Prepared::Scores(Scores::new(0, self.q, Vec::new()))
+                }
+            }
+            (Method::RangenetKnn, _) => {
+                if refine {
+                    let labels = rangenet_knn(&scan.xyz, &scores, &self.options.rangenet)?;
+                    Prepared::Scores(one_hot(&labels, self.q))
+                } else {
+                    Prepared::Scores(Scores::new(0, self.q, Vec::new()))
+                }
+            }
+            (Method::RangenetKnnTemporal, _) => {
+                let stream = self.rangenet.as_mut().expect("built with its stream");
+                if refine {
+                    let labels = stream.push(world_from_velo, &scan.xyz, &scores)?;
+                    Prepared::Scores(one_hot(&labels, self.q))
+                } else {
+                    stream.observe(world_from_velo, &scan.xyz, &scores)?;
                     Prepared::Scores(Scores::new(0, self.q, Vec::new()))
                 }
             }
@@ -533,6 +587,16 @@ impl Refiner {
         }
         check_rigid(what, &frame.world_from_velo)
     }
+}
+
+/// The rangenet-knn methods give labels, not probabilities: each point's
+/// probabilities are its label's one-hot (the label never is class 0).
+fn one_hot(labels: &[u32], q: usize) -> Scores {
+    let mut data = vec![0.0f32; labels.len() * q];
+    for (row, &l) in data.chunks_exact_mut(q).zip(labels) {
+        row[l as usize] = 1.0;
+    }
+    Scores::new(labels.len(), q, data)
 }
 
 /// The one place where a trained P²Net is loaded for refinement.

@@ -2,7 +2,8 @@
 //! the P²Net feature (more previous frames, more neighbours in each, spatial
 //! neighbours in the current frame) is trained with the same budget and
 //! seed, refines the test sequences and is scored with the official metric,
-//! beside the baselines (`none`, `temporal-vote`, `knn-vote`) and the
+//! beside the baselines (`none`, `temporal-vote`, `knn-vote`,
+//! `rangenet-knn`, `rangenet-knn-temporal`) and the
 //! paper's configuration (`paper`); one table, `ablation.md` /
 //! `ablation.json`.
 //!
@@ -55,7 +56,15 @@ pub const NAMED: [(&str, &str); 10] = [
 ];
 
 /// The baselines, always rows of the table: `p2net refine --method NAME`.
-pub const BASELINES: [&str; 3] = ["none", "temporal-vote", "knn-vote"];
+/// The rangenet-knn rows run with RangeNet++'s defaults (k = 5, 5 x 5,
+/// sigma 1, cut-off 1 m) on the HDL-64's range image.
+pub const BASELINES: [&str; 5] = [
+    "none",
+    "temporal-vote",
+    "knn-vote",
+    "rangenet-knn",
+    "rangenet-knn-temporal",
+];
 
 /// `p2net train` flags that ablate sets for every variant alike (the
 /// budget and the data); a variant may not set them itself.
@@ -305,7 +314,7 @@ pub struct Row {
 }
 
 /// What `ms_per_frame` counts.
-pub const TIMING: &str = "median wall ms per frame on the first frames of the first test sequence, all rows in one sitting: P²Net = align + nearest neighbours (with a variant's further neighbours) + features + network (fp32); temporal-vote = align + nearest neighbours + vote; knn-vote = kd-tree build + vote; none = 0";
+pub const TIMING: &str = "median wall ms per frame on the first frames of the first test sequence, all rows in one sitting: P²Net = align + nearest neighbours (with a variant's further neighbours) + features + network (fp32); temporal-vote = align + nearest neighbours + vote; knn-vote = kd-tree build + vote; rangenet-knn = range-image projection + vote; rangenet-knn-temporal = the previous frames moved and projected + vote; none = 0";
 
 struct Paths {
     out: PathBuf,
@@ -509,10 +518,17 @@ mod tests {
     #[test]
     fn variants_by_name_and_flag_set() {
         let all = parse_variants(None).unwrap();
-        assert_eq!(all.len(), 3 + NAMED.len());
+        assert_eq!(all.len(), BASELINES.len() + NAMED.len());
         assert_eq!(
-            &names(&all)[..4],
-            ["none", "temporal-vote", "knn-vote", "paper"]
+            &names(&all)[..6],
+            [
+                "none",
+                "temporal-vote",
+                "knn-vote",
+                "rangenet-knn",
+                "rangenet-knn-temporal",
+                "paper"
+            ]
         );
         let list: Vec<String> = ["prev5", "--prev 3 --spatial 4", "paper", "knn-vote"]
             .map(String::from)
@@ -524,13 +540,16 @@ mod tests {
                 "none",
                 "temporal-vote",
                 "knn-vote",
+                "rangenet-knn",
+                "rangenet-knn-temporal",
                 "paper",
                 "prev5",
                 "prev-3-spatial-4"
             ]
         );
-        assert_eq!(v[5].flags(), "--prev 3 --spatial 4");
-        assert_eq!(v[4].flags(), "--prev 5");
+        assert_eq!(v[7].flags(), "--prev 3 --spatial 4");
+        assert_eq!(v[6].flags(), "--prev 5");
+        assert_eq!(v[3].flags(), "--method rangenet-knn");
         assert_eq!(v[0].flags(), "--method none");
     }
 

@@ -5,7 +5,10 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, LabelConfig, parse_sequence_list};
 use p2net_models::{InferenceOptions, Which, load_inference};
 use p2net_temporal::bench::{BenchOptions, BenchReport, Stage, bench_sequence, median};
-use p2net_temporal::{DEFAULT_PREV, FeatureLayout, Features, KnnVote, StreamStep, knn_vote};
+use p2net_temporal::{
+    DEFAULT_PREV, FeatureLayout, Features, KnnVote, RangenetKnn, RangenetKnnStream, StreamStep,
+    knn_vote, rangenet_knn,
+};
 
 use super::{Args, Paths, Variant};
 use crate::bench::{P2netStage, refine_total};
@@ -15,6 +18,8 @@ use crate::common::one_sequence;
 struct VoteStage {
     method: &'static str,
     knn: KnnVote,
+    /// rangenet-knn-temporal's previous frames.
+    rangenet: RangenetKnnStream,
 }
 
 impl Stage for VoteStage {
@@ -26,13 +31,31 @@ impl Stage for VoteStage {
         step: &StreamStep,
         _features: &Features,
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-        let scores = match self.method {
+        let f = &step.current;
+        match self.method {
             "temporal-vote" => {
-                step.temporal_vote(p2net_refiner::RefinerOptions::default().max_dist)
+                std::hint::black_box(
+                    step.temporal_vote(p2net_refiner::RefinerOptions::default().max_dist),
+                );
             }
-            _ => knn_vote(&step.current, &self.knn),
-        };
-        std::hint::black_box(scores);
+            "rangenet-knn" => {
+                std::hint::black_box(rangenet_knn(
+                    &f.scan.xyz,
+                    &f.scores,
+                    self.rangenet.params(),
+                )?);
+            }
+            "rangenet-knn-temporal" => {
+                std::hint::black_box(self.rangenet.push(
+                    f.world_from_velo,
+                    &f.scan.xyz,
+                    &f.scores,
+                )?);
+            }
+            _ => {
+                std::hint::black_box(knn_vote(f, &self.knn));
+            }
+        }
         Ok(())
     }
 }
@@ -76,11 +99,12 @@ pub(super) fn time_row(
         layout,
         max_frames: Some(args.bench_frames),
     };
-    let vote = |method| -> Box<dyn Stage> {
-        Box::new(VoteStage {
+    let vote = |method| -> Result<Box<dyn Stage>> {
+        Ok(Box::new(VoteStage {
             method,
             knn: KnnVote::default(),
-        })
+            rangenet: RangenetKnnStream::new(RangenetKnn::default(), DEFAULT_PREV)?,
+        }))
     };
     Ok(match v {
         Variant::Baseline("none") => (0.0, 0, None),
@@ -95,13 +119,14 @@ pub(super) fn time_row(
                 &poses,
                 Some(&scores),
                 opts(layout),
-                &mut [vote(m)],
+                &mut [vote(m)?],
                 |_| {},
             )?;
-            let ms = if *m == "temporal-vote" {
-                median_sum(&r, &["align", "nn", "vote"], false)?
-            } else {
-                median_sum(&r, &["vote"], true)?
+            let ms = match *m {
+                "temporal-vote" => median_sum(&r, &["align", "nn", "vote"], false)?,
+                // The range image needs no kd-tree.
+                "rangenet-knn" | "rangenet-knn-temporal" => median_sum(&r, &["vote"], false)?,
+                _ => median_sum(&r, &["vote"], true)?,
             };
             (ms, 0, None)
         }

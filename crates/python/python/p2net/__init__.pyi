@@ -9,7 +9,9 @@ import numpy.typing as npt
 _Path = Union[str, PathLike]
 _Floats = Union[npt.NDArray[np.float32], npt.NDArray[np.float64]]
 _Ints = npt.NDArray[np.integer]
-Method = Literal["none", "temporal-vote", "knn-vote", "p2net"]
+Method = Literal[
+    "none", "temporal-vote", "knn-vote", "rangenet-knn", "rangenet-knn-temporal", "p2net"
+]
 
 __version__: str
 METHODS: Tuple[str, ...]
@@ -19,7 +21,11 @@ class Refiner:
 
     ``Refiner(run_dir, method="p2net")`` loads the network of a ``p2net
     train`` run directory (checked against the label config); the baselines
-    ``none``, ``temporal-vote`` and ``knn-vote`` need no run directory. The
+    ``none``, ``temporal-vote``, ``knn-vote``, ``rangenet-knn`` and
+    ``rangenet-knn-temporal`` need no run directory (the two rangenet-knn
+    methods run with RangeNet++'s defaults, k = 5 in a 5 x 5 window of the
+    HDL-64's 64 x 2048 range image, sigma 1, cut-off 1 m, and return their
+    labels' one-hot as ``probs``). The
     refiner keeps the K previous frames itself; call :meth:`reset` before
     the next sequence. The same options as ``p2net refine``.
 
@@ -77,7 +83,7 @@ class Refiner:
         """q: the label config's train ids."""
     @property
     def prev_frames(self) -> int:
-        """Previous frames used (0 for none and knn-vote)."""
+        """Previous frames used (0 for none, knn-vote and rangenet-knn)."""
     @property
     def pushed(self) -> int:
         """Frames pushed since the last reset."""
