@@ -281,6 +281,8 @@ pub fn run(args: Args) -> Result<()> {
             .build_global()
             .context("setting up the thread pool")?;
     }
+    // A P2NET_CPU this CPU cannot run is refused before any work.
+    p2net_cpu::selected()?;
     let config = args.config.load()?;
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
@@ -391,6 +393,9 @@ fn to_json(
             "cpu": m.cpu,
             "logical_cpus": m.logical_cpus,
             "threads": m.threads,
+            "cpu_tier": p2net_cpu::selected_or_native().name(),
+            "cpu_tier_native": p2net_cpu::native().name(),
+            "cpu_features": p2net_cpu::features().names(),
         },
     })
 }
@@ -419,6 +424,7 @@ fn print_table(
     );
     println!("scores: {scores}");
     println!("machine: {m}");
+    println!("{}", p2net_cpu::describe());
     println!("{:<10} {:>12}", "stage", "median ms");
     for (s, v) in r.stages.iter().zip(&r.median_ms) {
         println!("{s:<10} {v:>12.2}");

@@ -98,6 +98,10 @@ fn rules() -> Vec<SkipRule> {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // A P2NET_CPU this CPU cannot run is refused before any work; the int8
+    // pass below runs on the selected tier's kernel (AVX2 where there is
+    // no AMX: seconds, not the portable kernel's minutes).
+    p2net_cpu::selected()?;
     let config: LabelConfig = args.config.load()?;
     let q = config.num_classes();
     let which: Which = args.weights.into();

@@ -17,8 +17,12 @@ use crate::common::ConfigArg;
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root (DATASET/sequences/XX/...)
-    #[arg(long, value_name = "DIR")]
-    dataset: PathBuf,
+    #[arg(long, value_name = "DIR", required_unless_present = "cpu")]
+    dataset: Option<PathBuf>,
+    /// Print the CPU tier the kernels run (scalar, avx2, avx512, amx;
+    /// `P2NET_CPU` to pick a lower one) and the CPU's features
+    #[arg(long)]
+    cpu: bool,
     /// Only these sequences, e.g. 00-03,08 [default: all]
     #[arg(long, value_name = "LIST")]
     sequences: Option<String>,
@@ -242,8 +246,20 @@ fn dataset_stats(infos: &[SequenceInfo], config: &LabelConfig) -> StatsSummary {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.cpu {
+        let tiers: Vec<&str> = p2net_cpu::CpuTier::available()
+            .iter()
+            .map(|t| t.name())
+            .collect();
+        println!("{}", p2net_cpu::describe());
+        println!("tiers this CPU runs: {}", tiers.join(", "));
+        p2net_cpu::selected()?;
+    }
+    let Some(dataset) = &args.dataset else {
+        return Ok(());
+    };
     let config = args.config.load()?;
-    let ds = Dataset::open(&args.dataset)?;
+    let ds = Dataset::open(dataset)?;
     let ids = match &args.sequences {
         Some(spec) => parse_sequence_list(spec)?,
         None => ds.sequence_ids()?,

@@ -12,17 +12,12 @@
 //! every loaded tile feeds two dot-product instructions.
 //!
 //! Linux hands out the 8 KiB tile state only to processes that ask for it
-//! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`); [`available`]
-//! asks once per process.
+//! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`); `p2net_cpu`'s
+//! detection asks once per process.
 
 #[cfg(target_arch = "x86_64")]
 mod imp {
     use std::arch::asm;
-    use std::sync::OnceLock;
-
-    const ARCH_REQ_XCOMP_PERM: i64 = 0x1023;
-    const XFEATURE_XTILEDATA: i64 = 18;
-    const SYS_ARCH_PRCTL: i64 = 158;
 
     /// What the CPU (and the kernel) allow.
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,51 +26,17 @@ mod imp {
         pub bf16: bool,
     }
 
-    fn detect() -> Support {
-        let none = Support {
-            int8: false,
-            bf16: false,
-        };
-        // The epilogues use AVX-512 (F, BW, VL, BF16).
-        if !(is_x86_feature_detected!("avx512f")
-            && is_x86_feature_detected!("avx512bw")
-            && is_x86_feature_detected!("avx512vl")
-            && is_x86_feature_detected!("avx512bf16"))
-        {
-            return none;
-        }
-        // cpuid leaf 7 exists on every CPU with AVX-512.
-        let leaf7 = std::arch::x86_64::__cpuid_count(7, 0);
-        let tile = leaf7.edx & (1 << 24) != 0;
-        let int8 = leaf7.edx & (1 << 25) != 0;
-        let bf16 = leaf7.edx & (1 << 22) != 0;
-        if !tile {
-            return none;
-        }
-        let ret: i64;
-        // SAFETY: a plain arch_prctl system call with two integer arguments;
-        // rcx and r11 are clobbered by `syscall`.
-        unsafe {
-            asm!(
-                "syscall",
-                inlateout("rax") SYS_ARCH_PRCTL => ret,
-                in("rdi") ARCH_REQ_XCOMP_PERM,
-                in("rsi") XFEATURE_XTILEDATA,
-                lateout("rcx") _,
-                lateout("r11") _,
-                options(nostack),
-            );
-        }
-        if ret != 0 {
-            return none;
-        }
-        Support { int8, bf16 }
-    }
-
-    /// AMX support of this process (asks the kernel for tile state once).
+    /// AMX support of this process, from `p2net_cpu`'s one detection
+    /// (which asks the kernel for the tile state once). The epilogues use
+    /// AVX-512 (F, BW, VL, BF16).
     pub fn support() -> Support {
-        static SUPPORT: OnceLock<Support> = OnceLock::new();
-        *SUPPORT.get_or_init(detect)
+        let f = p2net_cpu::features();
+        let base =
+            f.avx512f && f.avx512bw && f.avx512vl && f.avx512bf16 && f.amx_tile && f.amx_permitted;
+        Support {
+            int8: base && f.amx_int8,
+            bf16: base && f.amx_bf16,
+        }
     }
 
     /// The tile configuration: palette 1, eight tiles of 16 rows x 64 bytes.

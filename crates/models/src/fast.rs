@@ -258,13 +258,19 @@ impl InferenceNet {
         let q = fp32.num_classes();
         let mut notes = Vec::new();
         let on_cpu = fp32.uses_host_path();
-        let amx8 = Kernel::amx_available(Reduced::Int8);
-        let amx16 = Kernel::amx_available(Reduced::Bf16);
+        // The CPU tier (P2NET_CPU honoured); a tier this CPU lacks is
+        // refused here, before any work.
+        let tier = p2net_cpu::selected().map_err(|e| ModelError::Device(e.to_string()))?;
+        let kernel8 = Kernel::for_tier(tier, Reduced::Int8);
+        let kernel16 = Kernel::for_tier(tier, Reduced::Bf16);
+        // int8 beats fp32 on every SIMD kernel (AVX2 too); bf16 only on AMX.
+        let fast8 = kernel8 != Kernel::Portable;
+        let amx16 = kernel16 == Kernel::Amx;
         let precision = match options.precision {
             Precision::Auto if !on_cpu => Precision::Fp32,
-            Precision::Auto if amx8 && calibration.is_some() => Precision::Int8,
+            Precision::Auto if fast8 && calibration.is_some() => Precision::Int8,
             Precision::Auto if amx16 => {
-                if amx8 {
+                if fast8 {
                     notes.push(
                         "auto: bf16 (the run has no calibration.json for int8: `p2net calibrate`)"
                             .into(),
@@ -272,8 +278,17 @@ impl InferenceNet {
                 }
                 Precision::Bf16
             }
+            Precision::Auto if fast8 => {
+                notes.push(
+                    "auto: fp32 (the run has no calibration.json for int8: `p2net calibrate`)"
+                        .into(),
+                );
+                Precision::Fp32
+            }
             Precision::Auto => {
-                notes.push("auto: fp32 (this CPU has no AMX)".into());
+                notes.push(format!(
+                    "auto: fp32 (CPU tier {tier}: no SIMD int8 kernel; AVX2 or better has one)"
+                ));
                 Precision::Fp32
             }
             p => p,
@@ -286,7 +301,7 @@ impl InferenceNet {
         }
         let quant = match precision {
             Precision::Fp32 | Precision::Auto => None,
-            Precision::Bf16 => Some(QuantNet::bf16(&fp32, Kernel::best(Reduced::Bf16))),
+            Precision::Bf16 => Some(QuantNet::bf16(&fp32, kernel16)),
             Precision::Int8 => {
                 let cal = calibration.ok_or_else(|| {
                     ModelError::Input(
@@ -295,19 +310,23 @@ impl InferenceNet {
                             .into(),
                     )
                 })?;
-                Some(QuantNet::int8(
-                    &fp32,
-                    &cal.ranges,
-                    Kernel::best(Reduced::Int8),
-                )?)
+                Some(QuantNet::int8(&fp32, &cal.ranges, kernel8)?)
             }
         };
         if let Some(qn) = &quant
             && qn.kernel() == Kernel::Portable
         {
             notes.push(format!(
-                "{}: this CPU has no AMX, running the portable kernel (slow)",
+                "{}: CPU tier {tier} has no SIMD kernel for it, running the portable kernel (slow)",
                 qn.precision().name()
+            ));
+        } else if let Some(qn) = &quant
+            && qn.precision() == Reduced::Bf16
+            && qn.kernel() != Kernel::Amx
+        {
+            notes.push(format!(
+                "bf16: no bf16 hardware (CPU tier {tier}), computed in float32 on {}                  (fp32 is faster here)",
+                qn.kernel().name()
             ));
         }
         let skip = match options.skip {
@@ -357,18 +376,18 @@ impl InferenceNet {
         self
     }
 
-    /// "fp32", "int8 (AMX)", "bf16 (portable)".
+    /// "fp32", "int8 (AMX)", "int8 (AVX2, recheck fp32)", "bf16 (portable)".
     pub fn precision_name(&self) -> String {
         match &self.quant {
             None => "fp32".into(),
-            Some(q) => format!(
-                "{} ({})",
-                q.precision().name(),
-                match q.kernel() {
-                    Kernel::Amx => "AMX",
-                    Kernel::Portable => "portable",
-                }
-            ),
+            Some(q) => match q.recheck_precision() {
+                Some(r) if r != "bf16" => format!(
+                    "{} ({}, recheck {r})",
+                    q.precision().name(),
+                    q.kernel().name()
+                ),
+                _ => format!("{} ({})", q.precision().name(), q.kernel().name()),
+            },
         }
     }
 

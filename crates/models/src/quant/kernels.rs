@@ -1,11 +1,12 @@
-//! The per-layer kernels of [`super::QuantNet`]: AMX tiles and the
-//! portable fallback with the same arithmetic, the bf16 conversion of the
-//! feature rows and the fused epilogue (bias, ReLU, requantisation), each
-//! in AVX-512 and in plain Rust with the same bits (tested).
+//! The per-layer kernels of [`super::QuantNet`]: AMX tiles, AVX-512 VNNI
+//! and AVX2 ([`super::gemm_x86`]) and the portable reference with the same
+//! arithmetic, the bf16 conversion of the feature rows and the fused
+//! epilogue (bias, ReLU, requantisation), each in AVX-512, AVX2 and plain
+//! Rust with the same bits (tested).
 
 #[cfg(test)]
 use super::AlignedBytes;
-use super::{Kernel, Out, Reduced, TileLayer, bf16_to_f32, elem_bytes, f32_to_bf16};
+use super::{Kernel, Kind, Out, TileLayer, bf16_to_f32, f32_to_bf16};
 use crate::amx;
 
 /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
@@ -19,14 +20,18 @@ pub(super) fn layer_amx(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        let e = elem_bytes(layer.kind);
+        assert!(
+            layer.kind != Kind::F32,
+            "AMX runs int8 and bf16 layers only"
+        );
+        let e = layer.kind.bytes();
         let lda = layer.k_pad * e;
         let k_tiles = lda / 64;
         assert!(input.len() >= rows_pad * lda);
         let out_e = match layer.out {
             Out::U8 => 1,
             Out::Bf16 => 2,
-            Out::F32 => 4,
+            Out::F32 | Out::F32Relu => 4,
         };
         assert!(output.len() >= rows_pad * layer.n_pad * out_e);
         // Rows outside, columns inside: the block's 32 rows of A stay in L1
@@ -41,7 +46,7 @@ pub(super) fn layer_amx(
                 // 4096 writable bytes.
                 unsafe {
                     let a = input.as_ptr().add(m0 * lda);
-                    if layer.kind == Reduced::Int8 {
+                    if layer.kind == Kind::Int8 {
                         amx::block_32x32::<true>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
                     } else {
                         amx::block_32x32::<false>(a, lda, b0, b1, k_tiles, c.as_mut_ptr());
@@ -58,18 +63,135 @@ pub(super) fn layer_amx(
     }
 }
 
-/// One layer in plain Rust: the accumulators of each 32 x 32 block are
-/// computed exactly as AMX does for int8 (i32) and in float32 for bf16,
-/// then the same epilogue runs.
+/// One layer on AVX2 (`Kernel::Avx2`) or AVX-512 VNNI (`Kernel::Avx512Vnni`,
+/// int8 layers; its float layers run on AVX2): 32 x 32 blocks of
+/// accumulators, then the AVX2 epilogue.
+pub(super) fn layer_x86(
+    layer: &TileLayer,
+    input: &[u8],
+    rows_pad: usize,
+    output: &mut [u8],
+    kernel: Kernel,
+    c: &mut [u8; 4096],
+    wide: &mut Vec<i16>,
+) {
+    layer_x86_with(
+        layer,
+        input,
+        rows_pad,
+        output,
+        kernel,
+        c,
+        wide,
+        super::WIDEN_I16,
+    )
+}
+
+/// [`layer_x86`] with the AVX2 int8 variant chosen: `widen_i16` (else the
+/// split `vpmaddubsw` one).
+#[allow(clippy::too_many_arguments)]
+fn layer_x86_with(
+    layer: &TileLayer,
+    input: &[u8],
+    rows_pad: usize,
+    output: &mut [u8],
+    kernel: Kernel,
+    c: &mut [u8; 4096],
+    wide: &mut Vec<i16>,
+    widen_i16: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use super::gemm_x86 as g;
+        let e = layer.kind.bytes();
+        let lda = layer.k_pad * e;
+        assert!(input.len() >= rows_pad * lda);
+        assert!(output.len() >= rows_pad * layer.n_pad * layer.out.bytes());
+        assert!(kernel != Kernel::Amx && kernel != Kernel::Portable);
+        let cp = c.as_mut_ptr();
+        for m0 in (0..rows_pad).step_by(32) {
+            let a = &input[m0 * lda..(m0 + 32) * lda];
+            let widen = layer.kind == Kind::Int8 && kernel == Kernel::Avx2 && widen_i16;
+            if widen {
+                wide.resize(32 * layer.k_pad, 0);
+                // SAFETY: the Avx2 kernel is only chosen on a CPU with AVX2
+                // (Kernel::available); wide holds 32 * k_pad >= a.len().
+                unsafe { g::widen_u8(a, wide) };
+            }
+            for n0 in (0..layer.n_pad).step_by(32) {
+                // SAFETY: `a` is 32 rows of lda bytes; the packed weights
+                // hold n_pad / 16 groups of k_pad bytes x 16 (int8) and
+                // plain_f32 k_pad x n_pad floats (n0 + 32 <= n_pad); c is
+                // 4096 writable bytes, 64-byte aligned (CBlock). The
+                // kernels' features were checked when the kernel was chosen
+                // (Kernel::available).
+                unsafe {
+                    match layer.kind {
+                        Kind::Int8 if kernel == Kernel::Avx512Vnni => {
+                            let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
+                            let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
+                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, lda / 4, cp as *mut i32)
+                        }
+                        Kind::Int8 if widen => {
+                            let b0 = layer.packed_i16[(n0 / 16) * layer.k_pad * 16..].as_ptr();
+                            let b1 = layer.packed_i16[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
+                            g::u8i8_widen_avx2(
+                                wide.as_ptr(),
+                                layer.k_pad,
+                                b0,
+                                b1,
+                                layer.k_pad / 2,
+                                cp as *mut i32,
+                            )
+                        }
+                        Kind::Int8 => {
+                            let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
+                            let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
+                            g::u8i8_split_avx2(a.as_ptr(), lda, b0, b1, lda / 4, cp as *mut i32)
+                        }
+                        Kind::Bf16 => g::float_block_avx2::<true>(
+                            a.as_ptr(),
+                            layer.k_pad,
+                            layer.plain_f32[n0..].as_ptr(),
+                            layer.n_pad,
+                            layer.k_pad,
+                            cp as *mut f32,
+                        ),
+                        Kind::F32 => g::float_block_avx2::<false>(
+                            a.as_ptr(),
+                            layer.k_pad,
+                            layer.plain_f32[n0..].as_ptr(),
+                            layer.n_pad,
+                            layer.k_pad,
+                            cp as *mut f32,
+                        ),
+                    }
+                    epilogue_avx2(layer, c, m0, n0, output);
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (layer, input, rows_pad, output, kernel, c, wide, widen_i16);
+        unreachable!("the x86 kernels exist only on x86_64");
+    }
+}
+
+/// One layer in plain Rust, the reference of every other kernel: the
+/// accumulators of each 32 x 32 block are computed exactly (i32) for int8,
+/// in float32 in increasing `k` for bf16 (products exact, so as a fused
+/// multiply-add) and with fused multiply-adds for f32, then the same
+/// epilogue runs.
 pub(super) fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, output: &mut [u8]) {
-    let e = elem_bytes(layer.kind);
+    let e = layer.kind.bytes();
     let k = layer.k_pad;
     let mut c = [0u8; 4096];
     let mut acc_i = vec![0i32; 32 * layer.n_pad];
     let mut acc_f = vec![0.0f32; 32 * layer.n_pad];
     for m0 in (0..rows_pad).step_by(32) {
         match layer.kind {
-            Reduced::Int8 => {
+            Kind::Int8 => {
                 acc_i.fill(0);
                 for r in 0..32 {
                     let row = &input[(m0 + r) * k..(m0 + r + 1) * k];
@@ -85,19 +207,29 @@ pub(super) fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, o
                     }
                 }
             }
-            Reduced::Bf16 => {
+            Kind::Bf16 | Kind::F32 => {
                 acc_f.fill(0.0);
                 for r in 0..32 {
                     let row = &input[(m0 + r) * k * e..(m0 + r + 1) * k * e];
                     let acc = &mut acc_f[r * layer.n_pad..(r + 1) * layer.n_pad];
                     for kk in 0..k {
-                        let a = bf16_to_f32(u16::from_le_bytes([row[2 * kk], row[2 * kk + 1]]));
-                        if a == 0.0 {
-                            continue;
-                        }
-                        let w = &layer.plain_bf16[kk * layer.n_pad..(kk + 1) * layer.n_pad];
-                        for (s, &wv) in acc.iter_mut().zip(w) {
-                            *s += a * bf16_to_f32(wv);
+                        let w = &layer.plain_f32[kk * layer.n_pad..(kk + 1) * layer.n_pad];
+                        if layer.kind == Kind::Bf16 {
+                            let a = bf16_to_f32(u16::from_le_bytes([row[2 * kk], row[2 * kk + 1]]));
+                            if a == 0.0 {
+                                continue;
+                            }
+                            for (s, &wv) in acc.iter_mut().zip(w) {
+                                *s += a * wv;
+                            }
+                        } else {
+                            let a = f32::from_le_bytes(row[4 * kk..4 * kk + 4].try_into().unwrap());
+                            if a == 0.0 {
+                                continue;
+                            }
+                            for (s, &wv) in acc.iter_mut().zip(w) {
+                                *s = a.mul_add(wv, *s);
+                            }
                         }
                     }
                 }
@@ -107,8 +239,8 @@ pub(super) fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, o
             for r in 0..32 {
                 for j in 0..32 {
                     let v = match layer.kind {
-                        Reduced::Int8 => acc_i[r * layer.n_pad + n0 + j].to_le_bytes(),
-                        Reduced::Bf16 => acc_f[r * layer.n_pad + n0 + j].to_le_bytes(),
+                        Kind::Int8 => acc_i[r * layer.n_pad + n0 + j].to_le_bytes(),
+                        Kind::Bf16 | Kind::F32 => acc_f[r * layer.n_pad + n0 + j].to_le_bytes(),
                     };
                     c[(r * 32 + j) * 4..(r * 32 + j) * 4 + 4].copy_from_slice(&v);
                 }
@@ -123,9 +255,13 @@ pub(super) fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, o
 pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Amx {
+    match kernel {
         // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL/BF16 (amx::support()).
-        done = unsafe { to_bf16_avx512(src, out) };
+        Kernel::Amx => done = unsafe { to_bf16_avx512(src, out) },
+        // SAFETY: both kernels are only chosen on CPUs with AVX2
+        // (Kernel::available).
+        Kernel::Avx2 | Kernel::Avx512Vnni => done = unsafe { to_bf16_avx2(src, out) },
+        Kernel::Portable => {}
     }
     let _ = kernel;
     for (c, &v) in src.iter().enumerate().skip(done) {
@@ -151,6 +287,146 @@ unsafe fn to_bf16_avx512(src: &[f32], out: &mut [u8]) -> usize {
         }
     }
     n
+}
+
+/// float32 to bf16 bits (as [`f32_to_bf16`]) of 8 lanes, in the low 16
+/// bits of each 32-bit lane.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn bf16_bits_avx2(v: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let bits = _mm256_castps_si256(v);
+    let high = _mm256_srli_epi32::<16>(bits);
+    // Round to nearest even.
+    let odd = _mm256_and_si256(high, _mm256_set1_epi32(1));
+    let rounded = _mm256_srli_epi32::<16>(_mm256_add_epi32(
+        bits,
+        _mm256_add_epi32(_mm256_set1_epi32(0x7fff), odd),
+    ));
+    // Zero exponent (zeros, subnormals): the sign alone.
+    let exp = _mm256_and_si256(bits, _mm256_set1_epi32(0x7f80_0000));
+    let tiny = _mm256_cmpeq_epi32(exp, _mm256_setzero_si256());
+    let sign = _mm256_and_si256(high, _mm256_set1_epi32(0x8000));
+    let r = _mm256_blendv_epi8(rounded, sign, tiny);
+    // NaN: quieted, not rounded.
+    let nan = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_UNORD_Q>(v, v));
+    let quiet = _mm256_or_si256(high, _mm256_set1_epi32(0x40));
+    _mm256_blendv_epi8(r, quiet, nan)
+}
+
+/// 16 float32 lanes (two vectors) as 16 bf16 (one 256-bit store's worth).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn bf16_pack_avx2(
+    a: std::arch::x86_64::__m256,
+    b: std::arch::x86_64::__m256,
+) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    // packus works within 128-bit lanes: a0 b0 a1 b1, reordered to a0 a1 b0 b1.
+    let p = _mm256_packus_epi32(bf16_bits_avx2(a), bf16_bits_avx2(b));
+    _mm256_permute4x64_epi64::<0b11_01_10_00>(p)
+}
+
+/// The whole 16-lane part of [`to_bf16_row`] with AVX2; returns how many it
+/// did.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn to_bf16_avx2(src: &[f32], out: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let n = src.len().min(out.len() / 2) / 16 * 16;
+    // SAFETY: every access is below n floats of src and 2n bytes of out.
+    unsafe {
+        for i in (0..n).step_by(16) {
+            let a = _mm256_loadu_ps(src.as_ptr().add(i));
+            let b = _mm256_loadu_ps(src.as_ptr().add(i + 8));
+            let p = bf16_pack_avx2(a, b);
+            _mm256_storeu_si256(out.as_mut_ptr().add(2 * i) as *mut __m256i, p);
+        }
+    }
+    n
+}
+
+/// [`epilogue_scalar`] with AVX2 and FMA: the same operations (fused
+/// multiply-add, clamp, round to nearest even), so the same bits.
+///
+/// # Safety
+/// AVX2 and FMA present; `output` holds rows `m0..m0 + 32` of `n_pad`
+/// elements of the layer's output kind, `n0 + 32 <= n_pad`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn epilogue_avx2(
+    layer: &TileLayer,
+    c: &[u8; 4096],
+    m0: usize,
+    n0: usize,
+    output: &mut [u8],
+) {
+    use std::arch::x86_64::*;
+    let n_pad = layer.n_pad;
+    // SAFETY (whole body): all pointers stay within c (4096 bytes),
+    // layer.mul/add (n_pad >= n0 + 32) and output (asserted by the caller).
+    unsafe {
+        let zero = _mm256_setzero_ps();
+        let top = _mm256_set1_ps(255.0);
+        let mut mul = [zero; 4];
+        let mut add = [zero; 4];
+        for q in 0..4 {
+            mul[q] = _mm256_loadu_ps(layer.mul.as_ptr().add(n0 + 8 * q));
+            add[q] = _mm256_loadu_ps(layer.add.as_ptr().add(n0 + 8 * q));
+        }
+        for r in 0..32 {
+            let mut v = [zero; 4];
+            for q in 0..4 {
+                let src = c.as_ptr().add((r * 32 + 8 * q) * 4);
+                let acc = match layer.kind {
+                    Kind::Int8 => _mm256_cvtepi32_ps(_mm256_loadu_si256(src as *const __m256i)),
+                    Kind::Bf16 | Kind::F32 => _mm256_loadu_ps(src as *const f32),
+                };
+                v[q] = _mm256_fmadd_ps(acc, mul[q], add[q]);
+            }
+            let at = (m0 + r) * n_pad + n0;
+            match layer.out {
+                Out::U8 => {
+                    // max(v, 0) turns NaN into 0, as the scalar clamp and
+                    // cast do; clamped first, so no conversion overflows.
+                    let mut i = [_mm256_setzero_si256(); 4];
+                    for q in 0..4 {
+                        let cl = _mm256_min_ps(_mm256_max_ps(v[q], zero), top);
+                        i[q] = _mm256_cvtps_epi32(cl);
+                    }
+                    // 32 values in 0..=255: packs within 128-bit lanes, then
+                    // the lanes put back in order.
+                    let w01 = _mm256_packus_epi32(i[0], i[1]);
+                    let w23 = _mm256_packus_epi32(i[2], i[3]);
+                    let b = _mm256_packus_epi16(w01, w23);
+                    let b =
+                        _mm256_permutevar8x32_epi32(b, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                    _mm256_storeu_si256(output.as_mut_ptr().add(at) as *mut __m256i, b);
+                }
+                Out::Bf16 => {
+                    for h in 0..2 {
+                        let a = _mm256_max_ps(v[2 * h], zero);
+                        let b = _mm256_max_ps(v[2 * h + 1], zero);
+                        let p = bf16_pack_avx2(a, b);
+                        let dst = output.as_mut_ptr().add((at + 16 * h) * 2);
+                        _mm256_storeu_si256(dst as *mut __m256i, p);
+                    }
+                }
+                Out::F32 | Out::F32Relu => {
+                    for (q, v) in v.iter().enumerate() {
+                        let v = if layer.out == Out::F32Relu {
+                            _mm256_max_ps(*v, zero)
+                        } else {
+                            *v
+                        };
+                        _mm256_storeu_ps(output.as_mut_ptr().add((at + 8 * q) * 4) as *mut f32, v);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Writes one 32 x 32 block of accumulators `c` (row-major, 4 bytes each)
@@ -189,8 +465,8 @@ unsafe fn epilogue_avx512(
             for r in 0..32 {
                 let src = c.as_ptr().add((r * 32 + 16 * half) * 4);
                 let acc = match layer.kind {
-                    Reduced::Int8 => _mm512_cvtepi32_ps(_mm512_loadu_si512(src as *const _)),
-                    Reduced::Bf16 => _mm512_loadu_ps(src as *const f32),
+                    Kind::Int8 => _mm512_cvtepi32_ps(_mm512_loadu_si512(src as *const _)),
+                    Kind::Bf16 | Kind::F32 => _mm512_loadu_ps(src as *const f32),
                 };
                 let v = _mm512_fmadd_ps(acc, mul, add);
                 let at = (m0 + r) * n_pad + j;
@@ -210,6 +486,10 @@ unsafe fn epilogue_avx512(
                     Out::F32 => {
                         _mm512_storeu_ps(output.as_mut_ptr().add(at * 4) as *mut f32, v);
                     }
+                    Out::F32Relu => {
+                        let v = _mm512_max_ps(v, zero);
+                        _mm512_storeu_ps(output.as_mut_ptr().add(at * 4) as *mut f32, v);
+                    }
                 }
             }
         }
@@ -227,8 +507,8 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
                 .try_into()
                 .expect("4 bytes");
             let acc = match layer.kind {
-                Reduced::Int8 => i32::from_le_bytes(raw) as f32,
-                Reduced::Bf16 => f32::from_le_bytes(raw),
+                Kind::Int8 => i32::from_le_bytes(raw) as f32,
+                Kind::Bf16 | Kind::F32 => f32::from_le_bytes(raw),
             };
             let v = acc.mul_add(layer.mul[j], layer.add[j]);
             let at = (m0 + r) * n_pad + j;
@@ -239,6 +519,9 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
                     output[at * 2..at * 2 + 2].copy_from_slice(&b);
                 }
                 Out::F32 => output[at * 4..at * 4 + 4].copy_from_slice(&v.to_le_bytes()),
+                Out::F32Relu => {
+                    output[at * 4..at * 4 + 4].copy_from_slice(&v.max(0.0).to_le_bytes())
+                }
             }
         }
     }
@@ -247,15 +530,9 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
 #[cfg(test)]
 mod tests {
     use super::*;
+    use p2net_cpu::{CpuTier, tier_or_skip};
 
-    /// The AVX-512 conversion of a feature row gives the scalar bits,
-    /// subnormals, ties and signed zeros included.
-    #[test]
-    fn bf16_rows_vectorized_equal_scalar() {
-        if !Kernel::amx_available(Reduced::Bf16) {
-            println!("no AMX bf16 on this CPU: nothing to compare");
-            return;
-        }
+    fn bf16_row_cases() -> Vec<f32> {
         let mut src: Vec<f32> = vec![
             f32::from_bits(1),
             -f32::from_bits(0x7fffff),
@@ -265,75 +542,214 @@ mod tests {
             1.0 + 3.0 / 256.0,
             f32::MAX,
             -1e-30,
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -f32::MAX,
+            0.0,
+            -(1.0 + 1.0 / 256.0),
+            f32::from_bits(0x7f80_0001),
         ];
         src.extend((0..63).map(|i| (i as f32 - 31.0) * 0.173_f32.powi(i % 7)));
-        let width = 2 * 96;
-        let (mut fast, mut slow) = (vec![0xaau8; width], vec![0x55u8; width]);
-        to_bf16_row(&src, &mut fast, Kernel::Amx);
-        to_bf16_row(&src, &mut slow, Kernel::Portable);
-        assert_eq!(fast, slow);
+        src
     }
 
-    /// The AVX-512 epilogue writes the scalar one's bits for every output
-    /// kind, accumulators far outside the u8 range, ties and NaN included.
+    /// The vectorised conversions of a feature row give the scalar bits,
+    /// subnormals, ties, NaN and signed zeros included, on every tier.
     #[test]
-    fn epilogue_vectorized_equals_scalar() {
-        if !Kernel::amx_available(Reduced::Int8) {
-            println!("no AMX on this CPU: the AVX-512 epilogue is never used");
-            return;
+    fn bf16_rows_vectorized_equal_scalar() {
+        let src = bf16_row_cases();
+        let width = 2 * 96;
+        let mut slow = vec![0x55u8; width];
+        to_bf16_row(&src, &mut slow, Kernel::Portable);
+        for (tier, kernel) in [(CpuTier::Avx2, Kernel::Avx2), (CpuTier::Amx, Kernel::Amx)] {
+            let name = format!("quant::kernels::bf16_rows_vectorized_equal_scalar[{tier}]");
+            if tier_or_skip(tier, &name).is_none() {
+                continue;
+            }
+            let mut fast = vec![0xaau8; width];
+            to_bf16_row(&src, &mut fast, kernel);
+            assert_eq!(fast, slow, "{kernel:?}");
         }
+    }
+
+    fn epilogue_cases() -> Vec<(Kind, Out)> {
+        vec![
+            (Kind::Int8, Out::U8),
+            (Kind::Int8, Out::F32),
+            (Kind::Int8, Out::Bf16),
+            (Kind::Bf16, Out::Bf16),
+            (Kind::Bf16, Out::U8),
+            (Kind::F32, Out::F32Relu),
+            (Kind::F32, Out::F32),
+            (Kind::F32, Out::U8),
+        ]
+    }
+
+    /// A layer of `kind` writing `out`, 64 columns, and a block of
+    /// accumulators far outside the u8 range, with ties and NaN.
+    fn epilogue_layer(kind: Kind, out: Out) -> (TileLayer, [u8; 4096]) {
         let n_pad = 64;
         let mul: Vec<f32> = (0..n_pad).map(|j| 0.5 + 0.37 * j as f32).collect();
         let add: Vec<f32> = (0..n_pad).map(|j| j as f32 * 3.0 - 90.0).collect();
-        for (kind, out) in [
-            (Reduced::Int8, Out::U8),
-            (Reduced::Int8, Out::F32),
-            (Reduced::Int8, Out::Bf16),
-            (Reduced::Bf16, Out::Bf16),
-            (Reduced::Bf16, Out::U8),
-        ] {
+        let layer = TileLayer {
+            kind,
+            k_pad: 64,
+            n_pad,
+            packed: AlignedBytes::zeroed(0),
+            packed_i16: Vec::new(),
+            plain_i8: Vec::new(),
+            plain_f32: Vec::new(),
+            mul,
+            add,
+            out,
+        };
+        let mut c = [0u8; 4096];
+        for (i, v) in c.chunks_exact_mut(4).enumerate() {
+            let x = (i as i32 - 512) * 7;
+            let bytes = match kind {
+                // A few accumulators whose result overflows i32 when
+                // converted: they must saturate to 255.
+                Kind::Int8 if i % 61 == 0 => (i32::MAX - i as i32).to_le_bytes(),
+                Kind::Int8 => x.to_le_bytes(),
+                // Halves give rounding ties; every 97th is NaN.
+                _ if i % 97 == 0 => f32::NAN.to_le_bytes(),
+                _ if i % 89 == 0 => 3e38f32.to_le_bytes(),
+                _ => (x as f32 * 0.5).to_le_bytes(),
+            };
+            v.copy_from_slice(&bytes);
+        }
+        (layer, c)
+    }
+
+    /// The AVX2 and AVX-512 epilogues write the scalar one's bits for every
+    /// output kind, accumulators far outside the u8 range, ties and NaN
+    /// included.
+    #[test]
+    fn epilogue_vectorized_equals_scalar() {
+        for tier in [CpuTier::Avx2, CpuTier::Amx] {
+            let name = format!("quant::kernels::epilogue_vectorized_equals_scalar[{tier}]");
+            if tier_or_skip(tier, &name).is_none() {
+                continue;
+            }
+            for (kind, out) in epilogue_cases() {
+                if tier == CpuTier::Amx && kind == Kind::F32 {
+                    continue;
+                }
+                let (layer, c) = epilogue_layer(kind, out);
+                let n_pad = layer.n_pad;
+                let bytes = 32 * n_pad * 4;
+                let (mut fast, mut slow) = (vec![0xaau8; bytes], vec![0x55u8; bytes]);
+                for n0 in [0, 32] {
+                    #[cfg(target_arch = "x86_64")]
+                    match tier {
+                        // SAFETY: tier_or_skip found AVX2 and FMA.
+                        CpuTier::Avx2 => unsafe { epilogue_avx2(&layer, &c, 0, n0, &mut fast) },
+                        // SAFETY: the AMX tier implies AVX-512 F/BW/VL/BF16.
+                        _ => unsafe { epilogue_avx512(&layer, &c, 0, n0, &mut fast) },
+                    }
+                    epilogue_scalar(&layer, &c, 0, n0, &mut slow);
+                }
+                let e = out.bytes();
+                assert_eq!(
+                    fast[..32 * n_pad * e],
+                    slow[..32 * n_pad * e],
+                    "{tier}: {kind:?} -> {out:?}"
+                );
+                if out == Out::U8 {
+                    let row = &slow[..32 * n_pad];
+                    assert!(row.contains(&0) && row.contains(&255), "clamping exercised");
+                }
+            }
+        }
+    }
+
+    /// An int8 layer whose every `vpmaddubsw` pair would saturate (u8
+    /// activations of 255 against weights of +127 and -127, and mixtures):
+    /// every x86 kernel gives the portable kernel's accumulators and outputs
+    /// bit for bit.
+    #[test]
+    fn int8_layer_saturating_pairs_equal_scalar() {
+        let (k_pad, n_pad, rows) = (192usize, 64usize, 64usize);
+        let mut plain = vec![0i8; k_pad * n_pad];
+        for k in 0..k_pad {
+            for n in 0..n_pad {
+                plain[k * n_pad + n] = match (k + n) % 5 {
+                    0 | 1 => 127,
+                    2 | 3 => -127,
+                    _ => ((k * 7 + n * 3) % 255) as i8,
+                };
+            }
+        }
+        // Columns 0..8 all +127, 8..16 all -127: sums far beyond i16.
+        for k in 0..k_pad {
+            for n in 0..16 {
+                plain[k * n_pad + n] = if n < 8 { 127 } else { -127 };
+            }
+        }
+        let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
+        #[cfg(target_arch = "x86_64")]
+        let packed_i16 = super::super::gemm_x86::pack_i16(&plain, k_pad, n_pad);
+        #[cfg(not(target_arch = "x86_64"))]
+        let packed_i16 = Vec::new();
+        let mut input = vec![255u8; rows * k_pad];
+        for (i, v) in input.iter_mut().enumerate().skip(32 * k_pad) {
+            *v = match i % 7 {
+                0 => 0,
+                1 => 128,
+                2 => 127,
+                _ => 255 - (i % 3) as u8,
+            };
+        }
+        for out in [Out::F32, Out::U8] {
             let layer = TileLayer {
-                kind,
-                k_pad: 64,
+                kind: Kind::Int8,
+                k_pad,
                 n_pad,
-                packed: AlignedBytes::zeroed(0),
-                plain_i8: Vec::new(),
-                plain_bf16: Vec::new(),
-                mul: mul.clone(),
-                add: add.clone(),
+                packed: super::super::pack_tiles(&bytes, k_pad, n_pad, 1),
+                packed_i16: packed_i16.clone(),
+                plain_i8: plain.clone(),
+                plain_f32: Vec::new(),
+                // Logits: the accumulators themselves (exact in f32 here).
+                mul: vec![if out == Out::F32 { 1.0 } else { 1e-4 }; n_pad],
+                add: vec![0.0; n_pad],
                 out,
             };
-            let mut c = [0u8; 4096];
-            for (i, v) in c.chunks_exact_mut(4).enumerate() {
-                let x = (i as i32 - 512) * 7;
-                let bytes = match kind {
-                    Reduced::Int8 => x.to_le_bytes(),
-                    // Halves give rounding ties; every 97th is NaN.
-                    Reduced::Bf16 if i % 97 == 0 => f32::NAN.to_le_bytes(),
-                    Reduced::Bf16 => (x as f32 * 0.5).to_le_bytes(),
+            let size = rows * n_pad * out.bytes();
+            let mut slow = vec![0x55u8; size];
+            layer_portable(&layer, &input, rows, &mut slow);
+            if out == Out::F32 {
+                let acc = |r: usize, j: usize| {
+                    f32::from_le_bytes(slow[(r * n_pad + j) * 4..][..4].try_into().unwrap())
                 };
-                v.copy_from_slice(&bytes);
+                assert_eq!(acc(0, 0), (255 * 127 * k_pad) as f32, "exact sums");
+                assert_eq!(acc(0, 8), -((255 * 127 * k_pad) as f32));
             }
-            let bytes = 32 * n_pad * 4;
-            let (mut fast, mut slow) = (vec![0xaau8; bytes], vec![0x55u8; bytes]);
-            for n0 in [0, 32] {
-                // SAFETY: amx_available() implies AVX-512 F/BW/VL/BF16.
-                unsafe { epilogue_avx512(&layer, &c, 0, n0, &mut fast) };
-                epilogue_scalar(&layer, &c, 0, n0, &mut slow);
-            }
-            let e = match out {
-                Out::U8 => 1,
-                Out::Bf16 => 2,
-                Out::F32 => 4,
-            };
-            assert_eq!(
-                fast[..32 * n_pad * e],
-                slow[..32 * n_pad * e],
-                "{kind:?} -> {out:?}"
-            );
-            if out == Out::U8 {
-                let row = &slow[..32 * n_pad];
-                assert!(row.contains(&0) && row.contains(&255), "clamping exercised");
+            let variants = [
+                (CpuTier::Avx2, Kernel::Avx2, true, "avx2 widen"),
+                (CpuTier::Avx2, Kernel::Avx2, false, "avx2 split"),
+                (CpuTier::Avx512, Kernel::Avx512Vnni, false, "avx512 vnni"),
+            ];
+            for (tier, kernel, widen, what) in variants {
+                let name = format!("quant::kernels::int8_layer_saturating_pairs[{what}]");
+                if tier_or_skip(tier, &name).is_none() {
+                    continue;
+                }
+                if !kernel.available(super::super::Reduced::Int8) {
+                    use std::io::Write;
+                    let _ = writeln!(
+                        std::io::stderr(),
+                        "skipped: {name}: this CPU has no AVX-512 VNNI"
+                    );
+                    continue;
+                }
+                let mut fast = vec![0xaau8; size];
+                let (mut c, mut wide) = ([0u8; 4096], Vec::new());
+                layer_x86_with(
+                    &layer, &input, rows, &mut fast, kernel, &mut c, &mut wide, widen,
+                );
+                assert_eq!(fast, slow, "{what}, {out:?}");
             }
         }
     }

@@ -1,6 +1,7 @@
 //! Reduced-precision P²Net inference: int8 and bf16 forms of a
-//! [`FoldedNet`], run with Intel AMX tiles where the CPU has them and with a
-//! portable (slow, same arithmetic) kernel elsewhere.
+//! [`FoldedNet`], run with Intel AMX tiles, AVX-512 VNNI or AVX2 by the CPU's
+//! tier (`p2net_cpu`, `P2NET_CPU`), and with a portable (slow, same
+//! arithmetic) reference kernel anywhere.
 //!
 //! **int8.** The first layer runs in bf16 with float32 sums (1 % of the
 //! multiply-adds; its inputs are signed offsets and distances of very
@@ -18,6 +19,15 @@
 //! epilogue is one fused multiply-add and a round-to-nearest-even, so the
 //! AMX and the portable kernels differ only where the bf16 first layer's
 //! float32 sums (added in another order) round to another u8 (tested).
+//! The AVX2 and AVX-512 VNNI kernels add the first layer's sums in the
+//! portable kernel's order, so their int8 logits are the portable ones bit
+//! for bit (tested, activations of 255 against weights of ±127 included:
+//! `vpmaddubsw`'s saturation is avoided, see `gemm_x86`).
+//!
+//! **The near-tie recheck** runs in bf16 on AMX and in float32 elsewhere
+//! (no bf16 hardware): a float32 twin of the network with fused
+//! multiply-adds in a fixed order, the same bits on the portable and the
+//! AVX2 kernels.
 //! The first layer was float32 (`gemm`) before: 15 % of the int8 network's
 //! time (perf), for 1 % of its work.
 //!
@@ -37,9 +47,19 @@ use crate::error::{ModelError, Result};
 use crate::infer::{FoldedLayer, FoldedNet};
 
 mod aligned;
+#[cfg(target_arch = "x86_64")]
+mod gemm_x86;
 mod kernels;
 use aligned::AlignedBytes;
-use kernels::{layer_amx, layer_portable, to_bf16_row};
+use kernels::{layer_amx, layer_portable, layer_x86, to_bf16_row};
+
+pub use p2net_cpu::CpuTier;
+
+/// int8 on AVX2: widen to i16 and `vpmaddwd` (true) or split the
+/// activations' top bit and `vpmaddubsw` twice (false); see `gemm_x86`.
+/// Both give the same bits; the faster one on the AMD EPYC (Zen 3) it was
+/// measured on is kept.
+const WIDEN_I16: bool = true;
 
 /// A reduced precision.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -63,11 +83,53 @@ impl Reduced {
 pub enum Kernel {
     /// Intel AMX tiles (`tdpbusd` / `tdpbf16ps`).
     Amx,
-    /// Plain Rust with the same arithmetic (any CPU; slow).
+    /// AVX-512 VNNI (`vpdpbusd`) for the int8 layers, AVX2 for the float
+    /// ones.
+    Avx512Vnni,
+    /// AVX2 and FMA (`vpmaddwd` for int8, `vfmadd` for float).
+    Avx2,
+    /// Plain Rust, the reference of the others (any CPU; slow).
     Portable,
 }
 
 impl Kernel {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Amx => "AMX",
+            Kernel::Avx512Vnni => "AVX-512 VNNI",
+            Kernel::Avx2 => "AVX2",
+            Kernel::Portable => "portable",
+        }
+    }
+
+    /// Whether this CPU (whatever `P2NET_CPU` says) runs the kernel for
+    /// `precision`.
+    pub fn available(self, precision: Reduced) -> bool {
+        match self {
+            Kernel::Amx => Self::amx_available(precision),
+            Kernel::Avx512Vnni => CpuTier::Avx512.supported() && p2net_cpu::features().avx512vnni,
+            Kernel::Avx2 => CpuTier::Avx2.supported(),
+            Kernel::Portable => true,
+        }
+    }
+
+    /// The fastest kernel of `tier` for `precision` on this CPU: bf16
+    /// only on AMX (elsewhere it runs in float32 arithmetic on AVX2);
+    /// AVX-512 VNNI for int8 where the CPU has it, else AVX2.
+    pub fn for_tier(tier: CpuTier, precision: Reduced) -> Kernel {
+        let amx = tier >= CpuTier::Amx && Self::amx_available(precision);
+        let vnni = tier >= CpuTier::Avx512 && Kernel::Avx512Vnni.available(precision);
+        if amx {
+            Kernel::Amx
+        } else if vnni && precision == Reduced::Int8 {
+            Kernel::Avx512Vnni
+        } else if tier >= CpuTier::Avx2 && CpuTier::Avx2.supported() {
+            Kernel::Avx2
+        } else {
+            Kernel::Portable
+        }
+    }
+
     /// Whether this CPU (and OS) can run `precision` on AMX. Setting the
     /// environment variable `P2NET_NO_AMX` (to anything) says no, as a CPU
     /// without AMX would.
@@ -82,13 +144,11 @@ impl Kernel {
         }
     }
 
-    /// AMX where available, the portable kernel otherwise.
+    /// The kernel of the tier this process runs (`p2net_cpu::selected`:
+    /// `P2NET_CPU` honoured; the native tier where it was refused, which
+    /// the programs report before they get here).
     pub fn best(precision: Reduced) -> Kernel {
-        if Self::amx_available(precision) {
-            Kernel::Amx
-        } else {
-            Kernel::Portable
-        }
+        Self::for_tier(p2net_cpu::selected_or_native(), precision)
     }
 }
 
@@ -181,6 +241,40 @@ enum Out {
     Bf16,
     /// float32 logits (the last layer).
     F32,
+    /// float32 activations after ReLU (the float32 recheck's hidden layers).
+    F32Relu,
+}
+
+impl Out {
+    fn bytes(self) -> usize {
+        match self {
+            Out::U8 => 1,
+            Out::Bf16 => 2,
+            Out::F32 | Out::F32Relu => 4,
+        }
+    }
+}
+
+/// The element type of a layer's input and weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    /// u8 activations, i8 weights, i32 sums.
+    Int8,
+    /// bf16 activations and weights, float32 sums.
+    Bf16,
+    /// float32 activations and weights (the recheck without bf16 hardware).
+    F32,
+}
+
+impl Kind {
+    /// Bytes of one input element.
+    fn bytes(self) -> usize {
+        match self {
+            Kind::Int8 => 1,
+            Kind::Bf16 => 2,
+            Kind::F32 => 4,
+        }
+    }
 }
 
 /// One AMX layer: weights packed as B tiles, and the epilogue
@@ -188,18 +282,21 @@ enum Out {
 #[derive(Clone, Debug)]
 struct TileLayer {
     /// The element type of the layer's input and weights.
-    kind: Reduced,
+    kind: Kind,
     /// Input width padded to whole 64-byte tiles (in elements).
     k_pad: usize,
     /// Output width padded to 32 (a pair of 16-column tiles) or to 64 for
     /// hidden layers (the next layer's `k_pad`).
     n_pad: usize,
-    /// `[n_pad / 16][k_tiles][16 rows][64 bytes]`.
+    /// `[n_pad / 16][k_tiles][16 rows][64 bytes]` (int8 and bf16).
     packed: AlignedBytes,
-    /// The same weights row-major `[k_pad][n_pad]` as i8 or bf16 bits, for
-    /// the portable kernel.
+    /// int8: the weights as i16, `[n_pad / 16][k_pad / 2][16][2]`, for the
+    /// AVX2 kernel.
+    packed_i16: Vec<i16>,
+    /// The same weights row-major `[k_pad][n_pad]`: i8 (int8), or float32
+    /// (bf16: the bf16 values), for the portable and AVX2 kernels.
     plain_i8: Vec<i8>,
-    plain_bf16: Vec<u16>,
+    plain_f32: Vec<f32>,
     mul: Vec<f32>,
     add: Vec<f32>,
     out: Out,
@@ -213,16 +310,13 @@ pub struct QuantNet {
     layers: Vec<TileLayer>,
     input_dim: usize,
     q: usize,
-    /// int8: the bf16 form of the same network, which runs again the rows
-    /// whose two largest int8 logits lie within [`QuantNet::RECHECK_MARGIN`].
+    /// int8: the bf16 (on AMX) or float32 (elsewhere) form of the same
+    /// network, which runs again the rows whose two largest int8 logits lie
+    /// within [`QuantNet::RECHECK_MARGIN`].
     recheck: Option<Box<QuantNet>>,
-}
-
-fn elem_bytes(p: Reduced) -> usize {
-    match p {
-        Reduced::Int8 => 1,
-        Reduced::Bf16 => 2,
-    }
+    /// int8: the float network, to make the recheck twin again for another
+    /// kernel ([`QuantNet::with_kernel`]).
+    source: Option<std::sync::Arc<FoldedNet>>,
 }
 
 /// float32 to bf16, rounding to nearest even (NaN stays NaN), subnormals
@@ -277,7 +371,7 @@ fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: O
     let k_pad = round_up(layer.d_in, if first { 32 } else { 64 });
     let n_pad = match out {
         Out::F32 => round_up(layer.d_out, 32),
-        Out::U8 | Out::Bf16 => round_up(layer.d_out, 64),
+        Out::U8 | Out::Bf16 | Out::F32Relu => round_up(layer.d_out, 64),
     };
     let mut plain = vec![0u16; k_pad * n_pad];
     for c in 0..layer.d_in {
@@ -285,21 +379,50 @@ fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: O
             plain[c * n_pad + j] = f32_to_bf16(layer.weight[c * layer.d_out + j]);
         }
     }
+    let plain_f32 = plain.iter().map(|&v| bf16_to_f32(v)).collect();
     let mut mul_pad = vec![0.0f32; n_pad];
     mul_pad[..layer.d_out].copy_from_slice(mul);
     let mut add_pad = vec![0.0f32; n_pad];
     add_pad[..layer.d_out].copy_from_slice(add);
     let bytes: Vec<u8> = plain.iter().flat_map(|v| v.to_le_bytes()).collect();
     TileLayer {
-        kind: Reduced::Bf16,
+        kind: Kind::Bf16,
         k_pad,
         n_pad,
         packed: pack_tiles(&bytes, k_pad, n_pad, 2),
+        packed_i16: Vec::new(),
         plain_i8: Vec::new(),
-        plain_bf16: plain,
+        plain_f32,
         mul: mul_pad,
         add: add_pad,
         out,
+    }
+}
+
+/// A layer in float32 (the recheck without bf16 hardware): `acc + bias`,
+/// ReLU on hidden layers. Inputs padded as in [`bf16_layer`] (the first
+/// layer's to 8 columns).
+fn f32_layer(layer: &FoldedLayer, first: bool, hidden: bool) -> TileLayer {
+    let k_pad = round_up(layer.d_in, if first { 8 } else { 64 });
+    let n_pad = round_up(layer.d_out, if hidden { 64 } else { 32 });
+    let mut plain = vec![0.0f32; k_pad * n_pad];
+    for c in 0..layer.d_in {
+        plain[c * n_pad..c * n_pad + layer.d_out]
+            .copy_from_slice(&layer.weight[c * layer.d_out..(c + 1) * layer.d_out]);
+    }
+    let mut add = vec![0.0f32; n_pad];
+    add[..layer.d_out].copy_from_slice(&layer.bias);
+    TileLayer {
+        kind: Kind::F32,
+        k_pad,
+        n_pad,
+        packed: AlignedBytes::zeroed(0),
+        packed_i16: Vec::new(),
+        plain_i8: Vec::new(),
+        plain_f32: plain,
+        mul: vec![1.0; n_pad],
+        add,
+        out: if hidden { Out::F32Relu } else { Out::F32 },
     }
 }
 
@@ -359,7 +482,7 @@ impl QuantNet {
             };
             let s_out = |j: usize| match out {
                 Out::U8 => scales[l][j] as f64,
-                Out::Bf16 | Out::F32 => 1.0,
+                Out::Bf16 | Out::F32 | Out::F32Relu => 1.0,
             };
             if !is_int8(l) {
                 let mul: Vec<f32> = (0..layer.d_out).map(|j| 1.0 / s_out(j) as f32).collect();
@@ -392,13 +515,18 @@ impl QuantNet {
                 add[j] = (layer.bias[j] as f64 / s_out(j)) as f32;
             }
             let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
+            #[cfg(target_arch = "x86_64")]
+            let packed_i16 = gemm_x86::pack_i16(&plain, k_pad, n_pad);
+            #[cfg(not(target_arch = "x86_64"))]
+            let packed_i16 = Vec::new();
             tiles.push(TileLayer {
-                kind: Reduced::Int8,
+                kind: Kind::Int8,
                 k_pad,
                 n_pad,
                 packed: pack_tiles(&bytes, k_pad, n_pad, 1),
+                packed_i16,
                 plain_i8: plain,
-                plain_bf16: Vec::new(),
+                plain_f32: Vec::new(),
                 mul,
                 add,
                 out,
@@ -410,15 +538,43 @@ impl QuantNet {
             layers: tiles,
             input_dim: net.input_dim(),
             q: net.num_classes(),
-            recheck: Some(Box::new(QuantNet::bf16(net, kernel))),
+            recheck: Some(Box::new(QuantNet::recheck_twin(net, kernel))),
+            source: Some(std::sync::Arc::new(net.clone())),
         })
     }
 
-    /// The same network without the bf16 recheck of near ties (int8 on
-    /// every row; for comparisons and tests).
+    /// The same network without the recheck of near ties (int8 on every
+    /// row; for comparisons and tests).
     pub fn without_recheck(mut self) -> QuantNet {
         self.recheck = None;
+        self.source = None;
         self
+    }
+
+    /// The recheck of an int8 network on `kernel`: bf16 on AMX, float32
+    /// elsewhere (no bf16 hardware).
+    fn recheck_twin(net: &FoldedNet, kernel: Kernel) -> QuantNet {
+        let mut twin = QuantNet::bf16(net, kernel);
+        if kernel != Kernel::Amx {
+            let layers = net.layers();
+            let last = layers.len() - 1;
+            twin.layers = layers
+                .iter()
+                .enumerate()
+                .map(|(l, layer)| f32_layer(layer, l == 0, l < last))
+                .collect();
+        }
+        twin
+    }
+
+    /// What the near ties are run again in: "bf16", "fp32", or `None`
+    /// (no recheck).
+    pub fn recheck_precision(&self) -> Option<&'static str> {
+        let twin = self.recheck.as_ref()?;
+        Some(match twin.layers[0].kind {
+            Kind::F32 => "fp32",
+            _ => "bf16",
+        })
     }
 
     /// The bf16 form of `net`.
@@ -440,6 +596,7 @@ impl QuantNet {
             input_dim: net.input_dim(),
             q: net.num_classes(),
             recheck: None,
+            source: None,
         }
     }
 
@@ -453,14 +610,17 @@ impl QuantNet {
 
     /// The same network on another kernel (for comparisons and tests).
     pub fn with_kernel(mut self, kernel: Kernel) -> Result<QuantNet> {
-        if kernel == Kernel::Amx && !Kernel::amx_available(self.precision) {
+        if !kernel.available(self.precision) {
             return Err(ModelError::Device(format!(
-                "this CPU (or OS) has no AMX for {}",
+                "this CPU (or OS) has no {} for {}",
+                kernel.name(),
                 self.precision.name()
             )));
         }
         self.kernel = kernel;
-        if let Some(twin) = self.recheck.take() {
+        if let Some(net) = &self.source {
+            self.recheck = Some(Box::new(QuantNet::recheck_twin(net, kernel)));
+        } else if let Some(twin) = self.recheck.take() {
             self.recheck = Some(Box::new(twin.with_kernel(kernel)?));
         }
         Ok(self)
@@ -533,13 +693,15 @@ impl QuantNet {
         }
         let q = self.q;
         let block = Self::BLOCK_ROWS;
-        // Activations are at most 2 bytes wide (bf16).
+        // Activations are at most 4 bytes wide (the float32 recheck);
+        // `widest` counts 2-byte elements.
         let widest = self
             .layers
             .iter()
-            .map(|l| l.k_pad.max(l.n_pad))
+            .map(|l| l.k_pad.max(l.n_pad) * l.kind.bytes().max(2))
             .max()
-            .unwrap_or(64);
+            .unwrap_or(128)
+            / 2;
         let logits_bytes = block * self.layers.last().map_or(64, |l| l.n_pad) * 4;
         let m = rows.map_or(n, |r| r.len());
         let mut out = vec![0.0f32; m * q];
@@ -593,18 +755,27 @@ impl QuantNet {
     }
 
     /// The first layer's input: feature rows `row(0..count)` of `x`
-    /// (`cols` floats each) as bf16 into `s.a`, padded with zeros to the
-    /// layer's `k_pad` columns and to whole 32-row tile pairs.
+    /// (`cols` floats each) as bf16 (float32 for a float32 layer) into
+    /// `s.a`, padded with zeros to the layer's `k_pad` columns and to whole
+    /// 32-row tile pairs.
     fn input_bf16(&self, x: &[f32], count: usize, row: impl Fn(usize) -> usize, s: &mut Scratch) {
         let cols = self.input_dim;
         let k_pad = self.layers[0].k_pad;
+        let e = self.layers[0].kind.bytes();
         let rows_pad = round_up(count, 32);
-        let dst = &mut s.a[..rows_pad * k_pad * 2];
-        dst[count * k_pad * 2..].fill(0);
+        let dst = &mut s.a[..rows_pad * k_pad * e];
+        dst[count * k_pad * e..].fill(0);
         for r in 0..count {
             let src = &x[row(r) * cols..][..cols];
-            let out = &mut dst[r * k_pad * 2..(r + 1) * k_pad * 2];
-            to_bf16_row(src, out, self.kernel);
+            let out = &mut dst[r * k_pad * e..(r + 1) * k_pad * e];
+            if e == 4 {
+                for (o, v) in out.chunks_exact_mut(4).zip(src) {
+                    o.copy_from_slice(&v.to_le_bytes());
+                }
+                out[cols * 4..].fill(0);
+            } else {
+                to_bf16_row(src, out, self.kernel);
+            }
         }
     }
 
@@ -628,6 +799,15 @@ impl QuantNet {
             };
             match self.kernel {
                 Kernel::Amx => layer_amx(layer, src, rows_pad, target, &mut s.c.0),
+                Kernel::Avx2 | Kernel::Avx512Vnni => layer_x86(
+                    layer,
+                    src,
+                    rows_pad,
+                    target,
+                    self.kernel,
+                    &mut s.c.0,
+                    &mut s.wide,
+                ),
                 Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
             std::mem::swap(&mut src, &mut dst);
@@ -676,6 +856,8 @@ struct Scratch {
     b: AlignedBytes,
     logits: AlignedBytes,
     c: Box<CBlock>,
+    /// 32 rows of u8 activations widened to i16 (the AVX2 int8 kernel).
+    wide: Vec<i16>,
 }
 
 thread_local! {
@@ -692,6 +874,7 @@ impl Scratch {
             b: AlignedBytes::zeroed(activation_bytes),
             logits: AlignedBytes::zeroed(logits_bytes),
             c: Box::new(CBlock([0; 4096])),
+            wide: Vec::new(),
         }
     }
 
