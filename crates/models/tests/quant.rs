@@ -106,8 +106,10 @@ fn int8_amx_matches_portable() {
     let portable = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
     let cols = fp32.input_dim();
     let slow = portable.predict_logits(&x, n, cols).unwrap();
-    if !Kernel::amx_available(Reduced::Int8) {
-        println!("no AMX int8 on this CPU: only the portable kernel is checked");
+    if p2net_cpu::tier_or_skip(p2net_cpu::CpuTier::Amx, "quant::int8 AMX against portable")
+        .is_none()
+        || !Kernel::amx_available(Reduced::Int8)
+    {
         return;
     }
     let fast = portable
@@ -190,8 +192,10 @@ fn bf16_amx_matches_portable() {
     let slow = QuantNet::bf16(&fp32, Kernel::Portable)
         .predict_logits(&x, n, cols)
         .unwrap();
-    if !Kernel::amx_available(Reduced::Bf16) {
-        println!("no AMX bf16 on this CPU: only the portable kernel is checked");
+    if p2net_cpu::tier_or_skip(p2net_cpu::CpuTier::Amx, "quant::bf16 AMX against portable")
+        .is_none()
+        || !Kernel::amx_available(Reduced::Bf16)
+    {
         return;
     }
     let fast = QuantNet::bf16(&fp32, Kernel::Amx)
@@ -450,9 +454,10 @@ fn top_two(row: &[f32]) -> (f32, f32) {
     (v[0], v[1])
 }
 
-/// int8 runs again in bf16 exactly the rows whose two largest int8 logits
-/// lie within RECHECK_MARGIN: those rows get the bf16 network's logits bit
-/// for bit, the others keep int8's, and the count says how many.
+/// int8 runs again in bf16 (AMX) or float32 (elsewhere) exactly the rows
+/// whose two largest int8 logits lie within RECHECK_MARGIN: those rows get
+/// the recheck network's logits bit for bit, the others keep int8's, and
+/// the count says how many.
 #[test]
 fn near_ties_are_rerun_in_bf16_and_only_they() {
     let (q, k) = (20, 2);
@@ -477,9 +482,15 @@ fn near_ties_are_rerun_in_bf16_and_only_they() {
     for kernel in [Kernel::Portable, Kernel::best(Reduced::Int8)] {
         let checked = QuantNet::int8(&fp32, &ranges, kernel).unwrap();
         let plain = checked.clone().without_recheck();
-        let bf16 = QuantNet::bf16(&fp32, kernel);
+        let twin = checked.recheck_net().expect("int8 has a recheck");
+        let want_twin = if kernel == Kernel::Amx {
+            "bf16"
+        } else {
+            "fp32"
+        };
+        assert_eq!(checked.recheck_precision(), Some(want_twin), "{kernel:?}");
         let int8 = plain.predict_logits(&x, n, cols).unwrap();
-        let again = bf16.predict_logits(&x, n, cols).unwrap();
+        let again = twin.predict_logits(&x, n, cols).unwrap();
         let got = checked.predict_logits(&x, n, cols).unwrap();
         let mut close = 0;
         for i in 0..n {
@@ -513,7 +524,7 @@ fn near_ties_are_rerun_in_bf16_and_only_they() {
             .count();
         assert_eq!(counted, expected, "{kernel:?}");
         assert_eq!(probs.len(), rows.len() * q);
-        println!("{kernel:?}: {close} of {n} rows rerun in bf16");
+        println!("{kernel:?}: {close} of {n} rows rerun in {want_twin}");
     }
 }
 

@@ -567,6 +567,12 @@ impl QuantNet {
         twin
     }
 
+    /// The network the near ties are run again in (bf16 on AMX, float32
+    /// elsewhere), if any.
+    pub fn recheck_net(&self) -> Option<&QuantNet> {
+        self.recheck.as_deref()
+    }
+
     /// What the near ties are run again in: "bf16", "fp32", or `None`
     /// (no recheck).
     pub fn recheck_precision(&self) -> Option<&'static str> {
