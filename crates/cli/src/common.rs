@@ -149,6 +149,11 @@ impl TrainProgress {
                 self.bar.set_message(format!("ep {epoch} loss {loss:.3}"));
             }
             TrainEvent::Validating { epoch } => self.bar.set_message(format!("ep {epoch} val")),
+            TrainEvent::Initial { val_miou } => self.line(format!(
+                "untrained residual head (the segmenter's own scores): val mIoU {:.2} %, \
+                 the baseline every epoch must beat to become best.safetensors",
+                100.0 * val_miou
+            )),
             TrainEvent::Epoch(r) => self.line(format!(
                 "epoch {:>3}  loss {:.4}  lr {:.3e}  {}  {:.1} s (val {:.1} s)  \
                  {:.0} points/s{}{}",

@@ -8,8 +8,8 @@ use anyhow::{Context, Result};
 use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses};
 use p2net_metrics::ConfusionMatrix;
 use p2net_models::{
-    FoldedNet, NetConfig, PointSampler, RunConfig, SourceError, TrainFrame, TrainSettings,
-    TrainSource, device_from_name, train,
+    FoldedNet, Head, NetConfig, PointSampler, RunConfig, ScoreAugment, SourceError, TrainFrame,
+    TrainSettings, TrainSource, device_from_name, train,
 };
 use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
 use p2net_temporal::{FeatureLayout, features_for_frame};
@@ -81,11 +81,61 @@ pub struct Args {
     /// classes are not learned away; recorded in config.json
     #[arg(long, value_enum, default_value_t = ClassWeights::None)]
     pub class_weights: ClassWeights,
+    /// The output: residual (the network corrects the point's own
+    /// log-probabilities, starting from no correction: a strong segmenter
+    /// is not made worse by a network that learned to copy it) or direct
+    /// (the paper: the network's output is the logits)
+    #[arg(long, value_enum, default_value_t = HeadArg::Residual)]
+    pub head: HeadArg,
+    #[command(flatten)]
+    pub augment: AugmentArgs,
     #[command(flatten)]
     pub config: ConfigArg,
     /// Print a JSON summary at the end
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--head`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum HeadArg {
+    Residual,
+    Direct,
+}
+
+impl From<HeadArg> for Head {
+    fn from(h: HeadArg) -> Head {
+        match h {
+            HeadArg::Residual => Head::Residual,
+            HeadArg::Direct => Head::Direct,
+        }
+    }
+}
+
+/// Score augmentation during training (`ScoreAugment`): makes the
+/// segmenter's scores of its own training frames look like its scores on
+/// new frames, so that the refiner learns to correct rather than copy.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct AugmentArgs {
+    /// Each frame's scores raised to 1/T, T log-uniform in [1/F, F] (1: off)
+    #[arg(long, value_name = "F", default_value_t = 1.0, value_parser = args::f32_in(1.0, 100.0))]
+    pub augment_temperature: f32,
+    /// Fraction of points whose own two largest scores trade places
+    #[arg(long, value_name = "F", default_value_t = 0.0, value_parser = args::f32_in(0.0, 1.0))]
+    pub augment_confusion: f32,
+    /// Fraction of points whose own scores become uniform
+    #[arg(long, value_name = "F", default_value_t = 0.0, value_parser = args::f32_in(0.0, 1.0))]
+    pub augment_drop: f32,
+}
+
+impl AugmentArgs {
+    pub fn augment(&self) -> ScoreAugment {
+        ScoreAugment {
+            temperature: self.augment_temperature,
+            confusion: self.augment_confusion,
+            drop: self.augment_drop,
+        }
+    }
 }
 
 /// `--class-weights`.
@@ -139,6 +189,7 @@ impl TrainSource<TrainFrame> for KittiFrames {
             features: f.data,
             labels,
             class_weights: None,
+            prior_column: None,
         }))
     }
 }
@@ -178,6 +229,7 @@ pub fn run(args: Args) -> Result<()> {
             hidden: args.hidden.clone(),
             neighbours: layout.neighbours,
             spatial: layout.spatial,
+            head: args.head.into(),
         },
         train: TrainSettings {
             epochs: args.epochs,
@@ -194,6 +246,7 @@ pub fn run(args: Args) -> Result<()> {
                     &train_id_counts(&seqs, q, &config.raw_to_train())?,
                 )),
             },
+            augment: args.augment.augment(),
         },
         label_config_fingerprint: config.fingerprint(),
         train_sequences: train_ids.clone(),
@@ -269,6 +322,7 @@ pub fn run(args: Args) -> Result<()> {
             "frames_per_epoch": frames,
             "best_epoch": summary.best_epoch,
             "best_val_miou": summary.best_miou,
+            "initial_val_miou": summary.initial_miou,
             "reports": reports,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -280,8 +334,16 @@ pub fn run(args: Args) -> Result<()> {
             train_ids.join(","),
             args.out.display()
         );
-        if let (Some(e), Some(m)) = (summary.best_epoch, summary.best_miou) {
-            println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m);
+        match (summary.best_epoch, summary.best_miou, summary.initial_miou) {
+            (Some(e), Some(m), _) => {
+                println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m)
+            }
+            (None, Some(m), Some(_)) => println!(
+                "  no epoch beat the untrained residual head (the segmenter's own scores, \
+                 validation mIoU {:.2} %): best.safetensors keeps it",
+                100.0 * m
+            ),
+            _ => {}
         }
     }
     Ok(())

@@ -14,7 +14,9 @@ const N: usize = 120_000;
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
     let config = NetConfig::paper(20, 2);
-    let net = P2Net::new(&config, &device, 0).unwrap().fold(&device);
+    let net = P2Net::new(&config, &device, 0)
+        .unwrap()
+        .fold(&config, &device);
     let cols = config.input_dim();
     let features: Vec<f32> = (0..N * cols)
         .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)

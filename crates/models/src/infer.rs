@@ -93,6 +93,9 @@ pub struct FoldedNet {
     batch_rows: usize,
     /// Run on the host with fused kernels (the device is burn flex).
     host_path: bool,
+    /// A residual head's prior: the feature column of the point's own
+    /// scores, whose log is added to the last layer's output.
+    prior: Option<usize>,
 }
 
 impl FoldedNet {
@@ -124,7 +127,21 @@ impl FoldedNet {
             device,
             tensors,
             batch_rows: Self::DEFAULT_BATCH_ROWS,
+            prior: None,
         }
+    }
+
+    /// The network as a residual head (`Some(column)`: the logits get the
+    /// log of the scores at feature columns `column..column + q`,
+    /// [`crate::Head::Residual`]) or a direct one (`None`).
+    pub fn with_prior_column(mut self, column: Option<usize>) -> FoldedNet {
+        self.prior = column;
+        self
+    }
+
+    /// See [`FoldedNet::with_prior_column`].
+    pub fn prior_column(&self) -> Option<usize> {
+        self.prior
     }
 
     /// Whether inference runs on the fused host path (burn's device is the
@@ -150,7 +167,9 @@ impl FoldedNet {
 
     /// The same weights on another device.
     pub fn to_device(&self, device: &Device) -> FoldedNet {
-        FoldedNet::new(self.host.clone(), device).with_batch_rows(self.batch_rows)
+        FoldedNet::new(self.host.clone(), device)
+            .with_batch_rows(self.batch_rows)
+            .with_prior_column(self.prior)
     }
 
     pub fn device(&self) -> &Device {
@@ -230,14 +249,21 @@ impl FoldedNet {
                 &self.device,
             );
             let mut y = self.forward(x);
-            if probs {
+            if probs && self.prior.is_none() {
                 y = softmax(y, 1);
             }
-            let data = y
+            let mut data = y
                 .into_data()
                 .convert::<f32>()
                 .try_into_vec::<f32>()
                 .map_err(|e| ModelError::Device(format!("reading results: {e:?}")))?;
+            if let Some(column) = self.prior {
+                let at = &features[start * cols..];
+                crate::prior::add_log_prior(&mut data, q, at, cols, column, |r| r);
+                if probs {
+                    crate::softmax::softmax_rows(&mut data, q);
+                }
+            }
             out.extend_from_slice(&data);
             start += rows;
         }
@@ -261,6 +287,9 @@ impl FoldedNet {
                 |(a, b), (out, x)| {
                     let rows = x.len() / cols;
                     self.block_forward(x, rows, a, b, out, None);
+                    if let Some(column) = self.prior {
+                        crate::prior::add_log_prior(out, q, x, cols, column, |r| r);
+                    }
                     if probs {
                         crate::softmax::softmax_rows(out, q);
                     }
@@ -359,8 +388,10 @@ impl FoldedNet {
         }
     }
 
-    /// Reference forward pass on the host in f64 (slow; for tests).
+    /// Reference forward pass on the host in f64 (slow; for tests), the
+    /// residual head's prior added in f64 too.
     pub fn predict_logits_reference(&self, features: &[f32], n: usize) -> Vec<f32> {
+        let cols = self.input_dim();
         let mut x: Vec<f64> = features.iter().map(|&v| v as f64).collect();
         let last = self.host.len() - 1;
         for (i, l) in self.host.iter().enumerate() {
@@ -375,6 +406,14 @@ impl FoldedNet {
                 }
             }
             x = y;
+        }
+        if let Some(column) = self.prior {
+            let q = self.num_classes();
+            for (r, out) in x.chunks_exact_mut(q).enumerate() {
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o += crate::prior::log_prior(features[r * cols + column + j]) as f64;
+                }
+            }
         }
         x.iter().map(|&v| v as f32).collect()
     }

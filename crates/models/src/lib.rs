@@ -37,6 +37,7 @@
 //! `cuda` feature).
 
 mod amx;
+mod augment;
 pub mod engine;
 mod error;
 mod fast;
@@ -44,6 +45,7 @@ mod infer;
 pub mod layers;
 mod mlp_step;
 mod net;
+mod prior;
 mod quant;
 mod run;
 pub mod segmenters;
@@ -51,6 +53,7 @@ mod skip;
 mod softmax;
 mod train;
 
+pub use augment::ScoreAugment;
 pub use engine::rundir::{
     BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, RunConfig, TrainSettings,
     Which, inverse_sqrt_weights,
@@ -64,7 +67,8 @@ pub use fast::{
     SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
 };
 pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
-pub use net::{NetConfig, P2Net};
+pub use net::{Head, NetConfig, P2Net};
+pub use prior::PRIOR_FLOOR;
 pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
 pub use run::{load_model, load_run_config};
 pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};

@@ -254,10 +254,12 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         .map(|&l| weight(l))
         .sum();
     let labelled = if labelled > 0.0 { labelled } else { 1.0 };
+    let cols = batch.cols;
     let nll: f64 = g
         .par_chunks_mut(q)
         .zip(batch.labels.par_iter())
-        .map(|(row, &label)| {
+        .enumerate()
+        .map(|(i, (row, &label))| {
             if label == 0 {
                 row.fill(0.0);
                 return 0.0;
@@ -265,6 +267,13 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
             let w = weight(label);
             for (v, b) in row.iter_mut().zip(&biases[last]) {
                 *v += b;
+            }
+            if let Some(column) = batch.prior_column {
+                // The residual head: the network's output is a correction
+                // of the point's own log-probabilities (a constant input,
+                // so d loss / d output = d loss / d logits).
+                let features = &batch.features[i * cols..(i + 1) * cols];
+                crate::prior::add_log_prior(row, q, features, cols, column, |_| 0);
             }
             let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let mut s = 0.0f64;
@@ -423,7 +432,7 @@ pub(crate) fn step(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::net::NetConfig;
+    use crate::net::{Head, NetConfig};
     use burn::nn::loss::CrossEntropyLossConfig;
     use burn::tensor::Int;
     use rand::{Rng, SeedableRng};
@@ -446,19 +455,28 @@ mod tests {
     /// statistics after the step.
     #[test]
     fn gradients_match_burn_autodiff() {
-        matches_burn_autodiff(None);
+        matches_burn_autodiff(None, false);
     }
 
     /// The same with class weights (burn's weighted cross-entropy: the sum
     /// of weighted losses over the sum of the weights).
     #[test]
     fn weighted_gradients_match_burn_autodiff() {
-        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]));
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), false);
     }
 
-    fn matches_burn_autodiff(class_weights: Option<Vec<f32>>) {
+    /// The same with a residual head's prior: burn's loss of the network's
+    /// output plus the log of the point's own scores (the network's last
+    /// layer random, not the residual head's zeros, so that every layer
+    /// gets a gradient).
+    #[test]
+    fn residual_gradients_match_burn_autodiff() {
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), true);
+    }
+
+    fn matches_burn_autodiff(class_weights: Option<Vec<f32>>, residual: bool) {
         let seed = 7;
-        println!("seed {seed}, class weights {class_weights:?}");
+        println!("seed {seed}, class weights {class_weights:?}, residual {residual}");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = NetConfig {
             q: 5,
@@ -466,14 +484,24 @@ mod tests {
             hidden: vec![16, 24, 8],
             neighbours: 1,
             spatial: 0,
+            head: Head::Direct,
         };
         let (n, cols) = (700, config.input_dim());
+        // (Negative "scores" exercise the prior's floor.)
         let batch = TrainFrame {
             n,
             cols,
             features: (0..n * cols).map(|_| rng.random_range(-2.0..2.0)).collect(),
             labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: class_weights.as_deref().map(Into::into),
+            prior_column: residual.then(|| {
+                NetConfig {
+                    head: Head::Residual,
+                    ..config.clone()
+                }
+                .prior_column()
+                .expect("a residual head")
+            }),
         };
         let ad = Device::flex().autodiff();
         let model = P2Net::new(&config, &ad, 3).unwrap();
@@ -489,6 +517,7 @@ mod tests {
                 .collect(),
             labels: (0..n + 37).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: None,
+            prior_column: None,
         };
         let _ = gradients(&model, &other);
         let again = gradients(&model, &batch);
@@ -508,6 +537,11 @@ mod tests {
             &ad,
         );
         let reference = P2Net::new(&config, &ad, 3).unwrap();
+        let prior = batch.prior_column.map(|column| {
+            let mut p = vec![0.0f32; n * 5];
+            crate::prior::add_log_prior(&mut p, 5, &batch.features, cols, column, |r| r);
+            Tensor::<2>::from_data(TensorData::new(p, [n, 5]), &ad)
+        });
         let mut h = x;
         let last = reference.layers.len() - 1;
         for (i, layer) in reference.layers.iter().enumerate() {
@@ -515,6 +549,9 @@ mod tests {
             if i < last {
                 h = burn::tensor::activation::relu(reference.norms[i].forward(h));
             }
+        }
+        if let Some(p) = prior {
+            h = h.add(p);
         }
         let loss = CrossEntropyLossConfig::new()
             .with_pad_tokens(Some(vec![0]))

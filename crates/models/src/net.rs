@@ -22,6 +22,7 @@ use crate::layers::norm_train;
 /// the paper). The two variant fields are left out of `config.json` when
 /// they have the paper's values, so a paper run's config is what it was
 /// before they existed, and such a config reads as the paper's feature.
+/// `head` likewise: absent means the paper's direct output.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct NetConfig {
     pub q: usize,
@@ -31,6 +32,41 @@ pub struct NetConfig {
     pub neighbours: usize,
     #[serde(default, skip_serializing_if = "is_zero")]
     pub spatial: usize,
+    #[serde(default, skip_serializing_if = "Head::is_direct")]
+    pub head: Head,
+}
+
+/// What the network's last layer gives.
+///
+/// A strong segmenter's scores are mostly right; a network that has to
+/// rebuild them from scratch (the paper's `Direct` head) learns on the
+/// frames it is trained on, where the segmenter is confident and right, to
+/// copy them, and then overrides right scores on new frames. The
+/// `Residual` head adds the network's output to the point's own
+/// log-probabilities, `logits = ln(max(c_t, PRIOR_FLOOR)) + f(x)`, with
+/// the last layer initialised to zero: an untrained network returns the
+/// segmenter's scores exactly, and training learns a correction.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Head {
+    /// The paper's: the logits are the last layer's output.
+    #[default]
+    Direct,
+    /// The last layer's output plus the log of the point's own scores.
+    Residual,
+}
+
+impl Head {
+    fn is_direct(&self) -> bool {
+        *self == Head::Direct
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Head::Direct => "direct",
+            Head::Residual => "residual",
+        }
+    }
 }
 
 fn one() -> usize {
@@ -55,7 +91,15 @@ impl NetConfig {
             hidden: Self::PAPER_HIDDEN.to_vec(),
             neighbours: 1,
             spatial: 0,
+            head: Head::Direct,
         }
+    }
+
+    /// The column of the feature where the point's own scores `c_t` start
+    /// (after the K previous frames' nearest blocks and `r_t`; the same in
+    /// every layout, whose extra blocks come after), for a residual head.
+    pub fn prior_column(&self) -> Option<usize> {
+        (self.head == Head::Residual).then(|| self.k * (self.q + 5) + 1)
     }
 
     /// The feature the network takes.
@@ -127,6 +171,9 @@ impl NetShape for NetConfig {
     fn macs_per_point(&self) -> Option<u64> {
         Some(NetConfig::macs_per_point(self))
     }
+    fn initial_is_baseline(&self) -> bool {
+        self.head == Head::Residual
+    }
 }
 
 /// The trainable P²Net: `layers[i]` is followed by `norms[i]` and a ReLU for
@@ -158,6 +205,14 @@ impl P2Net {
                 };
                 let w = draw(d_in * d_out);
                 let b = draw(d_out);
+                // A residual head starts as the identity on the scores
+                // (the draws above still happen, so the hidden layers are
+                // those of the same seed's direct network).
+                let (w, b) = if i + 1 == n_layers && config.head == Head::Residual {
+                    (vec![0.0; w.len()], vec![0.0; b.len()])
+                } else {
+                    (w, b)
+                };
                 let mut linear = LinearConfig::new(d_in, d_out).init(device);
                 linear.weight = Param::from_tensor(Tensor::from_data(
                     TensorData::new(w, [d_in, d_out]),
@@ -199,8 +254,9 @@ impl P2Net {
 
     /// The eval form: every BatchNorm (with its running statistics) folded
     /// into the Linear before it, on `device` (a plain, non-autodiff device
-    /// is best; an autodiff one is replaced by its inner device).
-    pub fn fold(&self, device: &Device) -> FoldedNet {
+    /// is best; an autodiff one is replaced by its inner device), with the
+    /// head of `config`.
+    pub fn fold(&self, config: &NetConfig, device: &Device) -> FoldedNet {
         let net = self.valid();
         let last = net.layers.len() - 1;
         let mut folded = Vec::with_capacity(net.layers.len());
@@ -236,7 +292,7 @@ impl P2Net {
                 bias: b.iter().map(|&v| v as f32).collect(),
             });
         }
-        FoldedNet::new(folded, device)
+        FoldedNet::new(folded, device).with_prior_column(config.prior_column())
     }
 }
 

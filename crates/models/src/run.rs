@@ -44,5 +44,6 @@ pub fn load_model(
     config.check_compatible(&run_dir.join(CONFIG_FILE), q, fingerprint)?;
     let plain = device.clone().inner();
     let model = load_safetensors(&config.net, &run_dir.join(which.file_name()), &plain)?;
-    Ok((config, model.fold(&plain)))
+    let folded = model.fold(&config.net, &plain);
+    Ok((config, folded))
 }

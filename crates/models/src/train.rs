@@ -29,6 +29,10 @@ pub struct TrainFrame {
     /// The run's loss weight per train id (`TrainSettings::class_weights`),
     /// set by [`train`] on every frame; `None`: unweighted.
     pub class_weights: Option<Arc<[f32]>>,
+    /// A residual head's prior column ([`NetConfig::prior_column`]), set
+    /// by [`train`] on every frame: the loss is taken of the network's
+    /// output plus the log of these scores.
+    pub prior_column: Option<usize>,
 }
 
 impl TrainFrame {
@@ -44,6 +48,7 @@ impl TrainFrame {
             features,
             labels: keep.iter().map(|&i| self.labels[i]).collect(),
             class_weights: self.class_weights.clone(),
+            prior_column: self.prior_column,
         }
     }
 }
@@ -75,6 +80,7 @@ impl Batch for TrainFrame {
             features: Vec::with_capacity(parts.iter().map(|p| p.features.len()).sum()),
             labels: Vec::with_capacity(parts.iter().map(|p| p.n).sum()),
             class_weights: parts.first().and_then(|p| p.class_weights.clone()),
+            prior_column: parts.first().and_then(|p| p.prior_column),
         };
         for p in parts {
             all.n += p.n;
@@ -108,7 +114,30 @@ impl Trainable for P2Net {
             return crate::mlp_step::step(self, &batch, optim, lr, device);
         }
         let n = batch.n;
+        let prior = batch.prior_column.map(|column| {
+            let q = self
+                .layers
+                .last()
+                .expect("a last layer")
+                .weight
+                .val()
+                .dims()[1];
+            let mut log_prior = vec![0.0f32; n * q];
+            crate::prior::add_log_prior(
+                &mut log_prior,
+                q,
+                &batch.features,
+                batch.cols,
+                column,
+                |r| r,
+            );
+            Tensor::<2>::from_data(TensorData::new(log_prior, [n, q]), device)
+        });
         let x = Tensor::<2>::from_data(TensorData::new(batch.features, [n, batch.cols]), device);
+        let logits = match prior {
+            None => self.forward(x),
+            Some(p) => self.forward(x).add(p),
+        };
         let y = Tensor::<1, Int>::from_data(
             TensorData::new(
                 batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
@@ -120,7 +149,7 @@ impl Trainable for P2Net {
             .with_pad_tokens(Some(vec![0]))
             .with_weights(batch.class_weights.as_ref().map(|w| w.to_vec()))
             .init(device)
-            .forward(self.forward(x), y);
+            .forward(logits, y);
         autodiff_step(loss, |grads| {
             let g = GradientsParams::from_grads(grads, &self);
             optim.step(lr, self, g)
@@ -151,6 +180,9 @@ struct Checked<'a> {
     cols: usize,
     q: usize,
     class_weights: Option<Arc<[f32]>>,
+    prior_column: Option<usize>,
+    augment: crate::ScoreAugment,
+    layout: p2net_temporal::FeatureLayout,
 }
 
 impl TrainSource<TrainFrame> for Checked<'_> {
@@ -181,7 +213,17 @@ impl TrainSource<TrainFrame> for Checked<'_> {
             return Err(format!("train id {l} outside 0..{}", self.q).into());
         }
         let mut frame = sampler.apply(frame);
+        // The sampler's seed is the frame's and the epoch's: other
+        // perturbations every epoch, the same on a resumed run.
+        self.augment.apply(
+            &mut frame.features,
+            frame.n,
+            &self.layout,
+            self.q,
+            sampler.seed ^ 0xa9,
+        );
         frame.class_weights = self.class_weights.clone();
+        frame.prior_column = self.prior_column;
         Ok(frame)
     }
 }
@@ -199,6 +241,7 @@ pub fn train(
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<TrainSummary> {
     config.net.validate()?;
+    config.train.augment.validate()?;
     let class_weights = match &config.train.class_weights {
         None => None,
         Some(w) if w.len() == config.net.q && w.iter().all(|v| v.is_finite() && *v > 0.0) => {
@@ -217,9 +260,13 @@ pub fn train(
         cols: config.net.input_dim(),
         q: config.net.q,
         class_weights,
+        prior_column: config.net.prior_column(),
+        augment: config.train.augment,
+        layout: config.net.layout(),
     };
     let plain = device.clone().inner();
-    let mut validate_folded = |epoch: usize, net: &P2Net| validate(epoch, &net.fold(&plain));
+    let mut validate_folded =
+        |epoch: usize, net: &P2Net| validate(epoch, &net.fold(&config.net, &plain));
     train_run::<P2Net>(
         run_dir,
         config,

@@ -5,7 +5,10 @@
 #[path = "../../kitti/tests/support/runner.rs"]
 mod runner;
 
-use p2net_models::{CONFIG_FILE, ModelError, NetConfig, RunConfig, TrainSettings, load_run_config};
+use p2net_models::{
+    CONFIG_FILE, Head, ModelError, NetConfig, RunConfig, ScoreAugment, TrainSettings,
+    load_run_config,
+};
 use proptest::prelude::*;
 
 fn run_config() -> impl Strategy<Value = RunConfig> {
@@ -35,6 +38,11 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
                 (epochs, points, lr, decay, seed, prefetch),
                 (fp, train, val, note),
             )| {
+                let head = if seed % 3 == 0 {
+                    Head::Residual
+                } else {
+                    Head::Direct
+                };
                 RunConfig {
                     p2net_version: "0.1.0".into(),
                     net: NetConfig {
@@ -43,6 +51,7 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
                         hidden,
                         neighbours,
                         spatial,
+                        head,
                     },
                     train: TrainSettings {
                         epochs,
@@ -55,6 +64,15 @@ fn run_config() -> impl Strategy<Value = RunConfig> {
                         frames_per_step: 1 + (seed % 4) as usize,
                         class_weights: (seed % 2 == 0)
                             .then(|| (0..q).map(|c| 0.5 + c as f32 * 0.25).collect()),
+                        augment: if seed % 5 == 0 {
+                            ScoreAugment::NONE
+                        } else {
+                            ScoreAugment {
+                                temperature: 1.0 + (seed % 7) as f32 * 0.25,
+                                confusion: (seed % 3) as f32 * 0.125,
+                                drop: (seed % 2) as f32 * 0.25,
+                            }
+                        },
                     },
                     label_config_fingerprint: fp,
                     train_sequences: train,

@@ -5,8 +5,8 @@ use std::cell::RefCell;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use p2net_models::{
-    FoldedNet, ModelError, NetConfig, P2Net, PointSampler, RunConfig, SourceError, TrainFrame,
-    TrainSettings, TrainSource, Which, load_model, train,
+    FoldedNet, Head, ModelError, NetConfig, P2Net, PointSampler, RunConfig, ScoreAugment,
+    SourceError, TrainFrame, TrainSettings, TrainSource, Which, load_model, train,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,6 +35,7 @@ fn variant_shapes() {
     let c = NetConfig {
         neighbours: 3,
         spatial: 8,
+        head: Head::Direct,
         ..NetConfig::paper(20, 2)
     };
     assert_eq!(c.input_dim(), 14 * 25 + 21);
@@ -48,6 +49,7 @@ fn variant_shapes() {
         },
         NetConfig {
             spatial: 33,
+            head: Head::Direct,
             ..NetConfig::paper(20, 2)
         },
         NetConfig::paper(20, 0),
@@ -76,6 +78,7 @@ fn variant_fields_in_config_json() {
     let v = NetConfig {
         neighbours: 4,
         spatial: 2,
+        head: Head::Direct,
         ..NetConfig::paper(20, 5)
     };
     let text = serde_json::to_string(&v).unwrap();
@@ -122,7 +125,7 @@ fn folded_matches_unfolded() {
     );
     let unfolded_logits = to_host(eval.forward(x.clone()));
     let unfolded_probs = to_host(burn::tensor::activation::softmax(eval.forward(x), 1));
-    let folded = net.fold(&plain).with_batch_rows(256);
+    let folded = net.fold(&config, &plain).with_batch_rows(256);
     let logits = folded.predict_logits(&feats, n, 71).unwrap();
     let probs = folded.predict_proba(&feats, n, 71).unwrap();
     let scale = unfolded_logits.iter().fold(1.0f32, |m, v| m.max(v.abs()));
@@ -166,10 +169,11 @@ fn wrong_feature_width_is_refused() {
         hidden: vec![8],
         neighbours: 1,
         spatial: 0,
+        head: Head::Direct,
     };
     let net = P2Net::new(&config, &Device::flex(), 0)
         .unwrap()
-        .fold(&Device::flex());
+        .fold(&config, &Device::flex());
     let err = net.predict_proba(&[0.0; 20], 2, 10).unwrap_err();
     assert!(err.to_string().contains("columns"), "{err}");
 }
@@ -233,6 +237,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
         features,
         labels,
         class_weights: None,
+        prior_column: None,
     }
 }
 
@@ -254,6 +259,7 @@ fn toy_config(epochs: usize) -> RunConfig {
             hidden: vec![32, 32],
             neighbours: 1,
             spatial: 0,
+            head: Head::Direct,
         },
         train: TrainSettings {
             epochs,
@@ -265,6 +271,7 @@ fn toy_config(epochs: usize) -> RunConfig {
             prefetch: 2,
             frames_per_step: 1,
             class_weights: None,
+            augment: ScoreAugment::NONE,
         },
         label_config_fingerprint: "toy-fingerprint".into(),
         train_sequences: vec!["00".into()],

@@ -5,7 +5,7 @@
 
 use burn::tensor::Device;
 use p2net_models::{
-    ActivationRanges, FoldedNet, Kernel, NetConfig, P2Net, QuantNet, Reduced, bf16_to_f32,
+    ActivationRanges, FoldedNet, Head, Kernel, NetConfig, P2Net, QuantNet, Reduced, bf16_to_f32,
     f32_to_bf16,
 };
 use rand::{Rng, SeedableRng};
@@ -47,8 +47,11 @@ fn net(q: usize, k: usize, hidden: &[usize], seed: u64) -> FoldedNet {
         hidden: hidden.to_vec(),
         neighbours: 1,
         spatial: 0,
+        head: Head::Direct,
     };
-    P2Net::new(&config, &device, seed).unwrap().fold(&device)
+    P2Net::new(&config, &device, seed)
+        .unwrap()
+        .fold(&config, &device)
 }
 
 fn argmax(row: &[f32]) -> usize {

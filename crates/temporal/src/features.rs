@@ -107,6 +107,26 @@ impl FeatureLayout {
         self.prev * block_columns(q)
     }
 
+    /// The first column of every group of `q` class scores in a row: each
+    /// neighbour block's `c_nn` and the point's own `c_t`, in column order.
+    pub fn score_columns(&self, q: usize) -> Vec<usize> {
+        let own = self.own_block(q) + 1;
+        let mut cols: Vec<usize> = (0..self.blocks())
+            .map(|b| {
+                let start = if b < self.prev {
+                    b * block_columns(q)
+                } else {
+                    // The extra blocks come after r_t and c_t.
+                    own + q + (b - self.prev) * block_columns(q)
+                };
+                start + 5
+            })
+            .collect();
+        cols.push(own);
+        cols.sort_unstable();
+        cols
+    }
+
     /// Offset of the block of the `rank`-th nearest point (1 = nearest) of
     /// previous frame t-j (j = 1..=K).
     pub fn prev_block(&self, q: usize, j: usize, rank: usize) -> usize {

@@ -410,6 +410,12 @@ fn variant_column_names_and_offsets() {
     assert_eq!(names[l.spatial_block(q, 1)], "s1.dx");
     assert_eq!(names[l.spatial_block(q, 2) + 3], "s2.r_nn");
     assert_eq!(names.last().unwrap(), "s2.c2");
+    // Every score group, found by name: the c0 of each block and the own c0.
+    let c0: Vec<usize> = (0..names.len())
+        .filter(|&i| names[i] == "c0" || names[i].ends_with(".c0"))
+        .collect();
+    assert_eq!(l.score_columns(q), c0);
+    assert_eq!(c0.len(), 2 * 3 + 2 + 1);
     assert!(
         FeatureLayout {
             prev: 2,

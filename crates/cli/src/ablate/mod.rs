@@ -34,24 +34,37 @@ use report::{markdown, plot_against_k};
 use timing::time_row;
 
 /// The named variants: (name, `p2net train` flags). `paper` is the paper's
-/// configuration (K = 2, one neighbour per previous frame, no spatial).
-pub const NAMED: [(&str, &str); 10] = [
-    ("paper", ""),
-    ("prev1", "--prev 1"),
-    ("prev3", "--prev 3"),
-    ("prev5", "--prev 5"),
-    ("neighbours3", "--neighbours 3"),
-    ("spatial8", "--spatial 8"),
-    ("neighbours3-spatial8", "--neighbours 3 --spatial 8"),
+/// configuration (K = 2, one neighbour per previous frame, no spatial, the
+/// direct head); the feature variants keep the paper's direct head, so that
+/// each differs from `paper` in the feature alone; the `residual` ones use
+/// `p2net train`'s default head ([`crate::train::HeadArg::Residual`]).
+pub const NAMED: [(&str, &str); 13] = [
+    ("paper", "--head direct"),
+    ("prev1", "--head direct --prev 1"),
+    ("prev3", "--head direct --prev 3"),
+    ("prev5", "--head direct --prev 5"),
+    ("neighbours3", "--head direct --neighbours 3"),
+    ("spatial8", "--head direct --spatial 8"),
+    (
+        "neighbours3-spatial8",
+        "--head direct --neighbours 3 --spatial 8",
+    ),
     (
         "prev3-neighbours3-spatial8",
-        "--prev 3 --neighbours 3 --spatial 8",
+        "--head direct --prev 3 --neighbours 3 --spatial 8",
     ),
     // The loss weighted by class (rare classes count more per point).
-    ("balanced", "--class-weights inverse-sqrt"),
+    ("balanced", "--head direct --class-weights inverse-sqrt"),
     (
         "spatial8-balanced",
-        "--spatial 8 --class-weights inverse-sqrt",
+        "--head direct --spatial 8 --class-weights inverse-sqrt",
+    ),
+    // The network corrects the segmenter's log-probabilities.
+    ("residual", "--head residual"),
+    ("residual-spatial8", "--head residual --spatial 8"),
+    (
+        "residual-spatial8-augmented",
+        "--head residual --spatial 8 --augment-temperature 2 --augment-confusion 0.1 --augment-drop 0.1",
     ),
 ];
 

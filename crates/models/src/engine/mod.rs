@@ -183,6 +183,12 @@ pub enum TrainEvent<'a> {
     Validating {
         epoch: usize,
     },
+    /// The untrained network's validation mIoU, the baseline every epoch
+    /// must beat to become `best.safetensors` (see
+    /// [`rundir::NetShape::initial_is_baseline`]).
+    Initial {
+        val_miou: f64,
+    },
     Epoch(&'a EpochReport),
 }
 
@@ -195,6 +201,11 @@ pub struct TrainSummary {
     pub best_epoch: Option<usize>,
     /// `None` for a run without validation (its best epoch is its last).
     pub best_miou: Option<f64>,
+    /// The untrained network's validation mIoU where it is a baseline
+    /// ([`TrainEvent::Initial`]); with `best_epoch` `None` and a finite
+    /// `best_miou`, no epoch beat it and `best.safetensors` is the
+    /// untrained network.
+    pub initial_miou: Option<f64>,
     /// Training frames per epoch.
     pub train_frames: usize,
 }
@@ -260,6 +271,7 @@ fn open_run<T: Trainable>(
         epochs_done: 0,
         best_epoch: None,
         best_miou: None,
+        initial_miou: None,
     };
     if resume {
         let on_disk: RunConfig<T::Net> = rundir::load_config(run_dir)?;
@@ -289,6 +301,17 @@ fn open_run<T: Trainable>(
     Ok((progress, model, optim))
 }
 
+/// A network's weights as canonical safetensors (the same weights give
+/// the same bytes), written atomically.
+fn save_weights<T: Trainable>(net: &T, path: &Path) -> Result<()> {
+    let bytes = net
+        .to_safetensors()
+        .map_err(|e| ModelError::file(path, format!("cannot serialise weights: {e}")))?;
+    let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
+    p2net_kitti::atomic_write_bytes(path, &bytes)?;
+    Ok(())
+}
+
 /// The weights and state of a finished epoch, then `metrics.csv`, then
 /// `progress.json` last.
 fn commit_epoch<T: Trainable>(
@@ -300,18 +323,9 @@ fn commit_epoch<T: Trainable>(
     rows: &[String],
     progress: &Progress,
 ) -> Result<()> {
-    let save = |net: &T, path: &Path| -> Result<()> {
-        let bytes = net
-            .to_safetensors()
-            .map_err(|e| ModelError::file(path, format!("cannot serialise weights: {e}")))?;
-        // Canonical safetensors: the same weights give the same bytes.
-        let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
-        p2net_kitti::atomic_write_bytes(path, &bytes)?;
-        Ok(())
-    };
-    save(valid, &run_dir.join(LAST_WEIGHTS))?;
+    save_weights(valid, &run_dir.join(LAST_WEIGHTS))?;
     if best {
-        save(valid, &run_dir.join(rundir::BEST_WEIGHTS))?;
+        save_weights(valid, &run_dir.join(rundir::BEST_WEIGHTS))?;
     }
     let done = progress.epochs_done;
     let sp = epoch_state(run_dir, STATE_MODEL, done);
@@ -467,10 +481,25 @@ pub fn train_run<T: Trainable>(
         reports: Vec::new(),
         best_epoch: progress.best_epoch,
         best_miou: validated(progress.best_miou),
+        initial_miou: progress.initial_miou,
         train_frames: frames,
     };
     if start_epoch >= s.epochs {
         return Ok(summary);
+    }
+    if start_epoch == 0 && config.net.initial_is_baseline() {
+        on_event(TrainEvent::Validating { epoch: 0 });
+        let valid = model.valid();
+        let val_miou =
+            validate(0, &valid).map_err(|source| ModelError::Validation { epoch: 0, source })?;
+        if val_miou.is_finite() {
+            save_weights(&valid, &run_dir.join(rundir::BEST_WEIGHTS))?;
+            progress.best_miou = Some(val_miou);
+            progress.initial_miou = Some(val_miou);
+            summary.best_miou = Some(val_miou);
+            summary.initial_miou = Some(val_miou);
+            on_event(TrainEvent::Initial { val_miou });
+        }
     }
     let fps = s.frames_per_step;
     let steps = s.steps_per_epoch(frames);

@@ -42,6 +42,13 @@ pub trait NetShape: Clone + Debug + PartialEq + Serialize + DeserializeOwned + S
     fn macs_per_point(&self) -> Option<u64>;
     /// The command that makes such runs, for "is this a ... run" messages.
     const COMMAND: &'static str;
+    /// Whether the untrained network is already a sound answer (P²Net's
+    /// residual head: the segmenter's own scores), which the engine then
+    /// validates before the first epoch and keeps as `best.safetensors`
+    /// until an epoch beats it on validation.
+    fn initial_is_baseline(&self) -> bool {
+        false
+    }
 }
 
 /// Training settings shared by every network (the paper's Table II:
@@ -71,6 +78,11 @@ pub struct TrainSettings {
     /// of unweighted runs, so theirs stay as they were.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub class_weights: Option<Vec<f32>>,
+    /// P²Net: how the training scores are perturbed
+    /// ([`crate::ScoreAugment`]); absent (none) in the config.json of runs
+    /// without augmentation.
+    #[serde(default, skip_serializing_if = "crate::ScoreAugment::is_none")]
+    pub augment: crate::ScoreAugment,
 }
 
 /// Loss weights from the number of training points of each train id
@@ -123,6 +135,7 @@ impl Default for TrainSettings {
             prefetch: 2,
             frames_per_step: 1,
             class_weights: None,
+            augment: crate::ScoreAugment::NONE,
         }
     }
 }
@@ -272,6 +285,10 @@ pub(crate) struct Progress {
     pub epochs_done: usize,
     pub best_epoch: Option<usize>,
     pub best_miou: Option<f64>,
+    /// Validation mIoU of the untrained network where that is a baseline
+    /// to beat ([`NetShape::initial_is_baseline`]); absent before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_miou: Option<f64>,
 }
 
 pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {

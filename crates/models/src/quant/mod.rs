@@ -317,6 +317,8 @@ pub struct QuantNet {
     /// int8: the float network, to make the recheck twin again for another
     /// kernel ([`QuantNet::with_kernel`]).
     source: Option<std::sync::Arc<FoldedNet>>,
+    /// The residual head's prior column, as [`FoldedNet::prior_column`].
+    prior: Option<usize>,
 }
 
 /// float32 to bf16, rounding to nearest even (NaN stays NaN), subnormals
@@ -540,6 +542,7 @@ impl QuantNet {
             q: net.num_classes(),
             recheck: Some(Box::new(QuantNet::recheck_twin(net, kernel))),
             source: Some(std::sync::Arc::new(net.clone())),
+            prior: net.prior_column(),
         })
     }
 
@@ -603,6 +606,7 @@ impl QuantNet {
             q: net.num_classes(),
             recheck: None,
             source: None,
+            prior: net.prior_column(),
         }
     }
 
@@ -729,6 +733,18 @@ impl QuantNet {
                     }
                     self.block_forward(count, s, out);
                 });
+                if let Some(column) = self.prior {
+                    match rows {
+                        None => crate::prior::add_log_prior(out, q, features, cols, column, |r| {
+                            start + r
+                        }),
+                        Some(rows) => {
+                            crate::prior::add_log_prior(out, q, features, cols, column, |r| {
+                                rows[start + r] as usize
+                            })
+                        }
+                    }
+                }
                 let close: Vec<u32> = match self.recheck {
                     None => Vec::new(),
                     Some(_) => out
