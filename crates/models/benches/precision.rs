@@ -3,7 +3,8 @@
 //! (71-128-1024-512-256-128-20) and on a small one (71-128-256-128-20):
 //! fp32 (the reference, measured in the same run), int8 on every kernel
 //! this CPU runs (AMX, AVX-512 VNNI, AVX2; the portable scalar reference on
-//! the small network only, where it takes seconds), and bf16 on AMX.
+//! the small network only, with `P2NET_BENCH_SCALAR=1`: it takes ~26 s a
+//! frame), with and without the near-tie recheck, and bf16 on AMX.
 //! `cargo bench -p p2net-models --bench precision`.
 
 use std::time::{Duration, Instant};
@@ -24,9 +25,7 @@ fn nets(name: &str, hidden: Option<Vec<usize>>) -> Vec<(String, Forward, u64)> {
     if let Some(h) = hidden {
         config.hidden = h;
     }
-    let fp32 = P2Net::new(&config, &device, 0)
-        .unwrap()
-        .fold(&config, &device);
+    let fp32 = P2Net::new(&config, &device, 0).unwrap().fold(&device);
     let cols = config.input_dim();
     let features: Vec<f32> = (0..N * cols)
         .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)
@@ -46,7 +45,7 @@ fn nets(name: &str, hidden: Option<Vec<usize>>) -> Vec<(String, Forward, u64)> {
         ));
     }
     let mut kernels = vec![Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2];
-    if name == "small" {
+    if name == "small" && std::env::var_os("P2NET_BENCH_SCALAR").is_some() {
         kernels.push(Kernel::Portable);
     }
     for kernel in kernels {
@@ -58,9 +57,25 @@ fn nets(name: &str, hidden: Option<Vec<usize>>) -> Vec<(String, Forward, u64)> {
             continue;
         }
         let net = QuantNet::int8(&fp32, &ranges, kernel).unwrap();
+        // A random network's logits are close: most rows are near ties, so
+        // int8 is timed without the recheck too (on trained networks it
+        // reruns a few % of the rows).
+        let (_, rerun) = net.predict_proba_counted(&features, N, cols, None).unwrap();
+        eprintln!(
+            "{name}: int8 on {}: the recheck reruns {rerun} of {N} rows",
+            kernel.name()
+        );
+        let plain = net.clone().without_recheck();
+        let x = features.clone();
+        let tag = kernel.name().replace([' ', '-'], "");
+        out.push((
+            format!("{name}_int8_{tag}_norecheck"),
+            Box::new(move || plain.predict_proba(&x, N, cols).unwrap()),
+            macs,
+        ));
         let x = features.clone();
         out.push((
-            format!("{name}_int8_{}", kernel.name().replace([' ', '-'], "")),
+            format!("{name}_int8_{tag}"),
             Box::new(move || net.predict_proba(&x, N, cols).unwrap()),
             macs,
         ));
