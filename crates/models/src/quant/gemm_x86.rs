@@ -158,8 +158,8 @@ pub unsafe fn widen_u8(src: &[u8], dst: &mut [i16]) {
             );
         }
     }
-    for i in n..src.len() {
-        dst[i] = src[i] as i16;
+    for (d, &s) in dst[n..src.len()].iter_mut().zip(&src[n..]) {
+        *d = s as i16;
     }
 }
 

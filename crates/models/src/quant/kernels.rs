@@ -370,32 +370,26 @@ unsafe fn epilogue_avx2(
     unsafe {
         let zero = _mm256_setzero_ps();
         let top = _mm256_set1_ps(255.0);
-        let mut mul = [zero; 4];
-        let mut add = [zero; 4];
-        for q in 0..4 {
-            mul[q] = _mm256_loadu_ps(layer.mul.as_ptr().add(n0 + 8 * q));
-            add[q] = _mm256_loadu_ps(layer.add.as_ptr().add(n0 + 8 * q));
-        }
+        let mul: [__m256; 4] =
+            std::array::from_fn(|q| _mm256_loadu_ps(layer.mul.as_ptr().add(n0 + 8 * q)));
+        let add: [__m256; 4] =
+            std::array::from_fn(|q| _mm256_loadu_ps(layer.add.as_ptr().add(n0 + 8 * q)));
         for r in 0..32 {
-            let mut v = [zero; 4];
-            for q in 0..4 {
+            let v: [__m256; 4] = std::array::from_fn(|q| {
                 let src = c.as_ptr().add((r * 32 + 8 * q) * 4);
                 let acc = match layer.kind {
                     Kind::Int8 => _mm256_cvtepi32_ps(_mm256_loadu_si256(src as *const __m256i)),
                     Kind::Bf16 | Kind::F32 => _mm256_loadu_ps(src as *const f32),
                 };
-                v[q] = _mm256_fmadd_ps(acc, mul[q], add[q]);
-            }
+                _mm256_fmadd_ps(acc, mul[q], add[q])
+            });
             let at = (m0 + r) * n_pad + n0;
             match layer.out {
                 Out::U8 => {
                     // max(v, 0) turns NaN into 0, as the scalar clamp and
                     // cast do; clamped first, so no conversion overflows.
-                    let mut i = [_mm256_setzero_si256(); 4];
-                    for q in 0..4 {
-                        let cl = _mm256_min_ps(_mm256_max_ps(v[q], zero), top);
-                        i[q] = _mm256_cvtps_epi32(cl);
-                    }
+                    let i =
+                        v.map(|v| _mm256_cvtps_epi32(_mm256_min_ps(_mm256_max_ps(v, zero), top)));
                     // 32 values in 0..=255: packs within 128-bit lanes, then
                     // the lanes put back in order.
                     let w01 = _mm256_packus_epi32(i[0], i[1]);
