@@ -81,10 +81,11 @@ pub struct Args {
     /// classes are not learned away; recorded in config.json
     #[arg(long, value_enum, default_value_t = ClassWeights::None)]
     pub class_weights: ClassWeights,
-    /// The output: residual (the network corrects the point's own
-    /// log-probabilities, starting from no correction: a strong segmenter
-    /// is not made worse by a network that learned to copy it) or direct
-    /// (the paper: the network's output is the logits)
+    /// The output: pool (the network weighs the log-scores of the point
+    /// and of each neighbour, starting from the point's own: it cannot
+    /// learn the training sequences' class frequencies), residual (it
+    /// corrects the point's own log-probabilities, starting from no
+    /// correction) or direct (the paper: its output is the logits)
     #[arg(long, value_enum, default_value_t = HeadArg::Residual)]
     pub head: HeadArg,
     #[command(flatten)]
@@ -101,6 +102,7 @@ pub struct Args {
 pub enum HeadArg {
     Residual,
     Direct,
+    Pool,
 }
 
 impl From<HeadArg> for Head {
@@ -108,6 +110,7 @@ impl From<HeadArg> for Head {
         match h {
             HeadArg::Residual => Head::Residual,
             HeadArg::Direct => Head::Direct,
+            HeadArg::Pool => Head::Pool,
         }
     }
 }
@@ -189,7 +192,7 @@ impl TrainSource<TrainFrame> for KittiFrames {
             features: f.data,
             labels,
             class_weights: None,
-            prior_column: None,
+            head: Default::default(),
         }))
     }
 }

@@ -5,6 +5,7 @@ use burn::tensor::module::linear;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::error::{ModelError, Result};
+use crate::head::ScoreHead;
 
 /// Sees each layer's activations of a row block (layer index, values).
 type Observer<'a> = &'a mut dyn FnMut(usize, &[f32]);
@@ -93,9 +94,9 @@ pub struct FoldedNet {
     batch_rows: usize,
     /// Run on the host with fused kernels (the device is burn flex).
     host_path: bool,
-    /// A residual head's prior: the feature column of the point's own
-    /// scores, whose log is added to the last layer's output.
-    prior: Option<usize>,
+    /// How the last layer's output becomes logits (the paper's direct
+    /// output, a residual or a pool head).
+    head: ScoreHead,
 }
 
 impl FoldedNet {
@@ -127,21 +128,24 @@ impl FoldedNet {
             device,
             tensors,
             batch_rows: Self::DEFAULT_BATCH_ROWS,
-            prior: None,
+            head: ScoreHead::Direct,
         }
     }
 
-    /// The network as a residual head (`Some(column)`: the logits get the
-    /// log of the scores at feature columns `column..column + q`,
-    /// [`crate::Head::Residual`]) or a direct one (`None`).
-    pub fn with_prior_column(mut self, column: Option<usize>) -> FoldedNet {
-        self.prior = column;
+    /// The network with `head` on its last layer (see [`ScoreHead`]).
+    pub fn with_head(mut self, head: ScoreHead) -> FoldedNet {
+        self.head = head;
         self
     }
 
-    /// See [`FoldedNet::with_prior_column`].
-    pub fn prior_column(&self) -> Option<usize> {
-        self.prior
+    /// See [`FoldedNet::with_head`].
+    pub fn head(&self) -> &ScoreHead {
+        &self.head
+    }
+
+    /// The width of the last layer's output (q, or a pool's weights).
+    pub fn output_width(&self) -> usize {
+        self.host.last().expect("at least one layer").d_out
     }
 
     /// Whether inference runs on the fused host path (burn's device is the
@@ -169,7 +173,7 @@ impl FoldedNet {
     pub fn to_device(&self, device: &Device) -> FoldedNet {
         FoldedNet::new(self.host.clone(), device)
             .with_batch_rows(self.batch_rows)
-            .with_prior_column(self.prior)
+            .with_head(self.head.clone())
     }
 
     pub fn device(&self) -> &Device {
@@ -185,9 +189,9 @@ impl FoldedNet {
         self.host[0].d_in
     }
 
-    /// Output width q.
+    /// The number of classes q of the logits.
     pub fn num_classes(&self) -> usize {
-        self.host.last().expect("at least one layer").d_out
+        self.head.num_classes(self.output_width())
     }
 
     /// Logits of one batch already on the device.
@@ -249,22 +253,25 @@ impl FoldedNet {
                 &self.device,
             );
             let mut y = self.forward(x);
-            if probs && self.prior.is_none() {
+            if probs && self.head.is_direct() {
                 y = softmax(y, 1);
             }
-            let mut data = y
+            let data = y
                 .into_data()
                 .convert::<f32>()
                 .try_into_vec::<f32>()
                 .map_err(|e| ModelError::Device(format!("reading results: {e:?}")))?;
-            if let Some(column) = self.prior {
+            if self.head.is_direct() {
+                out.extend_from_slice(&data);
+            } else {
                 let at = &features[start * cols..];
-                crate::prior::add_log_prior(&mut data, q, at, cols, column, |r| r);
+                let mut logits = vec![0.0f32; rows * q];
+                self.head.logits(&data, &mut logits, q, at, cols, |r| r);
                 if probs {
-                    crate::softmax::softmax_rows(&mut data, q);
+                    crate::softmax::softmax_rows(&mut logits, q);
                 }
+                out.extend_from_slice(&logits);
             }
-            out.extend_from_slice(&data);
             start += rows;
         }
         Ok(out)
@@ -279,16 +286,27 @@ impl FoldedNet {
         let cols = self.input_dim();
         let block = Self::HOST_BLOCK_ROWS;
         let widest = self.host.iter().map(|l| l.d_out).max().unwrap_or(1);
+        let w = self.output_width();
         let mut out = vec![0.0f32; n * q];
         out.par_chunks_mut(block * q)
             .zip(features.par_chunks(block * cols))
             .for_each_init(
-                || (vec![0.0f32; block * widest], vec![0.0f32; block * widest]),
-                |(a, b), (out, x)| {
+                || {
+                    let pooled = if w == q { 0 } else { block * w };
+                    (
+                        vec![0.0f32; block * widest],
+                        vec![0.0f32; block * widest],
+                        vec![0.0f32; pooled],
+                    )
+                },
+                |(a, b, g), (out, x)| {
                     let rows = x.len() / cols;
-                    self.block_forward(x, rows, a, b, out, None);
-                    if let Some(column) = self.prior {
-                        crate::prior::add_log_prior(out, q, x, cols, column, |r| r);
+                    if w == q {
+                        self.block_forward(x, rows, a, b, out, None);
+                        self.head.logits_in_place(out, q, x, cols, |r| r);
+                    } else {
+                        self.block_forward(x, rows, a, b, &mut g[..rows * w], None);
+                        self.head.logits(&g[..rows * w], out, q, x, cols, |r| r);
                     }
                     if probs {
                         crate::softmax::softmax_rows(out, q);
@@ -304,7 +322,7 @@ impl FoldedNet {
         use rayon::prelude::*;
         let cols = self.input_dim();
         self.check(features, n, cols)?;
-        let q = self.num_classes();
+        let q = self.output_width();
         let block = Self::HOST_BLOCK_ROWS;
         let widest = self.host.iter().map(|l| l.d_out).max().unwrap_or(1);
         let hidden = self.host.len() - 1;
@@ -389,7 +407,7 @@ impl FoldedNet {
     }
 
     /// Reference forward pass on the host in f64 (slow; for tests), the
-    /// residual head's prior added in f64 too.
+    /// head in f64 too.
     pub fn predict_logits_reference(&self, features: &[f32], n: usize) -> Vec<f32> {
         let cols = self.input_dim();
         let mut x: Vec<f64> = features.iter().map(|&v| v as f64).collect();
@@ -407,15 +425,15 @@ impl FoldedNet {
             }
             x = y;
         }
-        if let Some(column) = self.prior {
-            let q = self.num_classes();
-            for (r, out) in x.chunks_exact_mut(q).enumerate() {
-                for (j, o) in out.iter_mut().enumerate() {
-                    *o += crate::prior::log_prior(features[r * cols + column + j]) as f64;
-                }
-            }
-        }
-        x.iter().map(|&v| v as f32).collect()
+        let (q, w) = (self.num_classes(), self.output_width());
+        x.chunks_exact(w)
+            .enumerate()
+            .flat_map(|(r, y)| {
+                self.head
+                    .logits_f64(y, q, &features[r * cols..(r + 1) * cols])
+            })
+            .map(|v| v as f32)
+            .collect()
     }
 }
 

@@ -41,11 +41,11 @@ mod augment;
 pub mod engine;
 mod error;
 mod fast;
+mod head;
 mod infer;
 pub mod layers;
 mod mlp_step;
 mod net;
-mod prior;
 mod quant;
 mod run;
 pub mod segmenters;
@@ -66,9 +66,9 @@ pub use fast::{
     CALIBRATION_FILE, Calibration, InferenceNet, InferenceOptions, Precision, Refinement,
     SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
 };
+pub use head::{PRIOR_FLOOR, ScoreHead};
 pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
 pub use net::{Head, NetConfig, P2Net};
-pub use prior::PRIOR_FLOOR;
 pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
 pub use run::{load_model, load_run_config};
 pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};

@@ -255,40 +255,56 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
         .sum();
     let labelled = if labelled > 0.0 { labelled } else { 1.0 };
     let cols = batch.cols;
+    // The network's output is `q` wide (the last layer's width); the
+    // logits `classes` wide (the same but for a pool head).
+    let head = &batch.head;
+    let classes = head.num_classes(q);
     let nll: f64 = g
         .par_chunks_mut(q)
         .zip(batch.labels.par_iter())
         .enumerate()
-        .map(|(i, (row, &label))| {
-            if label == 0 {
-                row.fill(0.0);
-                return 0.0;
-            }
-            let w = weight(label);
-            for (v, b) in row.iter_mut().zip(&biases[last]) {
-                *v += b;
-            }
-            if let Some(column) = batch.prior_column {
-                // The residual head: the network's output is a correction
-                // of the point's own log-probabilities (a constant input,
-                // so d loss / d output = d loss / d logits).
-                let features = &batch.features[i * cols..(i + 1) * cols];
-                crate::prior::add_log_prior(row, q, features, cols, column, |_| 0);
-            }
-            let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut s = 0.0f64;
-            for v in row.iter_mut() {
-                *v = (*v - m).exp();
-                s += *v as f64;
-            }
-            let p_label = row[label as usize] as f64 / s;
-            let inv = (w / (s * labelled)) as f32;
-            for v in row.iter_mut() {
-                *v *= inv;
-            }
-            row[label as usize] -= (w / labelled) as f32;
-            -w * p_label.max(f64::MIN_POSITIVE).ln()
-        })
+        .map_init(
+            || vec![0.0f32; classes],
+            |logits, (i, (row, &label))| {
+                if label == 0 {
+                    row.fill(0.0);
+                    return 0.0;
+                }
+                let w = weight(label);
+                for (v, b) in row.iter_mut().zip(&biases[last]) {
+                    *v += b;
+                }
+                // The head's log scores are constant inputs: for a
+                // residual head d loss / d output = d loss / d logits.
+                let x = &batch.features[i * cols..(i + 1) * cols];
+                let pooled = classes != q;
+                if pooled {
+                    head.logits(row, logits, classes, x, cols, |_| 0);
+                } else {
+                    head.logits_in_place(row, classes, x, cols, |_| 0);
+                }
+                let out: &mut [f32] = if pooled { logits } else { row };
+                let m = out.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut s = 0.0f64;
+                for v in out.iter_mut() {
+                    *v = (*v - m).exp();
+                    s += *v as f64;
+                }
+                let p_label = out[label as usize] as f64 / s;
+                let inv = (w / (s * labelled)) as f32;
+                for v in out.iter_mut() {
+                    *v *= inv;
+                }
+                out[label as usize] -= (w / labelled) as f32;
+                if pooled {
+                    head.backward_row(logits, x, row);
+                }
+                -w * p_label.max(f64::MIN_POSITIVE).ln()
+            },
+        )
+        .collect::<Vec<f64>>()
+        // Summed in row order: the same bits whatever the threads did.
+        .iter()
         .sum();
     out.loss = nll / labelled;
 
@@ -455,14 +471,14 @@ mod tests {
     /// statistics after the step.
     #[test]
     fn gradients_match_burn_autodiff() {
-        matches_burn_autodiff(None, false);
+        matches_burn_autodiff(None, Head::Direct);
     }
 
     /// The same with class weights (burn's weighted cross-entropy: the sum
     /// of weighted losses over the sum of the weights).
     #[test]
     fn weighted_gradients_match_burn_autodiff() {
-        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), false);
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), Head::Direct);
     }
 
     /// The same with a residual head's prior: burn's loss of the network's
@@ -471,12 +487,19 @@ mod tests {
     /// gets a gradient).
     #[test]
     fn residual_gradients_match_burn_autodiff() {
-        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), true);
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), Head::Residual);
     }
 
-    fn matches_burn_autodiff(class_weights: Option<Vec<f32>>, residual: bool) {
+    /// The same with a pool head (its logits built from burn tensors by
+    /// hand in the reference).
+    #[test]
+    fn pool_gradients_match_burn_autodiff() {
+        matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), Head::Pool);
+    }
+
+    fn matches_burn_autodiff(class_weights: Option<Vec<f32>>, head: Head) {
         let seed = 7;
-        println!("seed {seed}, class weights {class_weights:?}, residual {residual}");
+        println!("seed {seed}, class weights {class_weights:?}, head {head:?}");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = NetConfig {
             q: 5,
@@ -484,7 +507,7 @@ mod tests {
             hidden: vec![16, 24, 8],
             neighbours: 1,
             spatial: 0,
-            head: Head::Direct,
+            head,
         };
         let (n, cols) = (700, config.input_dim());
         // (Negative "scores" exercise the prior's floor.)
@@ -494,17 +517,25 @@ mod tests {
             features: (0..n * cols).map(|_| rng.random_range(-2.0..2.0)).collect(),
             labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: class_weights.as_deref().map(Into::into),
-            prior_column: residual.then(|| {
-                NetConfig {
-                    head: Head::Residual,
-                    ..config.clone()
-                }
-                .prior_column()
-                .expect("a residual head")
-            }),
+            head: config.score_head(),
         };
         let ad = Device::flex().autodiff();
-        let model = P2Net::new(&config, &ad, 3).unwrap();
+        // A random last layer instead of the residual and pool heads'
+        // zeros, so that every layer gets a gradient.
+        let random_last = |mut net: P2Net| {
+            let last = net.layers.len() - 1;
+            let [d_in, d_out] = net.layers[last].weight.val().dims();
+            let mut r = ChaCha8Rng::seed_from_u64(5);
+            let w: Vec<f32> = (0..d_in * d_out)
+                .map(|_| r.random_range(-0.3..0.3))
+                .collect();
+            net.layers[last].weight = burn::module::Param::from_tensor(Tensor::from_data(
+                TensorData::new(w, [d_in, d_out]),
+                &ad,
+            ));
+            net
+        };
+        let model = random_last(P2Net::new(&config, &ad, 3).unwrap());
         let ours = gradients(&model, &batch);
         // Buffers come back from the pool holding an earlier step's values:
         // a step of another size in between, then this one again, must
@@ -517,7 +548,7 @@ mod tests {
                 .collect(),
             labels: (0..n + 37).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: None,
-            prior_column: None,
+            head: config.score_head(),
         };
         let _ = gradients(&model, &other);
         let again = gradients(&model, &batch);
@@ -536,12 +567,19 @@ mod tests {
             ),
             &ad,
         );
-        let reference = P2Net::new(&config, &ad, 3).unwrap();
-        let prior = batch.prior_column.map(|column| {
+        let reference = random_last(P2Net::new(&config, &ad, 3).unwrap());
+        // The log scores of a feature column group, as a constant tensor.
+        let log_scores = |column: usize| {
             let mut p = vec![0.0f32; n * 5];
-            crate::prior::add_log_prior(&mut p, 5, &batch.features, cols, column, |r| r);
+            crate::head::ScoreHead::Residual { column }.logits_in_place(
+                &mut p,
+                5,
+                &batch.features,
+                cols,
+                |r| r,
+            );
             Tensor::<2>::from_data(TensorData::new(p, [n, 5]), &ad)
-        });
+        };
         let mut h = x;
         let last = reference.layers.len() - 1;
         for (i, layer) in reference.layers.iter().enumerate() {
@@ -550,9 +588,18 @@ mod tests {
                 h = burn::tensor::activation::relu(reference.norms[i].forward(h));
             }
         }
-        if let Some(p) = prior {
-            h = h.add(p);
-        }
+        h = match &batch.head {
+            crate::head::ScoreHead::Direct => h,
+            crate::head::ScoreHead::Residual { column } => h.add(log_scores(*column)),
+            crate::head::ScoreHead::Pool { columns, own, .. } => {
+                let mut logits = log_scores(columns[*own]);
+                for (j, &c) in columns.iter().enumerate() {
+                    let weight = h.clone().slice([0..n, j..j + 1]).repeat_dim(1, 5);
+                    logits = logits.add(weight.mul(log_scores(c)));
+                }
+                logits
+            }
+        };
         let loss = CrossEntropyLossConfig::new()
             .with_pad_tokens(Some(vec![0]))
             .with_weights(class_weights.clone())

@@ -10,6 +10,7 @@ use p2net_temporal::FeatureLayout;
 
 use crate::engine::rundir::NetShape;
 use crate::error::{ModelError, Result};
+use crate::head::ScoreHead;
 use crate::infer::{FoldedLayer, FoldedNet};
 use crate::layers::norm_train;
 
@@ -54,6 +55,11 @@ pub enum Head {
     Direct,
     /// The last layer's output plus the log of the point's own scores.
     Residual,
+    /// The last layer gives one weight per score group of the feature
+    /// (each neighbour's and the point's own), the logits are the
+    /// weighted sum of their logs ([`ScoreHead::Pool`]); zero weights at
+    /// the start: the point's own scores.
+    Pool,
 }
 
 impl Head {
@@ -65,6 +71,7 @@ impl Head {
         match self {
             Head::Direct => "direct",
             Head::Residual => "residual",
+            Head::Pool => "pool",
         }
     }
 }
@@ -95,11 +102,28 @@ impl NetConfig {
         }
     }
 
-    /// The column of the feature where the point's own scores `c_t` start
-    /// (after the K previous frames' nearest blocks and `r_t`; the same in
-    /// every layout, whose extra blocks come after), for a residual head.
-    pub fn prior_column(&self) -> Option<usize> {
-        (self.head == Head::Residual).then(|| self.k * (self.q + 5) + 1)
+    /// The head at run time: where in the feature its scores are.
+    pub fn score_head(&self) -> ScoreHead {
+        let layout = self.layout();
+        // c_t: after the K previous frames' nearest blocks and r_t (the
+        // same in every layout, whose extra blocks come after).
+        let own_column = layout.own_block(self.q) + 1;
+        match self.head {
+            Head::Direct => ScoreHead::Direct,
+            Head::Residual => ScoreHead::Residual { column: own_column },
+            Head::Pool => {
+                let columns = layout.score_columns(self.q);
+                let own = columns
+                    .iter()
+                    .position(|&c| c == own_column)
+                    .expect("the own scores are a score group");
+                ScoreHead::Pool {
+                    columns,
+                    own,
+                    q: self.q,
+                }
+            }
+        }
     }
 
     /// The feature the network takes.
@@ -121,7 +145,7 @@ impl NetConfig {
     pub fn widths(&self) -> Vec<usize> {
         let mut w = vec![self.input_dim()];
         w.extend(&self.hidden);
-        w.push(self.q);
+        w.push(self.score_head().output_width(self.q));
         w
     }
 
@@ -172,7 +196,7 @@ impl NetShape for NetConfig {
         Some(NetConfig::macs_per_point(self))
     }
     fn initial_is_baseline(&self) -> bool {
-        self.head == Head::Residual
+        self.head != Head::Direct
     }
 }
 
@@ -205,10 +229,10 @@ impl P2Net {
                 };
                 let w = draw(d_in * d_out);
                 let b = draw(d_out);
-                // A residual head starts as the identity on the scores
-                // (the draws above still happen, so the hidden layers are
-                // those of the same seed's direct network).
-                let (w, b) = if i + 1 == n_layers && config.head == Head::Residual {
+                // A residual or pool head starts as the identity on the
+                // scores (the draws above still happen, so the hidden
+                // layers are those of the same seed's direct network).
+                let (w, b) = if i + 1 == n_layers && config.head != Head::Direct {
                     (vec![0.0; w.len()], vec![0.0; b.len()])
                 } else {
                     (w, b)
@@ -292,7 +316,7 @@ impl P2Net {
                 bias: b.iter().map(|&v| v as f32).collect(),
             });
         }
-        FoldedNet::new(folded, device).with_prior_column(config.prior_column())
+        FoldedNet::new(folded, device).with_head(config.score_head())
     }
 }
 

@@ -14,6 +14,7 @@ use crate::engine::{
     autodiff_step, train_run,
 };
 use crate::error::{ModelError, Result};
+use crate::head::ScoreHead;
 use crate::infer::FoldedNet;
 use crate::net::{NetConfig, P2Net};
 
@@ -29,10 +30,9 @@ pub struct TrainFrame {
     /// The run's loss weight per train id (`TrainSettings::class_weights`),
     /// set by [`train`] on every frame; `None`: unweighted.
     pub class_weights: Option<Arc<[f32]>>,
-    /// A residual head's prior column ([`NetConfig::prior_column`]), set
-    /// by [`train`] on every frame: the loss is taken of the network's
-    /// output plus the log of these scores.
-    pub prior_column: Option<usize>,
+    /// The run's head ([`NetConfig::score_head`]), set by [`train`] on
+    /// every frame: the loss is taken of its logits.
+    pub head: ScoreHead,
 }
 
 impl TrainFrame {
@@ -48,7 +48,7 @@ impl TrainFrame {
             features,
             labels: keep.iter().map(|&i| self.labels[i]).collect(),
             class_weights: self.class_weights.clone(),
-            prior_column: self.prior_column,
+            head: self.head.clone(),
         }
     }
 }
@@ -80,7 +80,7 @@ impl Batch for TrainFrame {
             features: Vec::with_capacity(parts.iter().map(|p| p.features.len()).sum()),
             labels: Vec::with_capacity(parts.iter().map(|p| p.n).sum()),
             class_weights: parts.first().and_then(|p| p.class_weights.clone()),
-            prior_column: parts.first().and_then(|p| p.prior_column),
+            head: parts.first().map(|p| p.head.clone()).unwrap_or_default(),
         };
         for p in parts {
             all.n += p.n;
@@ -114,27 +114,26 @@ impl Trainable for P2Net {
             return crate::mlp_step::step(self, &batch, optim, lr, device);
         }
         let n = batch.n;
-        let prior = batch.prior_column.map(|column| {
-            let q = self
-                .layers
-                .last()
-                .expect("a last layer")
-                .weight
-                .val()
-                .dims()[1];
-            let mut log_prior = vec![0.0f32; n * q];
-            crate::prior::add_log_prior(
-                &mut log_prior,
-                q,
-                &batch.features,
-                batch.cols,
-                column,
-                |r| r,
-            );
-            Tensor::<2>::from_data(TensorData::new(log_prior, [n, q]), device)
-        });
+        // (A pool head trains on the CPU only: `train` refuses it here.)
+        let log_scores = match &batch.head {
+            ScoreHead::Residual { .. } => {
+                let q = self
+                    .layers
+                    .last()
+                    .expect("a last layer")
+                    .weight
+                    .val()
+                    .dims()[1];
+                let mut p = vec![0.0f32; n * q];
+                batch
+                    .head
+                    .logits_in_place(&mut p, q, &batch.features, batch.cols, |r| r);
+                Some(Tensor::<2>::from_data(TensorData::new(p, [n, q]), device))
+            }
+            _ => None,
+        };
         let x = Tensor::<2>::from_data(TensorData::new(batch.features, [n, batch.cols]), device);
-        let logits = match prior {
+        let logits = match log_scores {
             None => self.forward(x),
             Some(p) => self.forward(x).add(p),
         };
@@ -180,7 +179,7 @@ struct Checked<'a> {
     cols: usize,
     q: usize,
     class_weights: Option<Arc<[f32]>>,
-    prior_column: Option<usize>,
+    head: ScoreHead,
     augment: crate::ScoreAugment,
     layout: p2net_temporal::FeatureLayout,
 }
@@ -223,7 +222,7 @@ impl TrainSource<TrainFrame> for Checked<'_> {
             sampler.seed ^ 0xa9,
         );
         frame.class_weights = self.class_weights.clone();
-        frame.prior_column = self.prior_column;
+        frame.head = self.head.clone();
         Ok(frame)
     }
 }
@@ -242,6 +241,11 @@ pub fn train(
 ) -> Result<TrainSummary> {
     config.net.validate()?;
     config.train.augment.validate()?;
+    if config.net.head == crate::net::Head::Pool && device.clone().inner() != Device::flex() {
+        return Err(ModelError::Device(
+            "the pool head trains on the CPU only (--device cpu); refine with it anywhere".into(),
+        ));
+    }
     let class_weights = match &config.train.class_weights {
         None => None,
         Some(w) if w.len() == config.net.q && w.iter().all(|v| v.is_finite() && *v > 0.0) => {
@@ -260,7 +264,7 @@ pub fn train(
         cols: config.net.input_dim(),
         q: config.net.q,
         class_weights,
-        prior_column: config.net.prior_column(),
+        head: config.net.score_head(),
         augment: config.train.augment,
         layout: config.net.layout(),
     };

@@ -53,7 +53,7 @@ impl TrainSource<TrainFrame> for Random {
                 .collect(),
             labels: (0..n).map(|_| rng.random_range(0..20)).collect(),
             class_weights: None,
-            prior_column: None,
+            head: Default::default(),
         }))
     }
 }

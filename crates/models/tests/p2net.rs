@@ -237,7 +237,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
         features,
         labels,
         class_weights: None,
-        prior_column: None,
+        head: Default::default(),
     }
 }
 

@@ -44,6 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::amx;
 use crate::error::{ModelError, Result};
+use crate::head::ScoreHead;
 use crate::infer::{FoldedLayer, FoldedNet};
 
 mod aligned;
@@ -317,8 +318,10 @@ pub struct QuantNet {
     /// int8: the float network, to make the recheck twin again for another
     /// kernel ([`QuantNet::with_kernel`]).
     source: Option<std::sync::Arc<FoldedNet>>,
-    /// The residual head's prior column, as [`FoldedNet::prior_column`].
-    prior: Option<usize>,
+    /// How the last layer's output becomes logits, as [`FoldedNet::head`].
+    head: ScoreHead,
+    /// The last layer's width (q, or a pool head's weights).
+    output_width: usize,
 }
 
 /// float32 to bf16, rounding to nearest even (NaN stays NaN), subnormals
@@ -542,7 +545,8 @@ impl QuantNet {
             q: net.num_classes(),
             recheck: Some(Box::new(QuantNet::recheck_twin(net, kernel))),
             source: Some(std::sync::Arc::new(net.clone())),
-            prior: net.prior_column(),
+            head: net.head().clone(),
+            output_width: net.output_width(),
         })
     }
 
@@ -606,7 +610,8 @@ impl QuantNet {
             q: net.num_classes(),
             recheck: None,
             source: None,
-            prior: net.prior_column(),
+            head: net.head().clone(),
+            output_width: net.output_width(),
         }
     }
 
@@ -731,20 +736,20 @@ impl QuantNet {
                             self.input_bf16(features, count, |r| rows[r] as usize, s)
                         }
                     }
-                    self.block_forward(count, s, out);
-                });
-                if let Some(column) = self.prior {
-                    match rows {
-                        None => crate::prior::add_log_prior(out, q, features, cols, column, |r| {
-                            start + r
-                        }),
-                        Some(rows) => {
-                            crate::prior::add_log_prior(out, q, features, cols, column, |r| {
-                                rows[start + r] as usize
-                            })
-                        }
+                    let w = self.output_width;
+                    let row = |r: usize| match rows {
+                        None => start + r,
+                        Some(rows) => rows[start + r] as usize,
+                    };
+                    if w == q {
+                        self.block_forward(count, s, out);
+                        self.head.logits_in_place(out, q, features, cols, row);
+                    } else {
+                        let mut net = vec![0.0f32; count * w];
+                        self.block_forward(count, s, &mut net);
+                        self.head.logits(&net, out, q, features, cols, row);
                     }
-                }
+                });
                 let close: Vec<u32> = match self.recheck {
                     None => Vec::new(),
                     Some(_) => out
@@ -840,10 +845,11 @@ impl QuantNet {
             unsafe { amx::release() };
         }
         let last = &self.layers[last];
+        let w = self.output_width;
         for r in 0..count {
-            for j in 0..self.q {
+            for j in 0..w {
                 let at = (r * last.n_pad + j) * 4;
-                out[r * self.q + j] =
+                out[r * w + j] =
                     f32::from_le_bytes(s.logits[at..at + 4].try_into().expect("4 bytes"));
             }
         }
