@@ -86,7 +86,7 @@ pub struct Args {
     /// learn the training sequences' class frequencies), residual (it
     /// corrects the point's own log-probabilities, starting from no
     /// correction) or direct (the paper: its output is the logits)
-    #[arg(long, value_enum, default_value_t = HeadArg::Residual)]
+    #[arg(long, value_enum, default_value_t = HeadArg::Pool)]
     pub head: HeadArg,
     #[command(flatten)]
     pub augment: AugmentArgs,

@@ -188,13 +188,15 @@ fn ablation_rows_match_the_plain_commands() {
     assert_eq!(row("none")["miou"], e["miou"]);
     assert_eq!(row("none")["iou"], e["iou"]);
 
-    // `paper` is a plain `p2net train` + `refine` + `eval` with the same
-    // budget and seed: the same weights, bit for bit, and the same metric.
+    // `paper` is a plain `p2net train --head direct` + `refine` + `eval`
+    // with the same budget and seed: the same weights, bit for bit, and the
+    // same metric.
     let plain = tmp.path().join("plain-run");
     run_ok(
         p2net()
             .args(["train", "--dataset", s(&d), "--scores", s(&sc)])
             .args(["--train", "00,01", "--val", "02", "--out", s(&plain)])
+            .args(["--head", "direct"])
             .args(BUDGET),
     );
     assert_eq!(
@@ -239,9 +241,11 @@ fn ablation_rows_match_the_plain_commands() {
     // q = 20: blocks of 25 columns, then r_t and 20 scores.
     assert_eq!(row("paper")["params"], params(&[2 * 25 + 21, 32, 32, 20]));
     assert_eq!(row("prev1")["params"], params(&[25 + 21, 32, 32, 20]));
+    // A flag set without --head gets `p2net train`'s default, the pool
+    // head: one weight per score group (7 neighbours and the point's own).
     assert_eq!(
         row("neighbours-2-spatial-3")["params"],
-        params(&[(2 * 2 + 3) * 25 + 21, 32, 32, 20])
+        params(&[(2 * 2 + 3) * 25 + 21, 32, 32, 2 * 2 + 3 + 1])
     );
     assert_eq!(row("temporal-vote")["params"], 0);
     assert_eq!(
@@ -270,10 +274,10 @@ fn ablation_rows_match_the_plain_commands() {
 
     // A rerun trains and refines nothing again and gives the same metric.
     let (again, stderr) = run_ok(&mut ablate(&d, &sc, &out, variants));
-    // 3 baselines x (refine, eval) + 3 P²Net rows x (train, refine, eval).
+    // 5 baselines x (refine, eval) + 3 P²Net rows x (train, refine, eval).
     assert_eq!(
         stderr.matches("done before, skipped").count(),
-        15,
+        19,
         "{stderr}"
     );
     let again = json(&again);
@@ -292,7 +296,7 @@ fn ablation_rows_match_the_plain_commands() {
     let (again, stderr) = run_ok(&mut ablate(&d, &sc, &out, variants));
     assert_eq!(
         stderr.matches("done before, skipped").count(),
-        12,
+        16,
         "{stderr}"
     );
     assert!(
@@ -302,8 +306,8 @@ fn ablation_rows_match_the_plain_commands() {
         "{stderr}"
     );
     let again = json(&again);
-    assert_eq!(again["rows"][4]["name"], "prev1");
-    assert_eq!(again["rows"][4]["miou"], row("prev1")["miou"]);
+    assert_eq!(again["rows"][6]["name"], "prev1");
+    assert_eq!(again["rows"][6]["miou"], row("prev1")["miou"]);
     // Other settings in the same --out are refused.
     let mut budget = BUDGET;
     budget[7] = "5"; // --seed

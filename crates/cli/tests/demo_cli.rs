@@ -130,7 +130,8 @@ fn tiny_demo_writes_the_report_and_resumes() {
             "prev3",
             "neighbours3",
             "spatial8",
-            "spatial8-balanced"
+            "spatial8-balanced",
+            "pool-spatial8"
         ]
     );
     assert!(

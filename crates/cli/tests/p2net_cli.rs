@@ -338,7 +338,9 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
             "--json",
         ]);
         if no_amx {
-            cmd.env("P2NET_NO_AMX", "1");
+            // The scalar tier: the portable kernel, as on a CPU without
+            // AMX, AVX-512 or AVX2.
+            cmd.env("P2NET_CPU", "scalar");
         }
         cmd
     };
@@ -409,8 +411,8 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
         );
         assert!(a >= 0.99, "{precision}: {a}");
     }
-    // The portable kernel (as on a CPU without AMX) gives int8's labels
-    // bit for bit; auto without AMX is fp32's.
+    // The portable kernel (the scalar tier) gives int8's labels bit for
+    // bit, whatever tier made them; auto there is fp32's.
     let slow = tmp.join("int8-portable");
     let v = json(&run_ok(&mut refine(&slow, "int8", "off", true)));
     assert!(v["precision"].as_str().unwrap().contains("portable"), "{v}");

@@ -126,7 +126,7 @@ fn bad_rangenet_flags_exit_2_naming_the_flag() {
         (&["--search", "0"], "odd integer"),
         (&["--knn", "0"], "--knn"),
         (&["--sigma", "0"], "--sigma"),
-        (&["--cutoff", "-1"], "--cutoff"),
+        (&["--cutoff=-1"], "--cutoff"),
         (&["--proj-h", "0"], "--proj-h"),
         (&["--fov-up", "91"], "--fov-up"),
         // Across flags: checked right after parsing, as clap does.

@@ -36,9 +36,9 @@ use timing::time_row;
 /// The named variants: (name, `p2net train` flags). `paper` is the paper's
 /// configuration (K = 2, one neighbour per previous frame, no spatial, the
 /// direct head); the feature variants keep the paper's direct head, so that
-/// each differs from `paper` in the feature alone; the `residual` ones use
-/// `p2net train`'s default head ([`crate::train::HeadArg::Residual`]).
-pub const NAMED: [(&str, &str); 13] = [
+/// each differs from `paper` in the feature alone; `residual` and the
+/// `pool` ones have the other heads (`pool` is `p2net train`'s default).
+pub const NAMED: [(&str, &str); 14] = [
     ("paper", "--head direct"),
     ("prev1", "--head direct --prev 1"),
     ("prev3", "--head direct --prev 3"),
@@ -61,10 +61,14 @@ pub const NAMED: [(&str, &str); 13] = [
     ),
     // The network corrects the segmenter's log-probabilities.
     ("residual", "--head residual"),
-    ("residual-spatial8", "--head residual --spatial 8"),
+    // The network weighs the point's and its neighbours' log-scores
+    // (`p2net train`'s default head); with spatial neighbours, the
+    // recommended refiner behind a strong segmenter.
+    ("pool", "--head pool"),
+    ("pool-spatial8", "--head pool --spatial 8"),
     (
-        "residual-spatial8-augmented",
-        "--head residual --spatial 8 --augment-temperature 2 --augment-confusion 0.1 --augment-drop 0.1",
+        "pool-spatial8-augmented",
+        "--head pool --spatial 8 --augment-temperature 2 --augment-confusion 0.1 --augment-drop 0.1",
     ),
 ];
 
@@ -121,7 +125,8 @@ pub struct Args {
     pub out: PathBuf,
     /// Comma-separated variants: names (paper, prev1, prev3, prev5,
     /// neighbours3, spatial8, neighbours3-spatial8,
-    /// prev3-neighbours3-spatial8, balanced, spatial8-balanced) or `p2net
+    /// prev3-neighbours3-spatial8, balanced, spatial8-balanced, residual,
+    /// pool, pool-spatial8, pool-spatial8-augmented) or `p2net
     /// train` flag sets such as
     /// "--prev 4 --spatial 4" [default: all named ones]. The baselines and
     /// `paper` are always rows.
