@@ -43,11 +43,12 @@ impl ScoreAugment {
 
     pub fn validate(&self) -> Result<()> {
         let fraction = |v: f32| (0.0..=1.0).contains(&v);
-        if !(self.temperature.is_finite() && self.temperature >= 1.0)
-            || !fraction(self.confusion)
-            || !fraction(self.drop)
-            || self.confusion + self.drop > 1.0
-        {
+        let valid = self.temperature.is_finite()
+            && self.temperature >= 1.0
+            && fraction(self.confusion)
+            && fraction(self.drop)
+            && self.confusion + self.drop <= 1.0;
+        if !valid {
             return Err(ModelError::Input(format!(
                 "score augmentation {self:?}: temperature must be >= 1, confusion and drop \
                  fractions in 0..1 that add up to at most 1"
