@@ -41,17 +41,20 @@ pub struct LayoutArgs {
     #[arg(long, value_name = "k", default_value_t = 1, value_parser = crate::args::neighbours)]
     pub neighbours: usize,
     /// Nearest other points of the current frame taken too, with their
-    /// offsets and scores (0 = the paper)
-    #[arg(long, value_name = "k", default_value_t = 0, value_parser = crate::args::spatial)]
-    pub spatial: usize,
+    /// offsets and scores (0 = the paper) [default: `p2net train` 8, the
+    /// recommended refiner; elsewhere 0]
+    #[arg(long, value_name = "k", value_parser = crate::args::spatial)]
+    pub spatial: Option<usize>,
 }
 
 impl LayoutArgs {
-    pub fn layout(&self) -> p2net_temporal::FeatureLayout {
+    /// The layout asked for, with `default_spatial` spatial neighbours
+    /// where `--spatial` was not given.
+    pub fn layout(&self, default_spatial: usize) -> p2net_temporal::FeatureLayout {
         p2net_temporal::FeatureLayout {
             prev: self.prev,
             neighbours: self.neighbours,
-            spatial: self.spatial,
+            spatial: self.spatial.unwrap_or(default_spatial),
         }
     }
 }

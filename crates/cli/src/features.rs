@@ -44,7 +44,7 @@ pub fn run(args: Args) -> Result<()> {
     let seq = one_sequence(&ds, &args.sequence)?;
     let poses = seq.poses()?;
     let scores = Dataset::open(&args.scores).context("--scores")?;
-    let layout = args.layout.layout();
+    let layout = args.layout.layout(0);
     let step = step_for_frame(&seq, &poses, Some(&scores), args.frame, &layout, q)?;
     let features = step.features();
     let (n, cols) = (features.n, features.cols);
@@ -145,7 +145,7 @@ mod tests {
             layout: LayoutArgs {
                 prev: layout.prev,
                 neighbours: layout.neighbours,
-                spatial: layout.spatial,
+                spatial: Some(layout.spatial),
             },
             config: ConfigArg { config: None },
             json: false,

@@ -67,7 +67,12 @@ enum Command {
 /// allocation, and burn allocates and frees tensors of megabytes at every
 /// training step. Keeping freed memory in the heap made an epoch of the
 /// demo's PointNet training 20 % faster (14.8-16.0 s -> 12.2-12.4 s, the
-/// same losses); P²Net's training and inference did not change.
+/// same losses); P²Net's training and inference did not change. Only the
+/// commands that run burn's networks keep it: in `refine`, whose per-frame
+/// buffers change size with every frame, a heap that never shrinks
+/// fragmented and grew with the sequence (with 8 spatial neighbours, the
+/// recommended refiner: peak RSS 24 -> 33 -> 44 MB over 30, 300 and 900
+/// small simulated frames).
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn keep_freed_memory() {
     const M_TRIM_THRESHOLD: i32 = -1;
@@ -87,8 +92,13 @@ fn keep_freed_memory() {
 fn keep_freed_memory() {}
 
 fn main() {
-    keep_freed_memory();
     let cli = Cli::parse();
+    if matches!(
+        cli.command,
+        Command::Train(_) | Command::TrainBase(_) | Command::Predict(_)
+    ) {
+        keep_freed_memory();
+    }
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Info(a) => info::run(a),

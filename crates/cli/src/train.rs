@@ -50,15 +50,20 @@ pub struct Args {
     pub lr_decay: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Hidden layer widths
+    /// Hidden layer widths (the paper's: 128,1024,512,256,128)
     #[arg(
         long,
         value_name = "LIST",
-        default_value = "128,1024,512,256,128",
+        default_value = "64,64",
         value_delimiter = ',',
         value_parser = args::layer_width
     )]
     pub hidden: Vec<usize>,
+    /// The paper's network: --head direct --hidden 128,1024,512,256,128
+    /// --spatial 0 --neighbours 1 (the defaults are the recommended
+    /// refiner: the pool head, 64,64, 8 spatial neighbours)
+    #[arg(long, conflicts_with_all = ["head", "hidden", "spatial", "neighbours"])]
+    pub paper: bool,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -96,6 +101,10 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
 }
+
+/// Spatial neighbours of `p2net train` without `--spatial`: the
+/// recommended refiner's (docs/strong-segmenters.md).
+pub const RECOMMENDED_SPATIAL: usize = 8;
 
 /// `--head`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -209,7 +218,21 @@ pub fn run(args: Args) -> Result<()> {
         p2net_kitti::parse_sequence_list(&args.val)?
     };
     let device = device_from_name(&args.device)?;
-    let layout = args.layout.layout();
+    // `--paper` is the paper's network, otherwise the defaults are the
+    // recommended refiner (docs/strong-segmenters.md).
+    let (layout, hidden, head) = if args.paper {
+        (
+            FeatureLayout::paper(args.layout.prev),
+            NetConfig::PAPER_HIDDEN.to_vec(),
+            Head::Direct,
+        )
+    } else {
+        (
+            args.layout.layout(RECOMMENDED_SPATIAL),
+            args.hidden.clone(),
+            args.head.into(),
+        )
+    };
 
     // Everything checked before any work: sequences, labels, poses, q.
     let mut seqs = Vec::new();
@@ -229,10 +252,10 @@ pub fn run(args: Args) -> Result<()> {
         net: NetConfig {
             q,
             k: layout.prev,
-            hidden: args.hidden.clone(),
+            hidden,
             neighbours: layout.neighbours,
             spatial: layout.spatial,
-            head: args.head.into(),
+            head,
         },
         train: TrainSettings {
             epochs: args.epochs,

@@ -188,7 +188,7 @@ fn ablation_rows_match_the_plain_commands() {
     assert_eq!(row("none")["miou"], e["miou"]);
     assert_eq!(row("none")["iou"], e["iou"]);
 
-    // `paper` is a plain `p2net train --head direct` + `refine` + `eval`
+    // `paper` is a plain `p2net train --head direct --spatial 0` + `refine` + `eval`
     // with the same budget and seed: the same weights, bit for bit, and the
     // same metric.
     let plain = tmp.path().join("plain-run");
@@ -196,7 +196,7 @@ fn ablation_rows_match_the_plain_commands() {
         p2net()
             .args(["train", "--dataset", s(&d), "--scores", s(&sc)])
             .args(["--train", "00,01", "--val", "02", "--out", s(&plain)])
-            .args(["--head", "direct"])
+            .args(["--head", "direct", "--spatial", "0"])
             .args(BUDGET),
     );
     assert_eq!(

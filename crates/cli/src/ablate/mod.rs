@@ -37,13 +37,16 @@ use timing::time_row;
 /// configuration (K = 2, one neighbour per previous frame, no spatial, the
 /// direct head); the feature variants keep the paper's direct head, so that
 /// each differs from `paper` in the feature alone; `residual` and the
-/// `pool` ones have the other heads (`pool` is `p2net train`'s default).
+/// `pool` ones have the other heads (`pool-spatial8` is `p2net train`'s
+/// default, but for the widths ablate gives every row). Every row names its
+/// head and spatial neighbours, as `p2net train`'s defaults are not the
+/// paper's.
 pub const NAMED: [(&str, &str); 14] = [
-    ("paper", "--head direct"),
-    ("prev1", "--head direct --prev 1"),
-    ("prev3", "--head direct --prev 3"),
-    ("prev5", "--head direct --prev 5"),
-    ("neighbours3", "--head direct --neighbours 3"),
+    ("paper", "--head direct --spatial 0"),
+    ("prev1", "--head direct --spatial 0 --prev 1"),
+    ("prev3", "--head direct --spatial 0 --prev 3"),
+    ("prev5", "--head direct --spatial 0 --prev 5"),
+    ("neighbours3", "--head direct --spatial 0 --neighbours 3"),
     ("spatial8", "--head direct --spatial 8"),
     (
         "neighbours3-spatial8",
@@ -54,17 +57,18 @@ pub const NAMED: [(&str, &str); 14] = [
         "--head direct --prev 3 --neighbours 3 --spatial 8",
     ),
     // The loss weighted by class (rare classes count more per point).
-    ("balanced", "--head direct --class-weights inverse-sqrt"),
+    (
+        "balanced",
+        "--head direct --spatial 0 --class-weights inverse-sqrt",
+    ),
     (
         "spatial8-balanced",
         "--head direct --spatial 8 --class-weights inverse-sqrt",
     ),
     // The network corrects the segmenter's log-probabilities.
-    ("residual", "--head residual"),
-    // The network weighs the point's and its neighbours' log-scores
-    // (`p2net train`'s default head); with spatial neighbours, the
-    // recommended refiner behind a strong segmenter.
-    ("pool", "--head pool"),
+    ("residual", "--head residual --spatial 0"),
+    // The network weighs the point's and its neighbours' log-scores.
+    ("pool", "--head pool --spatial 0"),
     ("pool-spatial8", "--head pool --spatial 8"),
     (
         "pool-spatial8-augmented",
@@ -566,7 +570,7 @@ mod tests {
             ]
         );
         assert_eq!(v[7].flags(), "--prev 3 --spatial 4");
-        assert_eq!(v[6].flags(), "--prev 5");
+        assert_eq!(v[6].flags(), "--head direct --spatial 0 --prev 5");
         assert_eq!(v[3].flags(), "--method rangenet-knn");
         assert_eq!(v[0].flags(), "--method none");
     }

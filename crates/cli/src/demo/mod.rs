@@ -112,6 +112,10 @@ pub(crate) struct Settings {
     p2net_points: usize,
     p2net_epochs: usize,
     p2net_lr: f64,
+    /// P²Net is the paper's network (`p2net train --paper`; `--paper`),
+    /// not the recommended refiner (`p2net train`'s defaults).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    p2net_paper: bool,
     /// Validate on every n-th frame of the validation sequence.
     val_stride: usize,
     prev: usize,
@@ -195,6 +199,7 @@ impl Settings {
             p2net_points: if a.paper { 75_000 } else { 8192 },
             p2net_epochs: a.p2net_epochs.unwrap_or(p2net_epochs),
             p2net_lr: 0.01,
+            p2net_paper: a.paper,
             val_stride: if a.paper { 1 } else { 2 },
             prev: 2,
             bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),

@@ -159,6 +159,27 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
             .arg("--npoint-scale", st.pointnet2_npoint_scale);
     }
     let p2net_run = p.run(&format!("p2net-{seg}"));
+    let mut train_p2net = Step::new(
+        format!("train-p2net-{seg}"),
+        format!("train P²Net on {seg} scores"),
+        "train",
+    )
+    .arg("--dataset", p.data().display())
+    .arg("--scores", p.scores(seg).display())
+    .arg("--train", &st.train)
+    .arg("--val", &st.val)
+    .arg("--out", p2net_run.display())
+    .arg("--prev", st.prev)
+    .arg("--points", st.p2net_points)
+    .arg("--epochs", st.p2net_epochs)
+    .arg("--lr", st.p2net_lr)
+    .arg("--val-stride", st.val_stride)
+    .arg("--seed", st.seed)
+    .arg("--device", &st.device)
+    .resumes(&p2net_run);
+    if st.p2net_paper {
+        train_p2net = train_p2net.switch("--paper");
+    }
     let mut steps = vec![
         train,
         Step::new(
@@ -171,24 +192,7 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
         .arg("--sequences", st.all_sequences())
         .arg("--out", p.scores(seg).display())
         .arg("--device", &st.device),
-        Step::new(
-            format!("train-p2net-{seg}"),
-            format!("train P²Net on {seg} scores"),
-            "train",
-        )
-        .arg("--dataset", p.data().display())
-        .arg("--scores", p.scores(seg).display())
-        .arg("--train", &st.train)
-        .arg("--val", &st.val)
-        .arg("--out", p2net_run.display())
-        .arg("--prev", st.prev)
-        .arg("--points", st.p2net_points)
-        .arg("--epochs", st.p2net_epochs)
-        .arg("--lr", st.p2net_lr)
-        .arg("--val-stride", st.val_stride)
-        .arg("--seed", st.seed)
-        .arg("--device", &st.device)
-        .resumes(&p2net_run),
+        train_p2net,
         Step::new(
             format!("calibrate-p2net-{seg}"),
             format!(
