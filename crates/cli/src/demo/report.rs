@@ -256,11 +256,17 @@ impl Report<'_> {
         };
         md.push_str(&format!(
             "## Settings\n\n```json\n{}\n```\n\n{sensor}\
-             Base segmenters: width x{}, {} points per step, {} epochs. P²Net: paper widths, {} points per step, \
+             Base segmenters: width x{}, {} points per step, {} epochs. P²Net: {}, {} points per step, \
              {} epochs, lr {} x 0.9^epoch. The paper's sizes are `p2net demo --paper`.\n\n## Wall time of each step\n\n\
              | step | s |\n|---|---:|\n",
             serde_json::to_string_pretty(st).unwrap_or_default(),
-            st.base_width, st.base_points, st.base_epochs, st.p2net_points,
+            st.base_width, st.base_points, st.base_epochs,
+            if st.p2net_paper {
+                "the paper's network (`p2net train --paper`)"
+            } else {
+                "the recommended refiner (`p2net train`'s defaults: pool head, hidden 64,64, 8 spatial neighbours)"
+            },
+            st.p2net_points,
             st.p2net_epochs, st.p2net_lr
         ));
         for (k, v) in self.steps {
