@@ -153,7 +153,7 @@ impl TrainProgress {
             }
             TrainEvent::Validating { epoch } => self.bar.set_message(format!("ep {epoch} val")),
             TrainEvent::Initial { val_miou } => self.line(format!(
-                "untrained residual head (the segmenter's own scores): val mIoU {:.2} %, \
+                "untrained network (the segmenter's own scores): val mIoU {:.2} %, \
                  the baseline every epoch must beat to become best.safetensors",
                 100.0 * val_miou
             )),

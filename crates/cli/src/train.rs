@@ -365,7 +365,7 @@ pub fn run(args: Args) -> Result<()> {
                 println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m)
             }
             (None, Some(m), Some(_)) => println!(
-                "  no epoch beat the untrained residual head (the segmenter's own scores, \
+                "  no epoch beat the untrained network (the segmenter's own scores, \
                  validation mIoU {:.2} %): best.safetensors keeps it",
                 100.0 * m
             ),

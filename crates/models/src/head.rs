@@ -77,18 +77,9 @@ impl ScoreHead {
         let w = self.output_width(q);
         debug_assert_eq!(net.len() / w, logits.len() / q);
         match self {
-            ScoreHead::Direct => logits.copy_from_slice(net),
-            ScoreHead::Residual { column } => {
-                for (r, (out, y)) in logits
-                    .chunks_exact_mut(q)
-                    .zip(net.chunks_exact(w))
-                    .enumerate()
-                {
-                    let own = &features[row(r) * cols + column..][..q];
-                    for ((o, &v), &p) in out.iter_mut().zip(y).zip(own) {
-                        *o = v + log_score(p);
-                    }
-                }
+            ScoreHead::Direct | ScoreHead::Residual { .. } => {
+                logits.copy_from_slice(net);
+                self.logits_in_place(logits, q, features, cols, row);
             }
             ScoreHead::Pool { columns, own, .. } => {
                 for (r, (out, g)) in logits
