@@ -88,10 +88,14 @@ pub struct Args {
     pub class_weights: ClassWeights,
     /// The output: pool (the network weighs the log-scores of the point
     /// and of each neighbour, starting from the point's own: it cannot
-    /// learn the training sequences' class frequencies), residual (it
-    /// corrects the point's own log-probabilities, starting from no
-    /// correction) or direct (the paper: its output is the logits)
-    #[arg(long, value_enum, default_value_t = HeadArg::Pool)]
+    /// learn the training sequences' class frequencies), pool-residual
+    /// (the pool plus a per-class correction, weighted 0, 0.5 or 1 by
+    /// what does best on the validation sequences), residual (it corrects
+    /// the point's own log-probabilities, starting from no correction) or
+    /// direct (the paper: its output is the logits). auto: pool-residual
+    /// with validation sequences, pool without (nothing would show that a
+    /// correction carries over)
+    #[arg(long, value_enum, default_value_t = HeadArg::Auto)]
     pub head: HeadArg,
     #[command(flatten)]
     pub augment: AugmentArgs,
@@ -109,17 +113,23 @@ pub const RECOMMENDED_SPATIAL: usize = 8;
 /// `--head`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum HeadArg {
+    Auto,
+    PoolResidual,
+    Pool,
     Residual,
     Direct,
-    Pool,
 }
 
-impl From<HeadArg> for Head {
-    fn from(h: HeadArg) -> Head {
-        match h {
+impl HeadArg {
+    /// The head, given whether the run has validation sequences.
+    pub fn head(self, validated: bool) -> Head {
+        match self {
+            HeadArg::Auto if validated => Head::PoolResidual,
+            HeadArg::Auto => Head::Pool,
+            HeadArg::PoolResidual => Head::PoolResidual,
+            HeadArg::Pool => Head::Pool,
             HeadArg::Residual => Head::Residual,
             HeadArg::Direct => Head::Direct,
-            HeadArg::Pool => Head::Pool,
         }
     }
 }
@@ -230,7 +240,7 @@ pub fn run(args: Args) -> Result<()> {
         (
             args.layout.layout(RECOMMENDED_SPATIAL),
             args.hidden.clone(),
-            args.head.into(),
+            args.head.head(!val_ids.is_empty()),
         )
     };
 
@@ -349,6 +359,8 @@ pub fn run(args: Args) -> Result<()> {
             "best_epoch": summary.best_epoch,
             "best_val_miou": summary.best_miou,
             "initial_val_miou": summary.initial_miou,
+            "head": head.name(),
+            "correction_weight": summary.correction_weight,
             "reports": reports,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -360,6 +372,13 @@ pub fn run(args: Args) -> Result<()> {
             train_ids.join(","),
             args.out.display()
         );
+        match summary.correction_weight {
+            Some(w) => println!(
+                "  head {}: the correction weighted {w} in best.safetensors",
+                head.name()
+            ),
+            None => println!("  head {}", head.name()),
+        }
         match (summary.best_epoch, summary.best_miou, summary.initial_miou) {
             (Some(e), Some(m), _) => {
                 println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m)

@@ -32,10 +32,17 @@ pub enum ScoreHead {
     /// evidence, but cannot learn a class prior of the training sequences
     /// (which a residual or direct head does, and which then costs every
     /// class that is rarer there than where it refines).
+    ///
+    /// With `correction`, `q` more outputs follow the weights and are
+    /// added to the pooled logits: a per-class correction, which can learn
+    /// a segmenter's systematic confusions (and the class frequencies of
+    /// the training sequences); training scales it by the weight that does
+    /// best on validation ([`crate::net::Head::PoolResidual`]).
     Pool {
         columns: Vec<usize>,
         own: usize,
         q: usize,
+        correction: bool,
     },
 }
 
@@ -43,9 +50,19 @@ impl ScoreHead {
     /// The width of the network's output for `q` classes.
     pub fn output_width(&self, q: usize) -> usize {
         match self {
-            ScoreHead::Pool { columns, .. } => columns.len(),
+            ScoreHead::Pool {
+                columns,
+                correction,
+                ..
+            } => columns.len() + if *correction { q } else { 0 },
             _ => q,
         }
+    }
+
+    /// Whether the output is `q` wide and becomes the logits in place
+    /// ([`ScoreHead::logits_in_place`]): the direct and residual heads.
+    pub fn in_place(&self) -> bool {
+        !matches!(self, ScoreHead::Pool { .. })
     }
 
     /// The number of classes of a network whose last layer is
@@ -81,14 +98,23 @@ impl ScoreHead {
                 logits.copy_from_slice(net);
                 self.logits_in_place(logits, q, features, cols, row);
             }
-            ScoreHead::Pool { columns, own, .. } => {
+            ScoreHead::Pool {
+                columns,
+                own,
+                correction,
+                ..
+            } => {
                 for (r, (out, g)) in logits
                     .chunks_exact_mut(q)
                     .zip(net.chunks_exact(w))
                     .enumerate()
                 {
                     let x = &features[row(r) * cols..][..cols];
-                    out.fill(0.0);
+                    if *correction {
+                        out.copy_from_slice(&g[columns.len()..]);
+                    } else {
+                        out.fill(0.0);
+                    }
                     for (j, (&c, &gj)) in columns.iter().zip(g).enumerate() {
                         let weight = gj + if j == *own { 1.0 } else { 0.0 };
                         for (o, &p) in out.iter_mut().zip(&x[c..c + q]) {
@@ -130,8 +156,15 @@ impl ScoreHead {
     pub(crate) fn backward_row(&self, dlogits: &[f32], x: &[f32], dnet: &mut [f32]) {
         match self {
             ScoreHead::Direct | ScoreHead::Residual { .. } => dnet.copy_from_slice(dlogits),
-            ScoreHead::Pool { columns, .. } => {
+            ScoreHead::Pool {
+                columns,
+                correction,
+                ..
+            } => {
                 let q = dlogits.len();
+                if *correction {
+                    dnet[columns.len()..].copy_from_slice(dlogits);
+                }
                 for (d, &c) in dnet.iter_mut().zip(columns) {
                     *d = dlogits
                         .iter()
@@ -149,15 +182,26 @@ impl ScoreHead {
         match self {
             ScoreHead::Direct => net.to_vec(),
             ScoreHead::Residual { column } => (0..q).map(|c| net[c] + ln(x[column + c])).collect(),
-            ScoreHead::Pool { columns, own, .. } => (0..q)
+            ScoreHead::Pool {
+                columns,
+                own,
+                correction,
+                ..
+            } => (0..q)
                 .map(|c| {
-                    columns
+                    let pooled: f64 = columns
                         .iter()
                         .enumerate()
                         .map(|(j, &col)| {
                             (net[j] + if j == *own { 1.0 } else { 0.0 }) * ln(x[col + c])
                         })
-                        .sum()
+                        .sum();
+                    pooled
+                        + if *correction {
+                            net[columns.len() + c]
+                        } else {
+                            0.0
+                        }
                 })
                 .collect(),
         }
@@ -195,6 +239,7 @@ mod tests {
             columns: vec![0, 3],
             own: 1,
             q: 2,
+            correction: false,
         };
         let (l25, l75, l5) = (0.25f32.ln(), 0.75f32.ln(), 0.5f32.ln());
         // Zero weights: the own scores' logs.
@@ -213,5 +258,33 @@ mod tests {
         head.backward_row(&[1.0, -2.0], &x, &mut d);
         assert!((d[0] - (l25 - 2.0 * l75)).abs() < 1e-6);
         assert!((d[1] - (l5 - 2.0 * l5)).abs() < 1e-6);
+    }
+
+    /// The same pool with a correction: its two outputs after the weights
+    /// are added to the logits, and receive the logits' gradient.
+    #[test]
+    fn a_corrected_pool_adds_its_last_outputs() {
+        let x = [0.25, 0.75, 7.0, 0.5, 0.5];
+        let head = ScoreHead::Pool {
+            columns: vec![0, 3],
+            own: 1,
+            q: 2,
+            correction: true,
+        };
+        assert_eq!(head.output_width(2), 4);
+        assert!(!head.in_place());
+        let (l25, l75, l5) = (0.25f32.ln(), 0.75f32.ln(), 0.5f32.ln());
+        let mut logits = [0.0; 2];
+        head.logits(&[2.0, -0.5, 0.125, -3.0], &mut logits, 2, &x, 5, |r| r);
+        let want = [2.0 * l25 + 0.5 * l5 + 0.125, 2.0 * l75 + 0.5 * l5 - 3.0];
+        for (a, b) in logits.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-6, "{logits:?} vs {want:?}");
+        }
+        let f64s = head.logits_f64(&[2.0, -0.5, 0.125, -3.0], 2, &x);
+        assert!((f64s[1] - want[1] as f64).abs() < 1e-5);
+        let mut d = [0.0; 4];
+        head.backward_row(&[1.0, -2.0], &x, &mut d);
+        assert!((d[0] - (l25 - 2.0 * l75)).abs() < 1e-6);
+        assert_eq!(&d[2..], &[1.0, -2.0]);
     }
 }

@@ -292,7 +292,7 @@ impl FoldedNet {
             .zip(features.par_chunks(block * cols))
             .for_each_init(
                 || {
-                    let pooled = if w == q { 0 } else { block * w };
+                    let pooled = if self.head.in_place() { 0 } else { block * w };
                     (
                         vec![0.0f32; block * widest],
                         vec![0.0f32; block * widest],
@@ -301,7 +301,7 @@ impl FoldedNet {
                 },
                 |(a, b, g), (out, x)| {
                     let rows = x.len() / cols;
-                    if w == q {
+                    if self.head.in_place() {
                         self.block_forward(x, rows, a, b, out, None);
                         self.head.logits_in_place(out, q, x, cols, |r| r);
                     } else {

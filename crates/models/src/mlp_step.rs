@@ -277,7 +277,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 // The head's log scores are constant inputs: for a
                 // residual head d loss / d output = d loss / d logits.
                 let x = &batch.features[i * cols..(i + 1) * cols];
-                let pooled = classes != q;
+                let pooled = !head.in_place();
                 if pooled {
                     head.logits(row, logits, classes, x, cols, |_| 0);
                 } else {
@@ -497,6 +497,12 @@ mod tests {
         matches_burn_autodiff(Some(vec![1.0, 0.25, 3.0, 1.5, 0.6]), Head::Pool);
     }
 
+    /// The same with a pool plus a correction.
+    #[test]
+    fn pool_residual_gradients_match_burn_autodiff() {
+        matches_burn_autodiff(None, Head::PoolResidual);
+    }
+
     fn matches_burn_autodiff(class_weights: Option<Vec<f32>>, head: Head) {
         let seed = 7;
         println!("seed {seed}, class weights {class_weights:?}, head {head:?}");
@@ -591,11 +597,20 @@ mod tests {
         h = match &batch.head {
             crate::head::ScoreHead::Direct => h,
             crate::head::ScoreHead::Residual { column } => h.add(log_scores(*column)),
-            crate::head::ScoreHead::Pool { columns, own, .. } => {
+            crate::head::ScoreHead::Pool {
+                columns,
+                own,
+                correction,
+                ..
+            } => {
                 let mut logits = log_scores(columns[*own]);
                 for (j, &c) in columns.iter().enumerate() {
                     let weight = h.clone().slice([0..n, j..j + 1]).repeat_dim(1, 5);
                     logits = logits.add(weight.mul(log_scores(c)));
+                }
+                if *correction {
+                    let g = columns.len();
+                    logits = logits.add(h.clone().slice([0..n, g..g + 5]));
                 }
                 logits
             }

@@ -60,6 +60,16 @@ pub enum Head {
     /// weighted sum of their logs ([`ScoreHead::Pool`]); zero weights at
     /// the start: the point's own scores.
     Pool,
+    /// The pool plus a per-class correction (`q` more outputs added to
+    /// the pooled logits, [`ScoreHead::Pool`] with `correction`), zero at
+    /// the start. Behind a weak segmenter the correction learns its
+    /// systematic confusions, which the pool cannot; behind a strong one,
+    /// trained on frames unlike the test's, it learns their class
+    /// frequencies and costs the classes rare there. So training weighs it
+    /// by the one of [`Head::CORRECTION_WEIGHTS`] that does best on the
+    /// validation sequences (0 without validation: nothing shows that it
+    /// carries over), folded into the saved weights.
+    PoolResidual,
 }
 
 impl Head {
@@ -72,7 +82,18 @@ impl Head {
             Head::Direct => "direct",
             Head::Residual => "residual",
             Head::Pool => "pool",
+            Head::PoolResidual => "pool-residual",
         }
+    }
+
+    /// The weights of a [`Head::PoolResidual`]'s correction tried on the
+    /// validation sequences after every epoch, smallest first (a tie keeps
+    /// the smaller).
+    pub const CORRECTION_WEIGHTS: [f32; 3] = [0.0, 0.5, 1.0];
+
+    /// Whether the head pools score groups (trains on the CPU only).
+    pub fn pools(self) -> bool {
+        matches!(self, Head::Pool | Head::PoolResidual)
     }
 }
 
@@ -111,7 +132,7 @@ impl NetConfig {
         match self.head {
             Head::Direct => ScoreHead::Direct,
             Head::Residual => ScoreHead::Residual { column: own_column },
-            Head::Pool => {
+            Head::Pool | Head::PoolResidual => {
                 let columns = layout.score_columns(self.q);
                 let own = columns
                     .iter()
@@ -121,6 +142,7 @@ impl NetConfig {
                     columns,
                     own,
                     q: self.q,
+                    correction: self.head == Head::PoolResidual,
                 }
             }
         }
@@ -317,6 +339,46 @@ impl P2Net {
             });
         }
         FoldedNet::new(folded, device).with_head(config.score_head())
+    }
+}
+
+impl P2Net {
+    /// The network with a [`Head::PoolResidual`]'s correction (the last
+    /// layer's outputs after the pool weights) multiplied by `weight`: the
+    /// logits become the pool's plus `weight` times the correction. Other
+    /// heads: unchanged.
+    pub fn with_correction_weight(&self, config: &NetConfig, weight: f32) -> P2Net {
+        let mut net = self.clone();
+        let ScoreHead::Pool {
+            columns,
+            correction: true,
+            ..
+        } = config.score_head()
+        else {
+            return net;
+        };
+        let from = columns.len();
+        let last = net.layers.last_mut().expect("a last layer");
+        let weights = last.weight.val();
+        let device = weights.device();
+        let [d_in, d_out] = weights.dims();
+        let mut w = host(weights);
+        for row in w.chunks_exact_mut(d_out) {
+            row[from..].iter_mut().for_each(|v| *v *= weight);
+        }
+        last.weight = Param::from_tensor(Tensor::from_data(
+            TensorData::new(w, [d_in, d_out]),
+            &device,
+        ));
+        if let Some(bias) = &last.bias {
+            let mut b = host(bias.val());
+            b[from..].iter_mut().for_each(|v| *v *= weight);
+            last.bias = Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(b, [d_out]),
+                &device,
+            )));
+        }
+        net
     }
 }
 

@@ -16,7 +16,7 @@ use crate::engine::{
 use crate::error::{ModelError, Result};
 use crate::head::ScoreHead;
 use crate::infer::FoldedNet;
-use crate::net::{NetConfig, P2Net};
+use crate::net::{Head, NetConfig, P2Net};
 
 /// One training frame (or the stacked frames of a step): a row-major
 /// `n x cols` feature matrix and the ground-truth train id of every row
@@ -241,7 +241,7 @@ pub fn train(
 ) -> Result<TrainSummary> {
     config.net.validate()?;
     config.train.augment.validate()?;
-    if config.net.head == crate::net::Head::Pool && device.clone().inner() != Device::flex() {
+    if config.net.head.pools() && device.clone().inner() != Device::flex() {
         return Err(ModelError::Device(
             "the pool head trains on the CPU only (--device cpu); refine with it anywhere".into(),
         ));
@@ -269,9 +269,32 @@ pub fn train(
         layout: config.net.layout(),
     };
     let plain = device.clone().inner();
-    let mut validate_folded =
-        |epoch: usize, net: &P2Net| validate(epoch, &net.fold(&config.net, &plain));
-    train_run::<P2Net>(
+    // The correction weight each validation chose, by epoch.
+    let mut chosen: Vec<(usize, f32)> = Vec::new();
+    let mut validate_folded = |epoch: usize, net: &mut P2Net| {
+        if config.net.head != Head::PoolResidual {
+            return validate(epoch, &net.fold(&config.net, &plain));
+        }
+        let mut best: Option<(f64, f32, P2Net)> = None;
+        for weight in Head::CORRECTION_WEIGHTS {
+            let trial = net.with_correction_weight(&config.net, weight);
+            let miou = validate(epoch, &trial.fold(&config.net, &plain))?;
+            if miou.is_nan() {
+                // No validation: the correction stays off.
+                *net = net.with_correction_weight(&config.net, 0.0);
+                chosen.push((epoch, 0.0));
+                return Ok(miou);
+            }
+            if best.as_ref().is_none_or(|(m, ..)| miou > *m) {
+                best = Some((miou, weight, trial));
+            }
+        }
+        let (miou, weight, trial) = best.expect("at least one weight");
+        *net = trial;
+        chosen.push((epoch, weight));
+        Ok(miou)
+    };
+    let mut summary = train_run::<P2Net>(
         run_dir,
         config,
         resume,
@@ -279,5 +302,20 @@ pub fn train(
         &checked,
         &mut validate_folded,
         on_event,
-    )
+    )?;
+    if config.net.head == Head::PoolResidual {
+        // The best epoch's (the last validation of that epoch number:
+        // the untrained network's comes first); unknown where that epoch
+        // ran before a resume.
+        summary.correction_weight = match (summary.best_miou, summary.best_epoch) {
+            // No validation, or the untrained network kept: no correction.
+            (None, _) | (Some(_), None) => Some(0.0),
+            (Some(_), Some(b)) => chosen
+                .iter()
+                .rev()
+                .find(|(epoch, _)| *epoch == b)
+                .map(|&(_, w)| w),
+        };
+    }
+    Ok(summary)
 }

@@ -520,3 +520,69 @@ fn several_frames_per_step() {
     let err = run_toy(dir.path(), &other, true, &val, &RefCell::new(Vec::new())).unwrap_err();
     assert!(err.to_string().contains("training settings"), "{err}");
 }
+
+/// A pool-residual network's correction weighted by `w`: the logits are the
+/// pool's plus `w` times the correction, so weight 0 does not depend on the
+/// correction's outputs at all and weight 0.5 is halfway between 0 and 1.
+#[test]
+fn correction_weight_scales_the_correction_alone() {
+    use burn::module::Param;
+    use burn::tensor::TensorData;
+    let seed = 11;
+    println!("seed {seed}");
+    let config = NetConfig {
+        q: 4,
+        k: 2,
+        hidden: vec![8],
+        neighbours: 1,
+        spatial: 2,
+        head: Head::PoolResidual,
+    };
+    let device = Device::flex();
+    let groups = 5; // 2 previous frames, 2 spatial, the own scores
+    assert_eq!(config.widths(), vec![config.input_dim(), 8, groups + 4]);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let random_last = |net: &P2Net, rng: &mut ChaCha8Rng, correction: f32| {
+        let mut net = net.clone();
+        let w: Vec<f32> = (0..8 * (groups + 4))
+            .map(|i| {
+                let v = rng.random_range(-0.5..0.5f32);
+                if i % (groups + 4) >= groups {
+                    v * correction
+                } else {
+                    v
+                }
+            })
+            .collect();
+        net.layers[1].weight = Param::from_tensor(Tensor::from_data(
+            TensorData::new(w, [8, groups + 4]),
+            &device,
+        ));
+        net
+    };
+    let base = P2Net::new(&config, &device, seed).unwrap();
+    // Same pool weights (same draws), corrections 1x and 3x.
+    let a = random_last(&base, &mut ChaCha8Rng::seed_from_u64(seed), 1.0);
+    let b = random_last(&base, &mut ChaCha8Rng::seed_from_u64(seed), 3.0);
+    let n = 50;
+    let cols = config.input_dim();
+    let x: Vec<f32> = (0..n * cols)
+        .map(|_| rng.random_range(0.0..1.0f32))
+        .collect();
+    let logits = |net: &P2Net, w: f32| {
+        net.with_correction_weight(&config, w)
+            .fold(&config, &device)
+            .predict_logits(&x, n, cols)
+            .unwrap()
+    };
+    let (a0, a1, a_half) = (logits(&a, 0.0), logits(&a, 1.0), logits(&a, 0.5));
+    assert_eq!(a0, logits(&b, 0.0), "weight 0 ignores the correction");
+    assert!(a0.iter().zip(&a1).any(|(u, v)| (u - v).abs() > 1e-3));
+    for ((u, v), h) in a0.iter().zip(&a1).zip(&a_half) {
+        assert!((0.5 * (u + v) - h).abs() < 1e-4, "{u} {v} {h}");
+    }
+    // 3x the correction at weight 1/3 is the 1x network at weight 1.
+    for (u, v) in logits(&b, 1.0 / 3.0).iter().zip(&a1) {
+        assert!((u - v).abs() < 1e-4, "{u} {v}");
+    }
+}

@@ -37,11 +37,12 @@ use timing::time_row;
 /// configuration (K = 2, one neighbour per previous frame, no spatial, the
 /// direct head); the feature variants keep the paper's direct head, so that
 /// each differs from `paper` in the feature alone; `residual` and the
-/// `pool` ones have the other heads (`pool-spatial8` is `p2net train`'s
-/// default, but for the widths ablate gives every row). Every row names its
+/// `pool` ones have the other heads (`pool-residual-spatial8` is `p2net
+/// train`'s default with validation sequences, `pool-spatial8` without, but
+/// for the widths ablate gives every row). Every row names its
 /// head and spatial neighbours, as `p2net train`'s defaults are not the
 /// paper's.
-pub const NAMED: [(&str, &str); 14] = [
+pub const NAMED: [(&str, &str); 16] = [
     ("paper", "--head direct --spatial 0"),
     ("prev1", "--head direct --spatial 0 --prev 1"),
     ("prev3", "--head direct --spatial 0 --prev 3"),
@@ -67,9 +68,13 @@ pub const NAMED: [(&str, &str); 14] = [
     ),
     // The network corrects the segmenter's log-probabilities.
     ("residual", "--head residual --spatial 0"),
+    ("residual-spatial8", "--head residual --spatial 8"),
     // The network weighs the point's and its neighbours' log-scores.
     ("pool", "--head pool --spatial 0"),
     ("pool-spatial8", "--head pool --spatial 8"),
+    // The pool plus a per-class correction weighted on validation
+    // (`p2net train`'s default with validation sequences).
+    ("pool-residual-spatial8", "--head pool-residual --spatial 8"),
     (
         "pool-spatial8-augmented",
         "--head pool --spatial 8 --augment-temperature 2 --augment-confusion 0.1 --augment-drop 0.1",

@@ -37,7 +37,8 @@ pub(super) fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
 
 /// The variants the demo's ablation trains (besides `paper` and the
 /// baselines, which `p2net ablate` always has).
-const ABLATION_VARIANTS: &str = "prev1,prev3,neighbours3,spatial8,spatial8-balanced,pool-spatial8";
+const ABLATION_VARIANTS: &str =
+    "prev1,prev3,neighbours3,spatial8,spatial8-balanced,pool-spatial8,pool-residual-spatial8";
 /// Its hidden widths: a small network, so that the study fits in the
 /// demo's time (the same for every variant).
 const ABLATION_HIDDEN: &str = "128,256,128";

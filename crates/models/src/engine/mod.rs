@@ -208,6 +208,10 @@ pub struct TrainSummary {
     pub initial_miou: Option<f64>,
     /// Training frames per epoch.
     pub train_frames: usize,
+    /// A P²Net with a pool-residual head: the correction weight of
+    /// `best.safetensors` where this call chose it (set by
+    /// [`crate::train()`]; `None` elsewhere).
+    pub correction_weight: Option<f32>,
 }
 
 /// splitmix64 of a combination of two numbers: distinct streams per
@@ -448,14 +452,16 @@ fn warm_up<T: Trainable>(
 
 /// Trains a network into `run_dir` (see the module docs). `validate(epoch,
 /// net)` gives the validation mIoU of the inference form of the network
-/// after each epoch (NaN for none).
+/// after each epoch (NaN for none); it may also settle what validation
+/// chooses in `net` (a P²Net's correction weight), which is then the form
+/// saved.
 pub fn train_run<T: Trainable>(
     run_dir: &Path,
     config: &RunConfig<T::Net>,
     resume: bool,
     device: &Device,
     source: &dyn TrainSource<T::Batch>,
-    validate: &mut dyn FnMut(usize, &T) -> std::result::Result<f64, SourceError>,
+    validate: &mut dyn FnMut(usize, &mut T) -> std::result::Result<f64, SourceError>,
     on_event: &mut dyn FnMut(TrainEvent<'_>),
 ) -> Result<TrainSummary> {
     config.net.check()?;
@@ -483,15 +489,16 @@ pub fn train_run<T: Trainable>(
         best_miou: validated(progress.best_miou),
         initial_miou: progress.initial_miou,
         train_frames: frames,
+        correction_weight: None,
     };
     if start_epoch >= s.epochs {
         return Ok(summary);
     }
     if start_epoch == 0 && config.net.initial_is_baseline() {
         on_event(TrainEvent::Validating { epoch: 0 });
-        let valid = model.valid();
-        let val_miou =
-            validate(0, &valid).map_err(|source| ModelError::Validation { epoch: 0, source })?;
+        let mut valid = model.valid();
+        let val_miou = validate(0, &mut valid)
+            .map_err(|source| ModelError::Validation { epoch: 0, source })?;
         if val_miou.is_finite() {
             save_weights(&valid, &run_dir.join(rundir::BEST_WEIGHTS))?;
             progress.best_miou = Some(val_miou);
@@ -558,8 +565,8 @@ pub fn train_run<T: Trainable>(
             };
             on_event(TrainEvent::Validating { epoch });
             let tv = Instant::now();
-            let valid = model.valid();
-            let val_miou = validate(epoch, &valid)
+            let mut valid = model.valid();
+            let val_miou = validate(epoch, &mut valid)
                 .map_err(|source| ModelError::Validation { epoch, source })?;
             let val_seconds = tv.elapsed().as_secs_f64();
             let best = is_better(val_miou, progress.best_miou);

@@ -741,7 +741,7 @@ impl QuantNet {
                         None => start + r,
                         Some(rows) => rows[start + r] as usize,
                     };
-                    if w == q {
+                    if self.head.in_place() {
                         self.block_forward(count, s, out);
                         self.head.logits_in_place(out, q, features, cols, row);
                     } else {

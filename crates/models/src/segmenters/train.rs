@@ -230,13 +230,14 @@ pub fn train(
         frames: &train_frames,
     };
     let plain = device.clone().inner();
-    let mut validate_net = |_epoch: usize, net: &Net| -> std::result::Result<f64, SourceError> {
-        if val_frames.is_empty() {
-            return Ok(f64::NAN);
-        }
-        let seg = Segmenter::from_net(config.clone(), net.clone(), &plain);
-        Ok(validate(&seg, &ds, &opts.labels, &val_frames)?)
-    };
+    let mut validate_net =
+        |_epoch: usize, net: &mut Net| -> std::result::Result<f64, SourceError> {
+            if val_frames.is_empty() {
+                return Ok(f64::NAN);
+            }
+            let seg = Segmenter::from_net(config.clone(), net.clone(), &plain);
+            Ok(validate(&seg, &ds, &opts.labels, &val_frames)?)
+        };
     let run = train_run::<Net>(
         &opts.run_dir,
         &config,
