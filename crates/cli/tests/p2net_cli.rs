@@ -644,3 +644,61 @@ fn class_weights_follow_the_training_labels() {
     let err = run_err(&mut train(&["--resume"]));
     assert!(err.contains("training settings"), "{err}");
 }
+
+/// `--head auto` (the default): the pool plus a correction with validation
+/// sequences, whose chosen weight (0, 0.5 or 1) is in `best.safetensors`
+/// (refining the validation sequence with it gives the best validation
+/// mIoU again); the pool alone without validation.
+#[test]
+fn the_default_head_weighs_its_correction_on_validation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, s) = tiny_noisy_sequence(tmp.path());
+    let train = |val: &str, run: &Path| {
+        json(&run_ok(p2net().args([
+            "train",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--scores",
+            s.to_str().unwrap(),
+            "--train",
+            "00",
+            "--val",
+            val,
+            "--epochs",
+            "2",
+            "--points",
+            "2000",
+            "--hidden",
+            "16",
+            "--json",
+            "--out",
+            run.to_str().unwrap(),
+        ])))
+    };
+    let run = tmp.path().join("validated");
+    let v = train("00", &run);
+    assert_eq!(v["head"], "pool-residual", "{v}");
+    let weight = v["correction_weight"].as_f64().unwrap();
+    assert!([0.0, 0.5, 1.0].contains(&weight), "{v}");
+    let best = v["best_val_miou"].as_f64().unwrap();
+    let refined = json(&run_ok(p2net().args([
+        "refine",
+        "--dataset",
+        d.to_str().unwrap(),
+        "--scores",
+        s.to_str().unwrap(),
+        "--model",
+        run.to_str().unwrap(),
+        "--sequences",
+        "00",
+        "--out",
+        tmp.path().join("refined").to_str().unwrap(),
+        "--json",
+    ])));
+    let miou = refined["miou"].as_f64().unwrap();
+    assert!((miou - best).abs() < 1e-9, "refined {miou} vs validated {best}, weight {weight}");
+
+    let v = train("", &tmp.path().join("unvalidated"));
+    assert_eq!(v["head"], "pool", "{v}");
+    assert_eq!(v["correction_weight"], serde_json::Value::Null, "{v}");
+}
