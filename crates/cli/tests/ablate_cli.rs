@@ -241,11 +241,12 @@ fn ablation_rows_match_the_plain_commands() {
     // q = 20: blocks of 25 columns, then r_t and 20 scores.
     assert_eq!(row("paper")["params"], params(&[2 * 25 + 21, 32, 32, 20]));
     assert_eq!(row("prev1")["params"], params(&[25 + 21, 32, 32, 20]));
-    // A flag set without --head gets `p2net train`'s default, the pool
-    // head: one weight per score group (7 neighbours and the point's own).
+    // A flag set without --head gets `p2net train`'s default, with
+    // validation the pool-residual head: one weight per score group (7
+    // neighbours and the point's own), then 20 corrections.
     assert_eq!(
         row("neighbours-2-spatial-3")["params"],
-        params(&[(2 * 2 + 3) * 25 + 21, 32, 32, 2 * 2 + 3 + 1])
+        params(&[(2 * 2 + 3) * 25 + 21, 32, 32, 2 * 2 + 3 + 1 + 20])
     );
     assert_eq!(row("temporal-vote")["params"], 0);
     assert_eq!(

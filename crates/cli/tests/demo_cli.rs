@@ -65,11 +65,15 @@ fn tiny_demo_writes_the_report_and_resumes() {
         [
             ("pointnet", "none", None),
             ("pointnet", "temporal-vote", None),
+            ("pointnet", "rangenet-knn", None),
+            ("pointnet", "rangenet-knn-temporal", None),
             ("pointnet", "p2net", pn),
             ("pointnet", "p2net-fast", pn),
             ("pointnet", "p2net", pn2),
             ("pointnet2", "none", None),
             ("pointnet2", "temporal-vote", None),
+            ("pointnet2", "rangenet-knn", None),
+            ("pointnet2", "rangenet-knn-temporal", None),
             ("pointnet2", "p2net", pn2),
             ("pointnet2", "p2net-fast", pn2),
             ("pointnet2", "p2net", pn),
@@ -131,7 +135,8 @@ fn tiny_demo_writes_the_report_and_resumes() {
             "neighbours3",
             "spatial8",
             "spatial8-balanced",
-            "pool-spatial8"
+            "pool-spatial8",
+            "pool-residual-spatial8"
         ]
     );
     assert!(
@@ -155,13 +160,13 @@ fn tiny_demo_writes_the_report_and_resumes() {
     };
     assert_eq!(
         eval_miou("refined/pointnet/p2net"),
-        results[2]["miou"].as_f64()
+        results[4]["miou"].as_f64()
     );
     // The cross row is PointNet's scores through the other P²Net: its own
     // files, its own numbers.
     assert_eq!(
         eval_miou("refined/pointnet/p2net-trained-on-pointnet2"),
-        results[4]["miou"].as_f64()
+        results[6]["miou"].as_f64()
     );
     // The fast path ran calibrated and agrees with fp32 on most points.
     assert!(out.join("runs/p2net-pointnet/calibration.json").is_file());
@@ -256,6 +261,8 @@ fn demo_on_real_kitti_frames() {
         [
             ("none", None),
             ("temporal-vote", None),
+            ("rangenet-knn", None),
+            ("rangenet-knn-temporal", None),
             ("p2net", Some("pointnet")),
             ("p2net-fast", Some("pointnet"))
         ]
@@ -266,7 +273,7 @@ fn demo_on_real_kitti_frames() {
     if let Some(official) =
         official::official_metric(&out.join("data"), &out.join("refined/pointnet/p2net"), "01")
     {
-        let ours = results[2]["miou"].as_f64().unwrap();
+        let ours = results[4]["miou"].as_f64().unwrap();
         let theirs = official["miou"].as_f64().unwrap();
         assert!((ours - theirs).abs() < 1e-9, "{ours} vs official {theirs}");
     }
@@ -337,4 +344,119 @@ fn demo_on_a_broken_dataset_stops_before_training() {
         !run.status.success() && err.contains("no-such-dataset"),
         "{err}"
     );
+}
+
+/// `demo --dataset --scores`: a real, strong segmenter's scores (3D-MiniNet-
+/// tiny's, real KITTI frames) refined without training any base segmenter,
+/// without validation sequences: every baseline beside P²Net, P²Net's
+/// pool head, and no paper's Table III (no PointNet here).
+#[test]
+fn demo_refines_an_external_segmenters_scores() {
+    let Some(root) = realdata::mini_kitti("demo_refines_an_external_segmenters_scores") else {
+        return;
+    };
+    let scores = root.join("../3d-mininet-tiny/scores");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let run = Command::new(env!("CARGO_BIN_EXE_p2net"))
+        .args(["demo", "--dataset"])
+        .arg(&root)
+        .arg("--scores")
+        .arg(&scores)
+        .args(["--train", "00", "--val", "", "--test", "01"])
+        .args(["--max-frames", "3", "--p2net-epochs", "1"])
+        .args(["--bench-frames", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{err}");
+    assert!(
+        !err.contains("train-base") && !err.contains("p2net predict"),
+        "{err}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let rows: Vec<(&str, &str)> = report["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["segmenter"].as_str().unwrap(),
+                r["method"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    let methods = [
+        "none",
+        "temporal-vote",
+        "rangenet-knn",
+        "rangenet-knn-temporal",
+        "p2net",
+        "p2net-fast",
+    ];
+    assert_eq!(rows, methods.map(|m| ("external", m)));
+    let config: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out.join("runs/p2net-external/config.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(config["net"]["head"], "pool", "{config}");
+    assert_eq!(config["val_sequences"], serde_json::json!([]));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(!md.contains("Beside the paper's Table III"), "{md}");
+    assert!(md.contains("3d-mininet-tiny/scores"), "{md}");
+    // Nothing of the segmenter was written under --out.
+    assert!(!out.join("scores").exists() && !out.join("runs/external").exists());
+}
+
+/// `demo --oof`: one more PointNet per training sequence, trained on the
+/// others, and the training sequences' scores are theirs: each equals what
+/// that fold's segmenter predicts.
+#[test]
+fn demo_oof_scores_each_training_sequence_with_a_segmenter_that_did_not_see_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let run = demo(
+        &out,
+        &[
+            "--quick", "--oof", "--train", "00,01", "--val", "08", "--test", "04",
+        ],
+    );
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{err}");
+    for held in ["00", "01"] {
+        let config: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(out.join(format!("runs/pointnet-without-{held}/config.json"))).unwrap(),
+        )
+        .unwrap();
+        let other = if held == "00" { "01" } else { "00" };
+        assert_eq!(config["train_sequences"], serde_json::json!([other]));
+        // The demo's scores of `held` are the fold model's.
+        let again = dir.path().join(format!("again-{held}"));
+        let predict = Command::new(env!("CARGO_BIN_EXE_p2net"))
+            .arg("predict")
+            .arg("--model")
+            .arg(out.join(format!("runs/pointnet-without-{held}")))
+            .arg("--dataset")
+            .arg(out.join("data"))
+            .args(["--sequences", held, "--out"])
+            .arg(&again)
+            .output()
+            .unwrap();
+        assert!(
+            predict.status.success(),
+            "{}",
+            String::from_utf8_lossy(&predict.stderr)
+        );
+        let frame = format!("sequences/{held}/scores/000000.npy");
+        let demo_scores = std::fs::read(out.join("scores/pointnet").join(&frame)).unwrap();
+        assert_eq!(
+            demo_scores,
+            std::fs::read(again.join(&frame)).unwrap(),
+            "{held}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("out-of-fold"), "{md}");
 }

@@ -696,7 +696,10 @@ fn the_default_head_weighs_its_correction_on_validation() {
         "--json",
     ])));
     let miou = refined["miou"].as_f64().unwrap();
-    assert!((miou - best).abs() < 1e-9, "refined {miou} vs validated {best}, weight {weight}");
+    assert!(
+        (miou - best).abs() < 1e-9,
+        "refined {miou} vs validated {best}, weight {weight}"
+    );
 
     let v = train("", &tmp.path().join("unvalidated"));
     assert_eq!(v["head"], "pool", "{v}");

@@ -54,6 +54,17 @@ pub struct Args {
     /// With --dataset: at most N scans per sequence [default: 20, quick 12, paper all]
     #[arg(long, value_name = "N", requires = "dataset", value_parser = args::count)]
     max_frames: Option<usize>,
+    /// With --dataset: an external segmenter's scores (SCORES/sequences/XX/
+    /// scores/NNNNNN.npy, e.g. a strong pretrained one) refined instead of
+    /// training PointNet and PointNet++ (docs/strong-segmenters.md);
+    /// `--val ""` trains P²Net without validation
+    #[arg(long, value_name = "DIR", requires = "dataset", conflicts_with_all = ["quick", "base_epochs"])]
+    scores: Option<PathBuf>,
+    /// Out-of-fold scores for P²Net's training: each base segmenter is also
+    /// trained once without each training sequence, and each sequence is
+    /// scored by a segmenter that did not train on it
+    #[arg(long, conflicts_with = "scores")]
+    oof: bool,
     /// PointNet only (no PointNet++), fewer frames and epochs
     #[arg(long)]
     quick: bool,
@@ -97,6 +108,10 @@ pub(crate) struct Settings {
     test: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     dataset: Option<DatasetSettings>,
+    /// `--scores`: the external segmenter's scores, refined as the
+    /// segmenter [`EXTERNAL`] (no base segmenter is trained).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    external_scores: Option<PathBuf>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     frames: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -116,6 +131,9 @@ pub(crate) struct Settings {
     /// not the recommended refiner (`p2net train`'s defaults).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     p2net_paper: bool,
+    /// `--oof`: the training sequences' scores are out-of-fold.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    oof: bool,
     /// Validate on every n-th frame of the validation sequence.
     val_stride: usize,
     prev: usize,
@@ -136,6 +154,8 @@ pub(crate) struct DatasetSettings {
 const PAPER_SPLIT: [&str; 3] = ["00-03,06,07,09,10", "08", "04,05"];
 /// The simulated demo's split.
 const SIMULATED_SPLIT: [&str; 3] = ["00,01,02", "08", "04,05"];
+/// The segmenter's name for `--scores`.
+pub(crate) const EXTERNAL: &str = "external";
 
 impl Settings {
     fn from_args(a: &Args) -> Result<Settings> {
@@ -153,6 +173,16 @@ impl Settings {
         if !a.quick {
             segmenters.push("pointnet2".into());
         }
+        let external_scores = match &a.scores {
+            Some(dir) => {
+                segmenters = vec![EXTERNAL.to_string()];
+                Some(
+                    std::fs::canonicalize(dir)
+                        .with_context(|| format!("--scores {}", dir.display()))?,
+                )
+            }
+            None => None,
+        };
         let dataset = match &a.dataset {
             // Canonical, so that the links of `p2net subset` and the
             // settings mean the same from anywhere.
@@ -170,15 +200,21 @@ impl Settings {
         } else {
             PAPER_SPLIT
         };
-        // Canonical lists ("00-03" -> "00,01,02,03"), checked before any work.
+        // Canonical lists ("00-03" -> "00,01,02,03"), checked before any work;
+        // no validation sequences only for an external segmenter's scores
+        // (a base segmenter is trained with validation).
         let list = |given: &Option<String>, default: &str| -> Result<String> {
             Ok(parse_sequence_list(given.as_deref().unwrap_or(default))?.join(","))
+        };
+        let val = match &a.val {
+            Some(v) if v.trim().is_empty() && external_scores.is_some() => String::new(),
+            _ => list(&a.val, split[1])?,
         };
         let test = list(&a.test, split[2])?;
         Ok(Settings {
             seed: a.seed,
             train: list(&a.train, split[0])?,
-            val: list(&a.val, split[1])?,
+            val,
             bench_sequence: if simulated {
                 "21".into()
             } else {
@@ -186,6 +222,7 @@ impl Settings {
             },
             test,
             dataset,
+            external_scores,
             frames: simulated.then(|| a.frames.unwrap_or(frames)),
             beams: simulated.then(|| a.beams.unwrap_or(if a.paper { 64 } else { 32 })),
             azimuth_steps: simulated
@@ -200,6 +237,7 @@ impl Settings {
             p2net_epochs: a.p2net_epochs.unwrap_or(p2net_epochs),
             p2net_lr: 0.01,
             p2net_paper: a.paper,
+            oof: a.oof,
             val_stride: if a.paper { 1 } else { 2 },
             prev: 2,
             bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
@@ -207,11 +245,23 @@ impl Settings {
         })
     }
 
-    /// Train, validation and test sequences, each once.
+    /// Train, validation and test sequences, each once (the lists are
+    /// canonical, checked in [`Settings::from_args`]).
     fn all_sequences(&self) -> String {
-        parse_sequence_list(&format!("{},{},{}", self.train, self.val, self.test))
+        let lists = [&self.train, &self.val, &self.test];
+        let given: Vec<&str> = lists
+            .iter()
+            .map(|l| l.as_str())
+            .filter(|l| !l.is_empty())
+            .collect();
+        parse_sequence_list(&given.join(","))
             .map(|ids| ids.join(","))
             .unwrap_or_default()
+    }
+
+    /// Whether the segmenter is `--scores` (nothing to train or time).
+    pub(crate) fn is_external(&self, seg: &str) -> bool {
+        seg == EXTERNAL && self.external_scores.is_some()
     }
 
     pub(crate) fn simulated(&self) -> bool {
@@ -289,9 +339,10 @@ impl Step {
     }
 }
 
-/// Where the demo's files go under `--out`.
+/// Where the demo's files go under `--out` (and `--scores`, read in place).
 struct Paths {
     out: PathBuf,
+    external_scores: Option<PathBuf>,
 }
 
 impl Paths {
@@ -308,7 +359,10 @@ impl Paths {
         self.at(&format!("runs/{name}"))
     }
     fn scores(&self, seg: &str) -> PathBuf {
-        self.at(&format!("scores/{seg}"))
+        match &self.external_scores {
+            Some(dir) if seg == EXTERNAL => dir.clone(),
+            _ => self.at(&format!("scores/{seg}")),
+        }
     }
     fn bench_scores(&self, seg: &str) -> PathBuf {
         self.at(&format!("bench-scores/{seg}"))
@@ -411,6 +465,7 @@ pub fn run(args: Args) -> Result<()> {
     let st = Settings::from_args(&args)?;
     let paths = Paths {
         out: args.out.clone(),
+        external_scores: st.external_scores.clone(),
     };
     claim_out_dir(&paths.out, &st)?;
     match &st.dataset {
@@ -468,7 +523,8 @@ pub fn run(args: Args) -> Result<()> {
         figures: &figures,
         steps: &outputs.seconds,
     };
-    let markdown = report.markdown() + &ablation_section(&paths, &st.segmenters[0])?;
+    let markdown =
+        report.markdown() + &ablation_section(&paths, &st.segmenters[0], st.simulated())?;
     let mut json = report.json();
     json["ablation"] = outputs.json("ablate")?;
     atomic_write_bytes(&paths.at("report.md"), markdown.as_bytes())?;

@@ -1,20 +1,32 @@
 //! The demo's steps: which subcommands run, in which order, with which
 //! flags ([`plan`]).
 
+use std::path::Path;
+
 use anyhow::{Context, Result};
 
 use super::{DatasetSettings, Paths, Settings, Step};
 
-/// The methods every segmenter's scores are refined with; `p2net-fast` is
-/// P²Net with `--precision auto --skip auto` (AMX int8 or bf16 where the
-/// CPU has it, settled points skipped by the calibrated rule).
-pub(super) const METHODS: [&str; 4] = ["none", "temporal-vote", "p2net", "p2net-fast"];
+/// The methods every segmenter's scores are refined with: the baselines
+/// (RangeNet++'s kNN with its defaults), then P²Net; `p2net-fast` is
+/// P²Net with `--precision auto --skip auto` (int8 where the CPU has a
+/// kernel for it, settled points skipped by the calibrated rule).
+pub(super) const METHODS: [&str; 6] = [
+    "none",
+    "temporal-vote",
+    "rangenet-knn",
+    "rangenet-knn-temporal",
+    "p2net",
+    "p2net-fast",
+];
 
 /// `p2net refine` flags of a demo method.
 fn method_flags(method: &str) -> &'static [&'static str] {
     match method {
         "none" => &["--method", "none"],
         "temporal-vote" => &["--method", "temporal-vote"],
+        "rangenet-knn" => &["--method", "rangenet-knn"],
+        "rangenet-knn-temporal" => &["--method", "rangenet-knn-temporal"],
         "p2net" => &["--method", "p2net"],
         _ => &["--method", "p2net", "--precision", "auto", "--skip", "auto"],
     }
@@ -72,14 +84,19 @@ fn ablation_step(st: &Settings, p: &Paths) -> Step {
 
 /// The report's ablation section: `ablation/ablation.md` under a
 /// subheading, its plot linked from the report's directory.
-pub(super) fn ablation_section(p: &Paths, seg: &str) -> Result<String> {
+pub(super) fn ablation_section(p: &Paths, seg: &str, simulated: bool) -> Result<String> {
     let md = std::fs::read_to_string(p.at("ablation/ablation.md"))
         .context("reading the ablation's table")?;
     let body = md.split_once('\n').map_or("", |(_, rest)| rest);
     Ok(format!(
-        "\n## Ablation: P²Net variants on {seg} scores (simulated data, small budget)\n\n\
+        "\n## Ablation: P²Net variants on {seg} scores ({} data, small budget)\n\n\
          `p2net ablate` with `--hidden {ABLATION_HIDDEN}` and half the epochs above, so its \
          `paper` row is not the P²Net row of Table III.\n{}",
+        if simulated {
+            "simulated"
+        } else {
+            "the dataset's"
+        },
         body.replace("](ablation-prev.png)", "](ablation/ablation-prev.png)")
     ))
 }
@@ -140,25 +157,57 @@ fn simulate_steps(st: &Settings, p: &Paths) -> Vec<Step> {
 /// Train a segmenter, score every sequence with it, train P²Net on its
 /// scores, refine the test sequences with every method and evaluate.
 fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
+    let external = st.is_external(seg);
     let run_dir = p.run(seg);
-    let mut train = Step::new(format!("train-{seg}"), format!("train {seg}"), "train-base")
-        .arg("--arch", seg)
-        .arg("--dataset", p.data().display())
-        .arg("--train", &st.train)
-        .arg("--val", &st.val)
-        .arg("--out", run_dir.display())
-        .arg("--points", st.base_points)
-        .arg("--epochs", st.base_epochs)
-        .arg("--val-stride", st.val_stride)
-        .arg("--seed", st.seed)
-        .arg("--width", st.base_width)
-        .arg("--device", &st.device)
-        .resumes(&run_dir);
-    if seg == "pointnet2" {
-        train = train
-            .arg("--levels", st.pointnet2_levels)
-            .arg("--npoint-scale", st.pointnet2_npoint_scale);
-    }
+    let train_base = |key: String, title: String, train: &str, run_dir: &Path| {
+        let step = Step::new(key, title, "train-base")
+            .arg("--arch", seg)
+            .arg("--dataset", p.data().display())
+            .arg("--train", train)
+            .arg("--val", &st.val)
+            .arg("--out", run_dir.display())
+            .arg("--points", st.base_points)
+            .arg("--epochs", st.base_epochs)
+            .arg("--val-stride", st.val_stride)
+            .arg("--seed", st.seed)
+            .arg("--width", st.base_width)
+            .arg("--device", &st.device)
+            .resumes(run_dir);
+        if seg == "pointnet2" {
+            step.arg("--levels", st.pointnet2_levels)
+                .arg("--npoint-scale", st.pointnet2_npoint_scale)
+        } else {
+            step
+        }
+    };
+    let train = train_base(
+        format!("train-{seg}"),
+        format!("train {seg}"),
+        &st.train,
+        &run_dir,
+    );
+    // `--oof`: one more segmenter per training sequence, trained on the
+    // others; `p2net predict` scores each sequence with the first model
+    // that did not train on it (the full one for validation and test).
+    let train_ids: Vec<&str> = st.train.split(',').filter(|s| !s.is_empty()).collect();
+    let folds: Vec<(String, Step)> = if st.oof && train_ids.len() > 1 {
+        train_ids
+            .iter()
+            .map(|held| {
+                let others: Vec<&str> = train_ids.iter().copied().filter(|s| s != held).collect();
+                let dir = p.run(&format!("{seg}-without-{held}"));
+                let step = train_base(
+                    format!("train-{seg}-without-{held}"),
+                    format!("train {seg} without sequence {held} (out-of-fold scores)"),
+                    &others.join(","),
+                    &dir,
+                );
+                (dir.display().to_string(), step)
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let p2net_run = p.run(&format!("p2net-{seg}"));
     let mut train_p2net = Step::new(
         format!("train-p2net-{seg}"),
@@ -181,35 +230,48 @@ fn segmenter_steps(st: &Settings, p: &Paths, seg: &str) -> Vec<Step> {
     if st.p2net_paper {
         train_p2net = train_p2net.switch("--paper");
     }
-    let mut steps = vec![
-        train,
-        Step::new(
-            format!("predict-{seg}"),
-            format!("{seg}: scores for every point of every sequence"),
-            "predict",
-        )
-        .arg("--model", run_dir.display())
+    let mut predict = Step::new(
+        format!("predict-{seg}"),
+        format!("{seg}: scores for every point of every sequence"),
+        "predict",
+    )
+    .arg("--model", run_dir.display());
+    for (dir, _) in &folds {
+        predict = predict.arg("--model", dir);
+    }
+    let predict = predict
         .arg("--dataset", p.data().display())
         .arg("--sequences", st.all_sequences())
         .arg("--out", p.scores(seg).display())
-        .arg("--device", &st.device),
-        train_p2net,
-        Step::new(
-            format!("calibrate-p2net-{seg}"),
-            format!(
-                "P²Net on {seg} scores: int8 ranges and the skip rule on the validation sequence"
-            ),
-            "calibrate",
-        )
-        .arg("--model", p2net_run.display())
-        .arg("--dataset", p.data().display())
-        .arg("--scores", p.scores(seg).display())
-        .arg("--frame-stride", st.val_stride)
-        .switch("--json"),
-    ];
+        .arg("--device", &st.device);
+    let mut calibrate = Step::new(
+        format!("calibrate-p2net-{seg}"),
+        format!("P²Net on {seg} scores: int8 ranges and the skip rule on the validation sequence"),
+        "calibrate",
+    )
+    .arg("--model", p2net_run.display())
+    .arg("--dataset", p.data().display())
+    .arg("--scores", p.scores(seg).display())
+    .arg("--frame-stride", st.val_stride)
+    .switch("--json");
+    if st.val.is_empty() {
+        // Without validation sequences the calibration (int8 ranges, the
+        // skip rule) is measured on the training ones.
+        calibrate = calibrate.arg("--sequences", &st.train);
+    }
+    let mut steps = if external {
+        vec![train_p2net, calibrate]
+    } else {
+        let mut steps = vec![train];
+        steps.extend(folds.into_iter().map(|(_, step)| step));
+        steps.extend([predict, train_p2net, calibrate]);
+        steps
+    };
     if st.simulated() {
+        // After the segmenter's scores (`predict`), before P²Net's training.
+        let at = steps.len() - 2;
         steps.insert(
-            2,
+            at,
             Step::new(
                 format!("bench-predict-{seg}"),
                 format!("{seg}: scores of the 64-beam timing sequence"),
@@ -329,7 +391,7 @@ fn bench_step(st: &Settings, p: &Paths) -> Step {
     if !st.simulated() {
         step = step.arg("--frames", st.bench_frames);
     }
-    for seg in &st.segmenters {
+    for seg in st.segmenters.iter().filter(|s| !st.is_external(s)) {
         step = step.arg("--segmenter", p.run(seg).display());
     }
     step

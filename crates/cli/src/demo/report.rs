@@ -204,13 +204,26 @@ impl Report<'_> {
         md.push_str(&format!(
             "## Results (Table III analogue)\n\nOfficial SemanticKITTI metric on the test sequences {} \
              ({} frames each), IoU in percent. `none` is the segmenter's own argmax; `temporal-vote` averages each \
-             point's scores with its nearest neighbours' in the previous {} frames; `p2net` is the trained P²Net \
+             point's scores with its nearest neighbours' in the previous {} frames; `rangenet-knn` is RangeNet++'s kNN \
+             post-processing (its defaults), `rangenet-knn-temporal` the same voting with the previous frames too; \
+             `p2net` is the trained P²Net \
              (float32) trained on the scores named in the third column (the paper's cross-segmenter rows have the \
              other segmenter there); `p2net-fast` the same network with `--precision auto --skip auto`: {}.\n\n",
             st.test, frames, st.prev, self.fast_description()
         ));
         md.push_str(&self.results_table());
-        md.push_str(&self.paper_tables());
+        if let Some(dir) = &st.external_scores {
+            md.push_str(&format!(
+                "\nThe segmenter `{}` is the scores in `{}` (an external segmenter: nothing here trained it). \
+                 Read its README for what it is and what it was trained on; a refiner trained on the scores of \
+                 frames the segmenter was trained on sees it more confident and more often right than on new \
+                 frames (docs/strong-segmenters.md).\n",
+                super::EXTERNAL,
+                dir.display()
+            ));
+        } else {
+            md.push_str(&self.paper_tables());
+        }
         let timed_on = if st.simulated() {
             "a simulated 64-beam, 2048-step sequence".to_string()
         } else {
@@ -256,15 +269,34 @@ impl Report<'_> {
         };
         md.push_str(&format!(
             "## Settings\n\n```json\n{}\n```\n\n{sensor}\
-             Base segmenters: width x{}, {} points per step, {} epochs. P²Net: {}, {} points per step, \
+             {}P²Net: {}, {} points per step, \
              {} epochs, lr {} x 0.9^epoch. The paper's sizes are `p2net demo --paper`.\n\n## Wall time of each step\n\n\
              | step | s |\n|---|---:|\n",
             serde_json::to_string_pretty(st).unwrap_or_default(),
-            st.base_width, st.base_points, st.base_epochs,
+            if st.external_scores.is_some() {
+                "The segmenter's scores are external. ".to_string()
+            } else {
+                format!(
+                    "Base segmenters: width x{}, {} points per step, {} epochs{}. ",
+                    st.base_width,
+                    st.base_points,
+                    st.base_epochs,
+                    if st.oof {
+                        "; the training sequences' scores are out-of-fold (`--oof`: each scored by a \
+                         segmenter trained without it)"
+                    } else {
+                        ""
+                    }
+                )
+            },
             if st.p2net_paper {
                 "the paper's network (`p2net train --paper`)"
+            } else if st.val.is_empty() {
+                "the recommended refiner (`p2net train`'s defaults without validation: pool head, hidden 64,64, \
+                 8 spatial neighbours)"
             } else {
-                "the recommended refiner (`p2net train`'s defaults: pool head, hidden 64,64, 8 spatial neighbours)"
+                "the recommended refiner (`p2net train`'s defaults: pool-residual head, its correction weighted \
+                 on the validation sequences, hidden 64,64, 8 spatial neighbours)"
             },
             st.p2net_points,
             st.p2net_epochs, st.p2net_lr
