@@ -107,6 +107,21 @@ fn positive_up_to(s: &str, hi: f64) -> Result<f64, String> {
     }
 }
 
+/// `--method`: the refiner's methods by name, each described in `--help`.
+pub fn method_parser() -> impl clap::builder::TypedValueParser<Value = p2net_refiner::Method> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    use p2net_refiner::Method;
+    PossibleValuesParser::new(
+        Method::ALL.map(|m| PossibleValue::new(m.name()).help(m.description())),
+    )
+    .map(|name| name.parse::<Method>().expect("one of Method::ALL's names"))
+}
+
+/// `--weights best|last`.
+pub fn which(s: &str) -> Result<p2net_models::Which, String> {
+    s.parse()
+}
+
 /// An integer >= 1: points, epochs, frames, batch size, stride, threads.
 pub fn count(s: &str) -> Result<usize, String> {
     let v = parse_int(s)?;

@@ -166,14 +166,12 @@ fn network_stages(
         }));
     }
     if let Some(run) = &args.model {
-        let device = p2net_models::device_from_name(&args.device)?;
         let load = |options: &InferenceOptions| {
             load_inference(
                 run,
                 p2net_models::Which::Best,
                 config.num_classes(),
                 &config.fingerprint(),
-                &device,
                 options,
             )
             .with_context(|| format!("--model {}", run.display()))
@@ -230,13 +228,11 @@ fn fast_report(args: &Args, config: &LabelConfig, seen: &Agreement) -> Result<Op
     if options == InferenceOptions::default() {
         return Ok(None);
     }
-    let device = p2net_models::device_from_name(&args.device)?;
     let (_, net) = load_inference(
         run,
         p2net_models::Which::Best,
         config.num_classes(),
         &config.fingerprint(),
-        &device,
         &options,
     )?;
     let points = seen.points.max(1) as f64;

@@ -21,14 +21,6 @@ pub enum Dtype {
     F32,
 }
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Weights {
-    /// Best validation mIoU
-    Best,
-    /// Last finished epoch
-    Last,
-}
-
 #[derive(clap::Args)]
 pub struct Args {
     /// Run directory of `p2net train-base`. Given several times: each
@@ -48,8 +40,9 @@ pub struct Args {
     /// Score file precision
     #[arg(long, value_enum, default_value = "f16")]
     pub dtype: Dtype,
-    #[arg(long, value_enum, default_value = "best")]
-    pub weights: Weights,
+    /// Which weights of the run: best (validation mIoU) or last (epoch)
+    #[arg(long, default_value = "best", value_parser = args::which)]
+    pub weights: Which,
     /// Points the network takes per frame [default: the training --points]
     #[arg(long, value_name = "N", value_parser = args::count)]
     pub points: Option<usize>,
@@ -70,10 +63,7 @@ pub fn run(args: Args) -> Result<()> {
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
     let ids = args.shard.sequences(&args.sequences)?;
     let device = device_from_name(&args.device)?;
-    let which = match args.weights {
-        Weights::Best => Which::Best,
-        Weights::Last => Which::Last,
-    };
+    let which = args.weights;
     let mut segs = Vec::new();
     for model in &args.model {
         let mut seg = Segmenter::load(model, which, &labels, &device)

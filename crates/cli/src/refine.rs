@@ -10,60 +10,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use p2net_kitti::{
-    Dataset, LabelConfig, ScoreDtype, Sequence, SequencePoses, frame_file_name, semantic_id,
-    write_labels, write_scores,
-};
+use p2net_kitti::{Dataset, LabelConfig, ScoreDtype, frame_file_name, write_labels, write_scores};
 use p2net_metrics::ConfusionMatrix;
-use p2net_models::{FoldedNet, InferenceOptions, Precision, SkipMode, Which};
-use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
-use p2net_temporal::{DEFAULT_PREV, RangeProjection, RangenetKnn, load_frame};
+use p2net_models::{InferenceOptions, Precision, SkipMode, Which};
+use p2net_refiner::{Method, Refiner, RefinerOptions, refine_sequence};
+use p2net_temporal::{DEFAULT_PREV, RangeProjection, RangenetKnn};
 
 use crate::common::{ConfigArg, ShardArg, progress};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Method {
-    /// The segmenter's own scores, unchanged
-    None,
-    /// Scores averaged with the nearest neighbours' in the previous frames
-    TemporalVote,
-    /// Single-frame 3D kNN vote (RangeNet++-style post-processing)
-    KnnVote,
-    /// The RangeNet++ kNN post-processing (range-image window vote; --knn, --search, --sigma, --cutoff)
-    RangenetKnn,
-    /// The RangeNet++ kNN vote, the aligned previous frames (--prev) voting too
-    RangenetKnnTemporal,
-    /// The trained P²Net (--model)
-    P2net,
-}
-
-impl From<Method> for p2net_refiner::Method {
-    fn from(m: Method) -> Self {
-        match m {
-            Method::None => p2net_refiner::Method::None,
-            Method::TemporalVote => p2net_refiner::Method::TemporalVote,
-            Method::KnnVote => p2net_refiner::Method::KnnVote,
-            Method::RangenetKnn => p2net_refiner::Method::RangenetKnn,
-            Method::RangenetKnnTemporal => p2net_refiner::Method::RangenetKnnTemporal,
-            Method::P2net => p2net_refiner::Method::P2net,
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum WhichArg {
-    Best,
-    Last,
-}
-
-impl From<WhichArg> for Which {
-    fn from(w: WhichArg) -> Which {
-        match w {
-            WhichArg::Best => Which::Best,
-            WhichArg::Last => Which::Last,
-        }
-    }
-}
 
 /// `--precision` and `--skip`, shared by `refine` and `bench`.
 #[derive(clap::Args, Debug, Clone, Copy)]
@@ -179,26 +132,23 @@ pub struct Args {
     /// Output root: OUT/sequences/XX/predictions/NNNNNN.label (raw ids)
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    #[arg(long, value_enum, default_value_t = Method::P2net)]
+    #[arg(long, default_value = "p2net", value_parser = args::method_parser())]
     pub method: Method,
     /// Also write the refined probabilities, OUT/sequences/XX/scores/NNNNNN.npy (float32)
     #[arg(long)]
     pub write_scores: bool,
-    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    /// cpu: refining runs on the host (`p2net info --cpu` shows its SIMD tier)
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Which weights of the run
-    #[arg(long, value_enum, default_value_t = WhichArg::Best)]
-    pub weights: WhichArg,
+    #[arg(long, default_value = "best", value_parser = args::which)]
+    pub weights: Which,
     /// Previous frames for temporal-vote and rangenet-knn-temporal (P²Net uses its model's K)
     #[arg(long, value_name = "K", default_value_t = DEFAULT_PREV, value_parser = args::prev_frames)]
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out
     #[arg(long, value_name = "M", default_value_t = 0.5, value_parser = args::distance)]
     pub max_dist: f32,
-    /// Points per network batch (burn-tensor path, e.g. CUDA)
-    #[arg(long, value_name = "N", default_value_t = FoldedNet::DEFAULT_BATCH_ROWS, value_parser = args::count)]
-    pub batch: usize,
     #[command(flatten)]
     pub fast: FastArgs,
     #[command(flatten)]
@@ -212,51 +162,7 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Ground-truth train ids of a frame.
-pub(crate) fn ground_truth(
-    seq: &Sequence,
-    frame: u32,
-    n: usize,
-    map: &p2net_kitti::RawToTrain,
-) -> Result<Vec<u32>> {
-    let raw = seq.read_labels(frame, n)?;
-    Ok(raw
-        .iter()
-        .map(|&l| map.get(semantic_id(l)).unwrap_or(0))
-        .collect())
-}
-
-/// Checks that a sequence can be worked on (poses, a first score file of
-/// the right q) before any work starts.
-pub(crate) fn preflight(
-    ds: &Dataset,
-    scores: &Dataset,
-    id: &str,
-    q: usize,
-    need_labels: bool,
-) -> Result<(Sequence, SequencePoses)> {
-    let seq = ds.sequence(id)?;
-    if seq.frames.is_empty() {
-        bail!("sequence {id}: no scans in {}", seq.dir.display());
-    }
-    if need_labels && !seq.has_labels() {
-        bail!("sequence {id}: no labels/ in {}", seq.dir.display());
-    }
-    let poses = seq
-        .poses()
-        .with_context(|| format!("sequence {id}: poses and calibration"))?;
-    let last = *seq.frames.last().unwrap() as usize;
-    if poses.len() <= last {
-        bail!(
-            "sequence {id}: {} poses in {}, but scans up to frame {last}",
-            poses.len(),
-            seq.poses_path().display()
-        );
-    }
-    load_frame(&seq, Some(scores), seq.frames[0], q)
-        .with_context(|| format!("sequence {id}: scores"))?;
-    Ok((seq, poses))
-}
+use p2net_refiner::{ground_truth, preflight};
 
 fn out_path(out: &Path, seq: &str, sub: &str, frame: u32, ext: &str) -> PathBuf {
     out.join("sequences")
@@ -285,12 +191,11 @@ pub fn run(args: Args) -> Result<()> {
     }
     let options = RefinerOptions {
         rangenet,
-        method: args.method.into(),
+        method: args.method,
         device: args.device.clone(),
-        weights: args.weights.into(),
+        weights: args.weights,
         prev: args.prev,
         max_dist: args.max_dist,
-        batch: args.batch,
         fast: args.fast.options(),
         config: config.clone(),
         ..RefinerOptions::default()
@@ -357,9 +262,7 @@ pub fn run(args: Args) -> Result<()> {
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     let report = with_gt.then(|| conf.report(&ignore));
-    let method = clap::ValueEnum::to_possible_value(&args.method)
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default();
+    let method = args.method.name();
     if args.json {
         let v = serde_json::json!({
             "method": method,

@@ -15,7 +15,7 @@ use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
 use p2net_temporal::{FeatureLayout, features_for_frame};
 
 use crate::common::{ConfigArg, LayoutArgs, TrainProgress, epoch_reports_json};
-use crate::refine::{ground_truth, preflight};
+use p2net_refiner::{ground_truth, preflight};
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -118,7 +118,6 @@ fn bad_numbers_are_refused_naming_flag_and_range() {
         (&base, "--epochs", "0", count),
         (&refine, "--max-dist", "0", positive),
         (&refine, "--max-dist", "-0.5", positive),
-        (&refine, "--batch", "0", count),
         (&refine, "--prev", "17", "1..=16"),
         (&predict, "--points", "0", count),
         (&simulate, "--frames", "0", "1..=20000"),

@@ -1,10 +1,12 @@
 //! P²Net inference on a 120k-point frame (the paper's network, q = 20,
 //! K = 2, folded, fp32), beside the machine's burn matmul rate measured in
-//! the same run; the fused host path (default on the CPU) and the
-//! burn-tensor path (used on GPUs). `cargo bench -p p2net-models --bench inference`.
+//! the same run; the fused host path (p2net-infer's) and, as the reference,
+//! burn's own forward of the unfolded network on the same CPU.
+//! `cargo bench -p p2net-models --bench inference`.
 
 use std::time::{Duration, Instant};
 
+use burn::module::Module;
 use burn::tensor::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
 use p2net_models::{NetConfig, P2Net, measure_matmul_gflops};
@@ -14,9 +16,8 @@ const N: usize = 120_000;
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
     let config = NetConfig::paper(20, 2);
-    let net = P2Net::new(&config, &device, 0)
-        .unwrap()
-        .fold(&config, &device);
+    let net_module = P2Net::new(&config, &device, 0).unwrap();
+    let net = net_module.fold(&config);
     let cols = config.input_dim();
     let features: Vec<f32> = (0..N * cols)
         .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
@@ -29,17 +30,32 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("p2net");
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(15));
-    for (name, net) in [
-        ("host_path", net.clone()),
-        ("burn_path", net.clone().with_host_path(false)),
-    ] {
-        group.bench_function(format!("infer_120k_{name}"), |b| {
-            b.iter(|| net.predict_proba(&features, N, cols).unwrap())
-        });
+    let unfolded = net_module.valid();
+    let x = burn::tensor::Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(features.clone(), [N, cols]),
+        &device,
+    );
+    let runs: [(&str, Box<dyn Fn()>); 2] = [
+        (
+            "host_path",
+            Box::new(|| {
+                net.predict_proba(&features, N, cols).unwrap();
+            }),
+        ),
+        (
+            "burn_unfolded",
+            Box::new(|| {
+                let _ =
+                    burn::tensor::activation::softmax(unfolded.forward(x.clone()), 1).into_data();
+            }),
+        ),
+    ];
+    for (name, run) in &runs {
+        group.bench_function(format!("infer_120k_{name}"), |b| b.iter(run));
         let t = Instant::now();
         let reps = 3;
         for _ in 0..reps {
-            let _ = net.predict_proba(&features, N, cols).unwrap();
+            run();
         }
         let s = t.elapsed().as_secs_f64() / reps as f64;
         eprintln!(

@@ -25,9 +25,7 @@ fn nets(name: &str, hidden: Option<Vec<usize>>) -> Vec<(String, Forward, u64)> {
     if let Some(h) = hidden {
         config.hidden = h;
     }
-    let fp32 = P2Net::new(&config, &device, 0)
-        .unwrap()
-        .fold(&config, &device);
+    let fp32 = P2Net::new(&config, &device, 0).unwrap().fold(&config);
     let cols = config.input_dim();
     let features: Vec<f32> = (0..N * cols)
         .map(|i| ((i * 7919) % 1000) as f32 / 1000.0)

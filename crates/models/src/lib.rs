@@ -1,18 +1,13 @@
-//! p2net-models: the P²Net network (burn 0.22), its folded inference form,
-//! training with checkpoints, and run directories.
+//! p2net-models: the P²Net network in burn 0.22 and its training with
+//! checkpoints, the base segmenters, on top of the burn-free inference
+//! crate `p2net-infer` (re-exported: folded and quantised networks, run
+//! configs, loading a run).
 //!
 //! - [`NetConfig`] / [`P2Net`]: the per-point MLP `(F, 128, 1024, 512, 256,
 //!   128, q)`, BatchNorm + ReLU after every layer but the last,
 //!   `F = K * (q + 5) + q + 1`.
-//! - [`FoldedNet`]: the eval form, BatchNorm folded into the preceding
-//!   Linear; takes a plain row-major `n x F` `&[f32]`, gives softmax
-//!   probabilities (`n x q`) without autodiff. On the CPU (burn flex) it
-//!   runs a fused host path: 256-row blocks spread over the rayon threads,
-//!   each block taken through all layers while it stays in L2, one
-//!   single-threaded gemm per layer into a buffer pre-filled with the bias,
-//!   ReLU in place (the same gemm kernels burn flex uses, without its
-//!   separate bias and ReLU passes over memory). On other devices (CUDA) it
-//!   runs burn tensors in batches of [`FoldedNet::batch_rows`] points.
+//! - [`FoldedNet`] (from `p2net-infer`): the eval form; [`P2Net::fold`]
+//!   makes it from a trained network on the host.
 //! - [`engine`]: the one training engine of every network here (Adam,
 //!   per-epoch learning-rate decay and validation, run directory, resume,
 //!   producer thread, warm-up estimate, points/s and matmul fraction); a
@@ -33,50 +28,26 @@
 //! - [`load_model`]: a trained run directory back as a [`FoldedNet`], with the
 //!   label-config / q checks.
 //!
-//! Devices: [`device_from_name`] (`cpu` = burn flex; `cuda` with this crate's
-//! `cuda` feature).
+//! Devices (training): [`device_from_name`] (`cpu` = burn flex; `cuda`
+//! with this crate's `cuda` feature). Inference runs on the host.
 
-mod amx;
-mod augment;
+mod device;
 pub mod engine;
-mod error;
-mod fast;
-mod head;
-mod infer;
+mod frame;
 pub mod layers;
 mod mlp_step;
 mod net;
-mod quant;
-mod run;
 pub mod segmenters;
-mod skip;
-mod softmax;
 mod train;
 
-pub use augment::ScoreAugment;
-pub use engine::rundir::{
-    BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, RunConfig, TrainSettings,
-    Which, inverse_sqrt_weights,
-};
+pub use device::{device_from_name, measure_matmul_gflops};
 pub use engine::{
     EpochReport, Estimate, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary,
 };
-pub use error::{ModelError, Result};
-pub use fast::{
-    CALIBRATION_FILE, Calibration, InferenceNet, InferenceOptions, Precision, Refinement,
-    SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
-};
-pub use head::{PRIOR_FLOOR, ScoreHead};
-pub use infer::{FoldedLayer, FoldedNet, device_from_name, measure_matmul_gflops};
-pub use net::{Head, NetConfig, P2Net};
-pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
-pub use run::{load_model, load_run_config};
-pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};
+pub use net::P2Net;
+/// The burn-free inference side, re-exported (see [`p2net_infer`]).
+pub use p2net_infer::*;
 pub use train::{FrameSource, TrainFrame, train};
-
-/// The version of this crate (the workspace version of p2net), written into
-/// every run's `config.json`.
-pub const P2NET_VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// Re-exported so that callers can name devices without depending on burn.
 pub use burn::tensor::Device;

@@ -19,8 +19,8 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
+use crate::frame::TrainFrame;
 use crate::net::{P2Net, host};
-use crate::train::TrainFrame;
 
 /// Rows per work item of the element-wise passes.
 const ROWS: usize = 256;
@@ -448,7 +448,7 @@ pub(crate) fn step(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::net::{Head, NetConfig};
+    use crate::{Head, NetConfig};
     use burn::nn::loss::CrossEntropyLossConfig;
     use burn::tensor::Int;
     use rand::{Rng, SeedableRng};
@@ -577,7 +577,7 @@ mod tests {
         // The log scores of a feature column group, as a constant tensor.
         let log_scores = |column: usize| {
             let mut p = vec![0.0f32; n * 5];
-            crate::head::ScoreHead::Residual { column }.logits_in_place(
+            crate::ScoreHead::Residual { column }.logits_in_place(
                 &mut p,
                 5,
                 &batch.features,
@@ -595,9 +595,9 @@ mod tests {
             }
         }
         h = match &batch.head {
-            crate::head::ScoreHead::Direct => h,
-            crate::head::ScoreHead::Residual { column } => h.add(log_scores(*column)),
-            crate::head::ScoreHead::Pool {
+            crate::ScoreHead::Direct => h,
+            crate::ScoreHead::Residual { column } => h.add(log_scores(*column)),
+            crate::ScoreHead::Pool {
                 columns,
                 own,
                 correction,

@@ -61,14 +61,8 @@ impl TrainSource<TrainFrame> for Random {
 #[test]
 fn old_p2net_run_loads_and_resumes_on_the_engine() {
     let labels = LabelConfig::semantic_kitti();
-    let (config, net) = load_model(
-        &old_run("p2net"),
-        Which::Best,
-        20,
-        &labels.fingerprint(),
-        &Device::flex(),
-    )
-    .unwrap();
+    let (config, net) =
+        load_model(&old_run("p2net"), Which::Best, 20, &labels.fingerprint()).unwrap();
     assert_eq!(config.net.hidden, vec![8, 8]);
     // Settings the old config lacks take their defaults.
     assert_eq!(config.train.frames_per_step, 1);

@@ -125,7 +125,7 @@ fn folded_matches_unfolded() {
     );
     let unfolded_logits = to_host(eval.forward(x.clone()));
     let unfolded_probs = to_host(burn::tensor::activation::softmax(eval.forward(x), 1));
-    let folded = net.fold(&config, &plain).with_batch_rows(256);
+    let folded = net.fold(&config);
     let logits = folded.predict_logits(&feats, n, 71).unwrap();
     let probs = folded.predict_proba(&feats, n, 71).unwrap();
     let scale = unfolded_logits.iter().fold(1.0f32, |m, v| m.max(v.abs()));
@@ -140,13 +140,6 @@ fn folded_matches_unfolded() {
     let reference = folded.predict_logits_reference(&feats[..50 * 71], 50);
     let dr = max_abs_diff(&logits[..50 * 20], &reference);
     assert!(dr <= 1e-5 * scale, "reference differs by {dr}");
-    // The burn-tensor path (used on GPUs) agrees with the fused host path.
-    assert!(folded.uses_host_path());
-    let burn_path = folded.clone().with_host_path(false);
-    let burn_probs = burn_path.predict_proba(&feats, n, 71).unwrap();
-    let db = max_abs_diff(&probs, &burn_probs);
-    println!("host path vs burn path: max |prob diff| {db:e}");
-    assert!(db <= 1e-5, "host and burn paths differ by {db}");
     for row in probs.chunks(20) {
         let s: f32 = row.iter().sum();
         assert!((s - 1.0).abs() < 1e-5);
@@ -173,7 +166,7 @@ fn wrong_feature_width_is_refused() {
     };
     let net = P2Net::new(&config, &Device::flex(), 0)
         .unwrap()
-        .fold(&config, &Device::flex());
+        .fold(&config);
     let err = net.predict_proba(&[0.0; 20], 2, 10).unwrap_err();
     assert!(err.to_string().contains("columns"), "{err}");
 }
@@ -367,45 +360,24 @@ fn toy_training_fits_and_round_trips() {
     assert_eq!(cfg, config);
 
     // last.safetensors reproduces the last epoch's outputs exactly.
-    let (_, net) = load_model(
-        dir.path(),
-        Which::Last,
-        Q,
-        "toy-fingerprint",
-        &Device::flex(),
-    )
-    .unwrap();
+    let (_, net) = load_model(dir.path(), Which::Last, Q, "toy-fingerprint").unwrap();
     let probs = net.predict_proba(&val.features, val.n, val.cols).unwrap();
     assert_eq!(&probs, seen.borrow().last().unwrap());
     // best.safetensors is the best epoch's.
     let best = summary.best_epoch.unwrap();
-    let (_, net) = load_model(
-        dir.path(),
-        Which::Best,
-        Q,
-        "toy-fingerprint",
-        &Device::flex(),
-    )
-    .unwrap();
+    let (_, net) = load_model(dir.path(), Which::Best, Q, "toy-fingerprint").unwrap();
     let probs = net.predict_proba(&val.features, val.n, val.cols).unwrap();
     assert_eq!(&probs, &seen.borrow()[best]);
 
     // A model from another label config or q is refused, naming the file.
-    let err = load_model(dir.path(), Which::Last, Q, "other", &Device::flex()).unwrap_err();
+    let err = load_model(dir.path(), Which::Last, Q, "other").unwrap_err();
     assert!(matches!(err, ModelError::Mismatch { .. }), "{err}");
     let msg = err.to_string();
     assert!(
         msg.contains("config.json") && msg.contains("fingerprint"),
         "{msg}"
     );
-    let err = load_model(
-        dir.path(),
-        Which::Last,
-        20,
-        "toy-fingerprint",
-        &Device::flex(),
-    )
-    .unwrap_err();
+    let err = load_model(dir.path(), Which::Last, 20, "toy-fingerprint").unwrap_err();
     assert!(err.to_string().contains("q (number of classes)"), "{err}");
 
     // A second fresh run into the same directory is refused.
@@ -571,7 +543,7 @@ fn correction_weight_scales_the_correction_alone() {
         .collect();
     let logits = |net: &P2Net, w: f32| {
         net.with_correction_weight(&config, w)
-            .fold(&config, &device)
+            .fold(&config)
             .predict_logits(&x, n, cols)
             .unwrap()
     };

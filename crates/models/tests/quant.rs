@@ -49,9 +49,7 @@ fn net(q: usize, k: usize, hidden: &[usize], seed: u64) -> FoldedNet {
         spatial: 0,
         head: Head::Direct,
     };
-    P2Net::new(&config, &device, seed)
-        .unwrap()
-        .fold(&config, &device)
+    P2Net::new(&config, &device, seed).unwrap().fold(&config)
 }
 
 fn argmax(row: &[f32]) -> usize {
@@ -475,7 +473,7 @@ fn near_ties_are_rerun_in_bf16_and_only_they() {
         let last = layers.last_mut().unwrap();
         last.weight.iter_mut().for_each(|w| *w *= 100.0);
         last.bias.fill(0.0);
-        FoldedNet::new(layers, &Device::flex())
+        FoldedNet::new(layers)
     };
     let n = 900;
     let cols = fp32.input_dim();

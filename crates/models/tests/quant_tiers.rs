@@ -8,7 +8,6 @@
 //! AMX adds its first layer's bf16 sums in another order: it is compared
 //! within a tolerance in `quant.rs`, not here.
 
-use burn::tensor::Device;
 use p2net_cpu::{CpuTier, tier_or_skip};
 use p2net_models::{ActivationRanges, FoldedLayer, FoldedNet, Kernel, QuantNet, Reduced};
 use rand::{Rng, SeedableRng};
@@ -31,7 +30,7 @@ fn net(widths: &[usize], seed: u64) -> FoldedNet {
             }
         })
         .collect();
-    FoldedNet::new(layers, &Device::flex())
+    FoldedNet::new(layers)
 }
 
 fn features(n: usize, cols: usize, seed: u64) -> Vec<f32> {

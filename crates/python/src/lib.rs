@@ -144,6 +144,13 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
     }
 }
 
+/// `weights="best"` or `"last"`.
+fn which(weights: &str) -> PyResult<p2net_infer::Which> {
+    weights
+        .parse()
+        .map_err(|e| value_error(format!("weights: {e}")))
+}
+
 fn label_config(config: Option<PathBuf>) -> PyResult<LabelConfig> {
     match config {
         Some(p) => LabelConfig::from_path(&p).map_err(kitti_error),
@@ -214,7 +221,7 @@ impl PyRefiner {
         skip: &str,
     ) -> PyResult<PyRefiner> {
         let method: Method = method.parse().map_err(refiner_error)?;
-        let fast = p2net_models::InferenceOptions {
+        let fast = p2net_infer::InferenceOptions {
             precision: precision
                 .parse()
                 .map_err(|e| value_error(format!("precision: {e}")))?,
@@ -222,15 +229,7 @@ impl PyRefiner {
                 .parse()
                 .map_err(|e| value_error(format!("skip: {e}")))?,
         };
-        let weights = match weights {
-            "best" => p2net_models::Which::Best,
-            "last" => p2net_models::Which::Last,
-            w => {
-                return Err(value_error(format!(
-                    "weights: {w:?} is neither \"best\" nor \"last\""
-                )));
-            }
-        };
+        let weights = which(weights)?;
         let options = RefinerOptions {
             method,
             device: device.to_string(),
@@ -535,6 +534,39 @@ fn evaluate<'py>(
     Ok(out)
 }
 
+/// Calibrates a trained run for ``precision="int8"`` / ``skip="auto"`` on
+/// labelled sequences (``p2net calibrate``): writes ``RUN/calibration.json``
+/// and returns it as a dict. ``sequences=None``: the run's validation ones.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (run_dir, dataset, scores, sequences=None, weights="best", frame_stride=1, tolerance=0.1, min_agreement=0.998, config=None))]
+fn calibrate<'py>(
+    py: Python<'py>,
+    run_dir: PathBuf,
+    dataset: PathBuf,
+    scores: PathBuf,
+    sequences: Option<Vec<String>>,
+    weights: &str,
+    frame_stride: usize,
+    tolerance: f64,
+    min_agreement: f64,
+    config: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let options = p2net_refiner::CalibrateOptions {
+        weights: which(weights)?,
+        sequences,
+        frame_stride,
+        tolerance,
+        min_agreement,
+        config: label_config(config)?,
+    };
+    let done = py
+        .detach(|| p2net_refiner::calibrate(&run_dir, &dataset, &scores, &options, &mut |_, _| {}))
+        .map_err(refiner_error)?;
+    let text = serde_json::to_string(&done.calibration).map_err(value_error)?;
+    py.import("json")?.call_method1("loads", (text,))
+}
+
 #[pymodule]
 fn _p2net(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyRefiner>()?;
@@ -547,6 +579,7 @@ fn _p2net(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_poses, m)?)?;
     m.add_function(wrap_pyfunction!(read_calib, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

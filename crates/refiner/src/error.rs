@@ -1,6 +1,6 @@
 //! [`RefinerError`]: what can go wrong, each error naming the frame.
 
-use p2net_models::ModelError;
+use p2net_infer::ModelError;
 use p2net_temporal::TemporalError;
 
 use crate::Method;
@@ -12,6 +12,8 @@ pub enum RefinerError {
     NeedsModel(Method),
     #[error("{what}: {msg}")]
     Option { what: String, msg: String },
+    #[error("sequence {id}: {msg}")]
+    Sequence { id: String, msg: String },
     #[error("{what}: the frame has no points; refining needs at least one")]
     EmptyFrame { what: String },
     #[error("{what}: {got} classes per point, but the label config has {expected} train ids")]

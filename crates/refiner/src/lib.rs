@@ -28,6 +28,7 @@
 //! # Ok::<(), p2net_refiner::RefinerError>(())
 //! ```
 
+mod calibrate;
 mod error;
 mod pose;
 mod sequence;
@@ -36,18 +37,17 @@ use std::path::Path;
 use std::sync::Arc;
 
 use glam::DMat4;
+use p2net_infer::{FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, load_inference};
 use p2net_kitti::{LabelConfig, Scan, Scores};
-use p2net_models::{
-    FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, device_from_name, load_inference,
-};
 use p2net_temporal::{
     CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, RangenetKnn,
     RangenetKnnStream, knn_vote, rangenet_knn,
 };
 
+pub use calibrate::{CalibrateOptions, Calibrated, calibrate};
 pub use error::{RefinerError, Result};
 pub use pose::{check_rigid, world_from_velo_kitti};
-pub use sequence::{SequenceFrame, prepare_sequence, refine_sequence};
+pub use sequence::{SequenceFrame, ground_truth, preflight, prepare_sequence, refine_sequence};
 
 /// How the scores are refined; the same choice as `p2net refine --method`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -77,6 +77,25 @@ impl Method {
         Method::RangenetKnnTemporal,
         Method::P2net,
     ];
+
+    /// What the method does, in one line (`p2net refine --help`).
+    pub fn description(self) -> &'static str {
+        match self {
+            Method::None => "The segmenter's own scores, unchanged",
+            Method::TemporalVote => {
+                "Scores averaged with the nearest neighbours' in the previous frames"
+            }
+            Method::KnnVote => "Single-frame 3D kNN vote (RangeNet++-style post-processing)",
+            Method::RangenetKnn => {
+                "The RangeNet++ kNN post-processing (range-image window vote; --knn, --search, \
+                 --sigma, --cutoff)"
+            }
+            Method::RangenetKnnTemporal => {
+                "The RangeNet++ kNN vote, the aligned previous frames (--prev) voting too"
+            }
+            Method::P2net => "The trained P²Net (--model)",
+        }
+    }
 
     /// The name on the command line (`temporal-vote`, ...).
     pub fn name(self) -> &'static str {
@@ -118,7 +137,8 @@ impl std::str::FromStr for Method {
 #[derive(Clone, Debug)]
 pub struct RefinerOptions {
     pub method: Method,
-    /// `cpu` (burn flex) or `cuda` (needs the `cuda` feature).
+    /// `cpu`: refining runs on the host (its SIMD tier from `p2net-cpu`);
+    /// any other device is refused with a clear error.
     pub device: String,
     /// Which weights of the run directory (P²Net).
     pub weights: Which,
@@ -127,8 +147,6 @@ pub struct RefinerOptions {
     pub prev: usize,
     /// temporal-vote: neighbours farther than this (metres) are left out.
     pub max_dist: f32,
-    /// Points per network batch (devices other than the CPU).
-    pub batch: usize,
     /// P²Net's precision and skip rule (`--precision`, `--skip`).
     pub fast: InferenceOptions,
     /// knn-vote's neighbours, cut-off and vote.
@@ -149,7 +167,6 @@ impl Default for RefinerOptions {
             weights: Which::Best,
             prev: DEFAULT_PREV,
             max_dist: 0.5,
-            batch: FoldedNet::DEFAULT_BATCH_ROWS,
             fast: InferenceOptions::default(),
             knn: KnnVote::default(),
             rangenet: RangenetKnn::default(),
@@ -330,7 +347,6 @@ impl Refiner {
             });
         }
         let k = layout.prev;
-        let batch = options.batch;
         let mut refiner = Refiner::build(
             RefinerOptions {
                 method: Method::P2net,
@@ -340,9 +356,7 @@ impl Refiner {
         )?;
         refiner.k = k;
         refiner.layout = layout;
-        refiner.scorer.net = Some(Arc::new(
-            InferenceNet::from_fp32(net, k).with_batch_rows(batch),
-        ));
+        refiner.scorer.net = Some(Arc::new(InferenceNet::from_fp32(net, k)));
         refiner.reset();
         Ok(refiner)
     }
@@ -378,7 +392,7 @@ impl Refiner {
             _ => None,
         };
         let (run_config, net) = match net {
-            Some((rc, n)) => (Some(rc), Some(Arc::new(n.with_batch_rows(options.batch)))),
+            Some((rc, n)) => (Some(rc), Some(Arc::new(n))),
             None => (None, None),
         };
         let scorer = Scorer {
@@ -601,14 +615,26 @@ fn one_hot(labels: &[u32], q: usize) -> Scores {
 
 /// The one place where a trained P²Net is loaded for refinement.
 fn load_network(run_dir: &Path, options: &RefinerOptions) -> Result<(RunConfig, InferenceNet)> {
-    let device = device_from_name(&options.device)?;
+    check_device(&options.device)?;
     let q = options.config.num_classes();
     Ok(load_inference(
         run_dir,
         options.weights,
         q,
         &options.config.fingerprint(),
-        &device,
         &options.fast,
     )?)
+}
+
+/// Refining runs on the host: `cpu` (or burn's name for it, `flex`).
+fn check_device(device: &str) -> Result<()> {
+    match device {
+        "cpu" | "flex" => Ok(()),
+        other => Err(RefinerError::Option {
+            what: "device".into(),
+            msg: format!(
+                "{other:?}: refining runs on the CPU (`cpu`); GPUs train only (`p2net train --device`)"
+            ),
+        }),
+    }
 }

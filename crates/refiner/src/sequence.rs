@@ -2,10 +2,56 @@
 
 use std::sync::mpsc;
 
-use p2net_kitti::{Dataset, Sequence, SequencePoses};
+use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses, semantic_id};
 use p2net_temporal::load_frame;
 
-use crate::{InputFrame, Prepared, Refined, Refiner, Result};
+use crate::{InputFrame, Prepared, Refined, Refiner, RefinerError, Result};
+
+/// Ground-truth train ids of a frame's `n` points (raw ids the label
+/// config does not know count as 0, ignored).
+pub fn ground_truth(seq: &Sequence, frame: u32, n: usize, map: &RawToTrain) -> Result<Vec<u32>> {
+    let raw = seq.read_labels(frame, n)?;
+    Ok(raw
+        .iter()
+        .map(|&l| map.get(semantic_id(l)).unwrap_or(0))
+        .collect())
+}
+
+/// Checks that sequence `id` of `ds` can be worked on before any work
+/// starts: scans, labels where `need_labels`, poses for every scan, a
+/// first score file under `scores` with `q` classes.
+pub fn preflight(
+    ds: &Dataset,
+    scores: &Dataset,
+    id: &str,
+    q: usize,
+    need_labels: bool,
+) -> Result<(Sequence, SequencePoses)> {
+    let bad = |msg: String| RefinerError::Sequence {
+        id: id.to_string(),
+        msg,
+    };
+    let seq = ds.sequence(id)?;
+    if seq.frames.is_empty() {
+        return Err(bad(format!("no scans in {}", seq.dir.display())));
+    }
+    if need_labels && !seq.has_labels() {
+        return Err(bad(format!("no labels/ in {}", seq.dir.display())));
+    }
+    let poses = seq
+        .poses()
+        .map_err(|e| bad(format!("poses and calibration: {e}")))?;
+    let last = *seq.frames.last().expect("not empty") as usize;
+    if poses.len() <= last {
+        return Err(bad(format!(
+            "{} poses in {}, but scans up to frame {last}",
+            poses.len(),
+            seq.poses_path().display()
+        )));
+    }
+    load_frame(&seq, Some(scores), seq.frames[0], q).map_err(|e| bad(format!("scores: {e}")))?;
+    Ok((seq, poses))
+}
 
 /// One frame of [`refine_sequence`].
 #[derive(Debug)]

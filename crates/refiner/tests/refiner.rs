@@ -7,8 +7,8 @@
 mod realdata;
 
 use glam::{DMat4, DVec3};
+use p2net_infer::{FoldedLayer, FoldedNet};
 use p2net_kitti::{LabelConfig, Scan, Scores};
-use p2net_models::{FoldedLayer, FoldedNet, device_from_name};
 use p2net_refiner::{
     InputFrame, Method, Refiner, RefinerError, RefinerOptions, check_rigid, world_from_velo_kitti,
 };
@@ -159,7 +159,7 @@ fn random_net_for(seed: u64, f: usize) -> FoldedNet {
             bias: (0..d[1]).map(|_| rng.random_range(-0.1..0.1)).collect(),
         })
         .collect();
-    FoldedNet::new(layers, &device_from_name("cpu").unwrap())
+    FoldedNet::new(layers)
 }
 
 fn bad_frames(good: &InputFrame) -> Vec<(&'static str, InputFrame)> {

@@ -8,8 +8,8 @@ use p2net_kitti::Scores;
 use rayon::prelude::*;
 
 use crate::Result;
+use crate::frame::{Correspondences, Frame};
 use crate::nn::FrameTree;
-use crate::stream::{Correspondences, Frame};
 
 const ROWS: usize = 1024;
 

@@ -11,9 +11,9 @@ use std::time::Instant;
 use glam::DMat4;
 use p2net_kitti::{Dataset, Scan, Scores, Sequence, SequencePoses};
 
-use crate::features::{FeatureLayout, Features};
 use crate::io::load_frame;
 use crate::stream::{CorrespondenceStream, StreamStep};
+use crate::{FeatureLayout, Features};
 use crate::{Result, TemporalError};
 
 /// A stage that runs on each frame after its features.

@@ -63,7 +63,9 @@ pub mod baselines;
 pub mod bench;
 mod error;
 mod features;
+mod frame;
 mod io;
+mod layout;
 mod leaf_tree;
 mod nn;
 mod rangenet;
@@ -74,11 +76,12 @@ pub mod synthetic;
 pub use align::{transform_points, transform_points_into};
 pub use baselines::{KnnVote, KnnVoteMode, knn_vote, knn_vote_points, temporal_vote};
 pub use error::TemporalError;
-pub use features::{
-    FeatureLayout, Features, MAX_NEIGHBOURS, MAX_SPATIAL, block_columns, feature_column_names,
+pub use features::Features;
+pub use io::{load_frame, uniform_scores, validate_scan, validate_scores};
+pub use layout::{
+    FeatureLayout, MAX_NEIGHBOURS, MAX_SPATIAL, block_columns, feature_column_names,
     feature_columns,
 };
-pub use io::{load_frame, uniform_scores, validate_scan, validate_scores};
 pub use nn::{FrameTree, LEAF_BUCKET, Neighbours, brute_force_nearest, tree_rotation};
 pub use rangenet::{
     MAX_KNN, MAX_SEARCH, ProjectedPoints, RangeImage, RangeProjection, RangenetKnn,

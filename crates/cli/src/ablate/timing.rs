@@ -131,13 +131,11 @@ pub(super) fn time_row(
             (ms, 0, None)
         }
         Variant::P2net { name, .. } => {
-            let device = p2net_models::device_from_name(&args.device)?;
             let (rc, net) = load_inference(
                 &p.run(name),
                 Which::Best,
                 q,
                 &config.fingerprint(),
-                &device,
                 &InferenceOptions::default(),
             )?;
             let stage: Box<dyn Stage> = Box::new(P2netStage::reference(net, config));

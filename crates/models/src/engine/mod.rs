@@ -28,7 +28,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::error::{ModelError, Result};
+use crate::{ModelError, Result};
 use rundir::{
     CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, Progress, RunConfig, STATE_MODEL,
     STATE_OPTIM, STATE_PROGRESS, state_path,

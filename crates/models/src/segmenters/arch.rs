@@ -11,10 +11,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::rundir::{self, NetShape, RunConfig};
-use crate::error::{ModelError, Result};
 use crate::segmenters::nets::{
     IN_CHANNELS, Pn2Geometry, PointNet, PointNet2, PointNet2Config, PointNetConfig,
 };
+use crate::{ModelError, Result};
 
 /// Which network, with its shape.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

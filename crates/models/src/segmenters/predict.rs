@@ -11,9 +11,9 @@ use rayon::prelude::*;
 
 use crate::engine::rundir::{CONFIG_FILE, Which};
 use crate::engine::{mix, random_subset};
-use crate::error::{ModelError, Result};
 use crate::segmenters::arch::{self, Net, SegRunConfig};
 use crate::segmenters::geom;
+use crate::{ModelError, Result};
 
 /// Wall time of the stages of one frame, seconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -57,7 +57,7 @@ pub struct Segmenter {
 pub(crate) fn softmax_rows(data: &mut [f32], q: usize) {
     const ROWS: usize = 1024;
     data.par_chunks_mut(ROWS * q.max(1))
-        .for_each(|block| crate::softmax::softmax_rows(block, q));
+        .for_each(|block| p2net_infer::softmax_rows(block, q));
 }
 
 impl Segmenter {

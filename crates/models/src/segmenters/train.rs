@@ -16,9 +16,9 @@ use crate::engine::{
     Batch, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary, Trainable,
     autodiff_step, mix, train_run,
 };
-use crate::error::{ModelError, Result};
 use crate::segmenters::arch::{ArchConfig, Net, Prepared, SegRunConfig};
 use crate::segmenters::predict::{Segmenter, argmax_valid, frame_seed};
+use crate::{ModelError, Result};
 
 /// What [`train`] is asked to do.
 #[derive(Clone, Debug)]

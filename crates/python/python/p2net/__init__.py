@@ -13,6 +13,7 @@ bad input ``ValueError``, with the message the ``p2net`` command prints.
 from ._p2net import (
     Refiner,
     __version__,
+    calibrate,
     evaluate,
     read_calib,
     read_labels,
@@ -30,6 +31,7 @@ __all__ = [
     "METHODS",
     "Refiner",
     "__version__",
+    "calibrate",
     "evaluate",
     "read_calib",
     "read_labels",

@@ -121,6 +121,26 @@ def read_poses(path: _Path, calib: Optional[_Path] = None) -> npt.NDArray[np.flo
 def read_calib(path: _Path) -> npt.NDArray[np.float64]:
     """``Tr`` (cam_from_velo) of a ``calib.txt``, ``(4, 4)`` float64."""
 
+def calibrate(
+    run_dir: _Path,
+    dataset: _Path,
+    scores: _Path,
+    sequences: Optional[Sequence[str]] = None,
+    weights: str = "best",
+    frame_stride: int = 1,
+    tolerance: float = 0.1,
+    min_agreement: float = 0.998,
+    config: Optional[_Path] = None,
+) -> Dict[str, Any]:
+    """Calibrates a trained run for ``precision="int8"`` and ``skip="auto"``
+    (the code of ``p2net calibrate``) on labelled sequences (default: the
+    run's validation sequences), every ``frame_stride``-th frame: the int8
+    activation ranges and the loosest skip rule that keeps mIoU within
+    ``tolerance`` points of float32 on every point and at least
+    ``min_agreement`` of its labels. Writes ``RUN/calibration.json`` and
+    returns it as a dict.
+    """
+
 def evaluate(
     gt_labels: Union[_Ints, Sequence[_Ints]],
     pred_labels: Union[_Ints, Sequence[_Ints]],

@@ -16,13 +16,13 @@
 pub(crate) const EXP_FLUSH: f32 = -87.0;
 
 /// Softmax of every `q`-value row of `data`, in place, with `f32::exp`.
-pub(crate) fn softmax_rows(data: &mut [f32], q: usize) {
+pub fn softmax_rows(data: &mut [f32], q: usize) {
     softmax_with(data, q, exp_flushed_scalar);
 }
 
 /// [`softmax_rows`] with the vectorised exponential where the CPU has
 /// AVX-512 (probabilities within a few ulp of [`softmax_rows`]').
-pub(crate) fn softmax_rows_fast(data: &mut [f32], q: usize) {
+pub fn softmax_rows_fast(data: &mut [f32], q: usize) {
     softmax_with(data, q, exp_flushed);
 }
 

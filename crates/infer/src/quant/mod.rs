@@ -44,8 +44,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::amx;
 use crate::error::{ModelError, Result};
+use crate::folded::{FoldedLayer, FoldedNet};
 use crate::head::ScoreHead;
-use crate::infer::{FoldedLayer, FoldedNet};
 
 mod aligned;
 #[cfg(target_arch = "x86_64")]

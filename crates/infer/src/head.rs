@@ -37,7 +37,7 @@ pub enum ScoreHead {
     /// added to the pooled logits: a per-class correction, which can learn
     /// a segmenter's systematic confusions (and the class frequencies of
     /// the training sequences); training scales it by the weight that does
-    /// best on validation ([`crate::net::Head::PoolResidual`]).
+    /// best on validation ([`crate::Head::PoolResidual`]).
     Pool {
         columns: Vec<usize>,
         own: usize,
@@ -82,7 +82,7 @@ impl ScoreHead {
     /// Class logits (`rows x q`) of the network's output `net` (`rows x
     /// output_width`) for feature rows `row(0..rows)` of `features` (`cols`
     /// wide). For [`ScoreHead::Direct`] a copy.
-    pub(crate) fn logits(
+    pub fn logits(
         &self,
         net: &[f32],
         logits: &mut [f32],
@@ -128,7 +128,7 @@ impl ScoreHead {
 
     /// [`ScoreHead::logits`] where the output is `q` wide (direct and
     /// residual heads), in place.
-    pub(crate) fn logits_in_place(
+    pub fn logits_in_place(
         &self,
         out: &mut [f32],
         q: usize,
@@ -153,7 +153,7 @@ impl ScoreHead {
     /// The gradient of the loss with respect to the network's output of
     /// one row, from its gradient with respect to the logits (`dlogits`,
     /// `q`) and its feature row `x`, into `dnet` (`output_width`).
-    pub(crate) fn backward_row(&self, dlogits: &[f32], x: &[f32], dnet: &mut [f32]) {
+    pub fn backward_row(&self, dlogits: &[f32], x: &[f32], dnet: &mut [f32]) {
         match self {
             ScoreHead::Direct | ScoreHead::Residual { .. } => dnet.copy_from_slice(dlogits),
             ScoreHead::Pool {
@@ -177,7 +177,7 @@ impl ScoreHead {
     }
 
     /// [`ScoreHead::logits`] in float64 (the reference of the tests).
-    pub(crate) fn logits_f64(&self, net: &[f64], q: usize, x: &[f32]) -> Vec<f64> {
+    pub fn logits_f64(&self, net: &[f64], q: usize, x: &[f32]) -> Vec<f64> {
         let ln = |p: f32| log_score(p) as f64;
         match self {
             ScoreHead::Direct => net.to_vec(),

@@ -1,36 +1,66 @@
-use std::time::Instant;
-
-use burn::tensor::activation::{relu, softmax};
-use burn::tensor::module::linear;
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+//! [`FoldedNet`]: P²Net in eval form on the host (BatchNorm folded into
+//! the Linear before it), and [`fold_layers`], the one folding of trained
+//! layers that every loader calls.
 
 use crate::error::{ModelError, Result};
 use crate::head::ScoreHead;
 
 /// Sees each layer's activations of a row block (layer index, values).
 type Observer<'a> = &'a mut dyn FnMut(usize, &[f32]);
-/// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
-/// kernels) or `cuda` (GPU 0; only when built with the `cuda` feature).
-pub fn device_from_name(name: &str) -> Result<Device> {
-    match name {
-        "cpu" | "flex" => Ok(Device::flex()),
-        "cuda" | "gpu" => cuda_device(),
-        other => Err(ModelError::Device(format!(
-            "unknown device {other:?} (expected cpu or cuda)"
-        ))),
-    }
+
+/// BatchNorm's epsilon as burn's `BatchNormConfig` sets it by default (the
+/// trained runs' normalisation; folding must use the same).
+pub const BATCH_NORM_EPSILON: f64 = 1e-5;
+
+/// One trained layer as its weights file holds it: a Linear (`weight`
+/// row-major `[d_in, d_out]`, `bias`) and, for every layer but the last,
+/// the BatchNorm after it.
+#[derive(Clone, Debug)]
+pub struct TrainedLayer {
+    pub d_in: usize,
+    pub d_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub norm: Option<TrainedNorm>,
 }
 
-#[cfg(feature = "cuda")]
-fn cuda_device() -> Result<Device> {
-    Ok(Device::cuda(0))
+/// A BatchNorm's parameters and running statistics (`d_out` each).
+#[derive(Clone, Debug)]
+pub struct TrainedNorm {
+    pub gamma: Vec<f32>,
+    pub beta: Vec<f32>,
+    pub running_mean: Vec<f32>,
+    pub running_var: Vec<f32>,
+    pub epsilon: f64,
 }
 
-#[cfg(not(feature = "cuda"))]
-fn cuda_device() -> Result<Device> {
-    Err(ModelError::Device(
-        "this p2net was built without CUDA; rebuild with `--features cuda`".into(),
-    ))
+/// Every BatchNorm folded into the Linear before it, in float64, rounded to
+/// float32 once: `w' = w s`, `b' = (b - mean) s + beta`, `s = gamma /
+/// sqrt(var + eps)`.
+pub fn fold_layers(layers: Vec<TrainedLayer>) -> Vec<FoldedLayer> {
+    layers
+        .into_iter()
+        .map(|l| {
+            let (d_in, d_out) = (l.d_in, l.d_out);
+            let mut w: Vec<f64> = l.weight.iter().map(|&v| v as f64).collect();
+            let mut b: Vec<f64> = l.bias.iter().map(|&v| v as f64).collect();
+            if let Some(bn) = &l.norm {
+                for j in 0..d_out {
+                    let s = bn.gamma[j] as f64 / (bn.running_var[j] as f64 + bn.epsilon).sqrt();
+                    for r in 0..d_in {
+                        w[r * d_out + j] *= s;
+                    }
+                    b[j] = (b[j] - bn.running_mean[j] as f64) * s + bn.beta[j] as f64;
+                }
+            }
+            FoldedLayer {
+                d_in,
+                d_out,
+                weight: w.iter().map(|&v| v as f32).collect(),
+                bias: b.iter().map(|&v| v as f32).collect(),
+            }
+        })
+        .collect()
 }
 
 /// One folded layer: `y = x W + b`, `W` row-major `[d_in, d_out]`.
@@ -84,50 +114,27 @@ impl FoldedLayer {
 }
 
 /// P²Net in eval form: BatchNorm folded into the preceding Linear, so a
-/// forward pass is `Linear, ReLU, ..., Linear` with no normalisation and no
-/// autodiff. Works in batches of [`FoldedNet::batch_rows`] points.
+/// forward pass is `Linear, ReLU, ..., Linear` with no normalisation: row
+/// blocks of [`FoldedNet::HOST_BLOCK_ROWS`] spread over the rayon threads,
+/// each block taken through all layers while it stays in L2, one
+/// single-threaded gemm per layer into a buffer pre-filled with the bias,
+/// ReLU in place.
 #[derive(Clone, Debug)]
 pub struct FoldedNet {
     host: Vec<FoldedLayer>,
-    device: Device,
-    tensors: Vec<(Tensor<2>, Tensor<1>)>,
-    batch_rows: usize,
-    /// Run on the host with fused kernels (the device is burn flex).
-    host_path: bool,
     /// How the last layer's output becomes logits (the paper's direct
     /// output, a residual or a pool head).
     head: ScoreHead,
 }
 
 impl FoldedNet {
-    /// Rows per forward batch unless [`FoldedNet::with_batch_rows`] says
-    /// otherwise (measured on a 2-core AVX-512 machine; larger batches give
-    /// the same speed and more memory).
-    pub const DEFAULT_BATCH_ROWS: usize = 16384;
-
     /// Rows per block of the host path: every layer of a block runs while
     /// the block's activations stay in the core's L2 cache.
     pub const HOST_BLOCK_ROWS: usize = 256;
 
-    pub fn new(layers: Vec<FoldedLayer>, device: &Device) -> FoldedNet {
-        let device = device.clone().inner();
-        let tensors = layers
-            .iter()
-            .map(|l| {
-                let w = Tensor::<2>::from_data(
-                    TensorData::new(l.weight.clone(), [l.d_in, l.d_out]),
-                    &device,
-                );
-                let b = Tensor::<1>::from_data(TensorData::new(l.bias.clone(), [l.d_out]), &device);
-                (w, b)
-            })
-            .collect();
+    pub fn new(layers: Vec<FoldedLayer>) -> FoldedNet {
         FoldedNet {
             host: layers,
-            host_path: device == Device::flex(),
-            device,
-            tensors,
-            batch_rows: Self::DEFAULT_BATCH_ROWS,
             head: ScoreHead::Direct,
         }
     }
@@ -148,38 +155,6 @@ impl FoldedNet {
         self.host.last().expect("at least one layer").d_out
     }
 
-    /// Whether inference runs on the fused host path (burn's device is the
-    /// flex CPU backend) rather than through burn tensors (e.g. CUDA).
-    pub fn uses_host_path(&self) -> bool {
-        self.host_path
-    }
-
-    /// Forces the burn-tensor path (for comparisons and tests).
-    pub fn with_host_path(mut self, on: bool) -> FoldedNet {
-        self.host_path = on && self.device == Device::flex();
-        self
-    }
-
-    pub fn with_batch_rows(mut self, rows: usize) -> FoldedNet {
-        self.batch_rows = rows.max(1);
-        self
-    }
-
-    pub fn batch_rows(&self) -> usize {
-        self.batch_rows
-    }
-
-    /// The same weights on another device.
-    pub fn to_device(&self, device: &Device) -> FoldedNet {
-        FoldedNet::new(self.host.clone(), device)
-            .with_batch_rows(self.batch_rows)
-            .with_head(self.head.clone())
-    }
-
-    pub fn device(&self) -> &Device {
-        &self.device
-    }
-
     pub fn layers(&self) -> &[FoldedLayer] {
         &self.host
     }
@@ -192,19 +167,6 @@ impl FoldedNet {
     /// The number of classes q of the logits.
     pub fn num_classes(&self) -> usize {
         self.head.num_classes(self.output_width())
-    }
-
-    /// Logits of one batch already on the device.
-    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let last = self.tensors.len() - 1;
-        let mut x = x;
-        for (i, (w, b)) in self.tensors.iter().enumerate() {
-            x = linear(x, w.clone(), Some(b.clone()));
-            if i < last {
-                x = relu(x);
-            }
-        }
-        x
     }
 
     fn check(&self, features: &[f32], n: usize, cols: usize) -> Result<()> {
@@ -237,44 +199,7 @@ impl FoldedNet {
 
     fn run(&self, features: &[f32], n: usize, cols: usize, probs: bool) -> Result<Vec<f32>> {
         self.check(features, n, cols)?;
-        if self.host_path {
-            return Ok(self.run_host(features, n, probs));
-        }
-        let q = self.num_classes();
-        let mut out = Vec::with_capacity(n * q);
-        let mut start = 0;
-        while start < n {
-            let rows = self.batch_rows.min(n - start);
-            let x = Tensor::<2>::from_data(
-                TensorData::new(
-                    features[start * cols..(start + rows) * cols].to_vec(),
-                    [rows, cols],
-                ),
-                &self.device,
-            );
-            let mut y = self.forward(x);
-            if probs && self.head.is_direct() {
-                y = softmax(y, 1);
-            }
-            let data = y
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| ModelError::Device(format!("reading results: {e:?}")))?;
-            if self.head.is_direct() {
-                out.extend_from_slice(&data);
-            } else {
-                let at = &features[start * cols..];
-                let mut logits = vec![0.0f32; rows * q];
-                self.head.logits(&data, &mut logits, q, at, cols, |r| r);
-                if probs {
-                    crate::softmax::softmax_rows(&mut logits, q);
-                }
-                out.extend_from_slice(&logits);
-            }
-            start += rows;
-        }
-        Ok(out)
+        Ok(self.run_host(features, n, probs))
     }
 
     /// The host path: row blocks of [`FoldedNet::HOST_BLOCK_ROWS`] spread
@@ -435,24 +360,4 @@ impl FoldedNet {
             .map(|v| v as f32)
             .collect()
     }
-}
-
-/// The device's float32 matrix-multiply rate in GFLOP/s (2 FLOP per
-/// multiply-add), best of `reps` products `[m, k] x [k, n]` after one warm-up.
-pub fn measure_matmul_gflops(device: &Device, m: usize, k: usize, n: usize, reps: usize) -> f64 {
-    let device = device.clone().inner();
-    let a = Tensor::<2>::random([m, k], Distribution::Uniform(-1.0, 1.0), &device);
-    let b = Tensor::<2>::random([k, n], Distribution::Uniform(-1.0, 1.0), &device);
-    let flops = 2.0 * m as f64 * k as f64 * n as f64;
-    let mut best = f64::INFINITY;
-    for i in 0..reps + 1 {
-        let t = Instant::now();
-        let c = a.clone().matmul(b.clone());
-        let _ = c.into_data();
-        let dt = t.elapsed().as_secs_f64();
-        if i > 0 {
-            best = best.min(dt);
-        }
-    }
-    flops / best / 1e9
 }

@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::engine::rundir::{RunConfig, Which, read_json, write_json};
 use crate::error::{ModelError, Result};
-use crate::infer::FoldedNet;
+use crate::folded::FoldedNet;
 use crate::quant::{ActivationRanges, Kernel, QuantNet, Reduced};
+use crate::rundir::{RunConfig, Which, read_json, write_json};
 use crate::skip::SkipRule;
 
 /// The calibration file of a run directory.
@@ -257,7 +257,6 @@ impl InferenceNet {
     ) -> Result<InferenceNet> {
         let q = fp32.num_classes();
         let mut notes = Vec::new();
-        let on_cpu = fp32.uses_host_path();
         // The CPU tier (P2NET_CPU honoured); a tier this CPU lacks is
         // refused here, before any work.
         let tier = p2net_cpu::selected().map_err(|e| ModelError::Device(e.to_string()))?;
@@ -267,7 +266,6 @@ impl InferenceNet {
         let fast8 = kernel8 != Kernel::Portable;
         let amx16 = kernel16 == Kernel::Amx;
         let precision = match options.precision {
-            Precision::Auto if !on_cpu => Precision::Fp32,
             Precision::Auto if fast8 && calibration.is_some() => Precision::Int8,
             Precision::Auto if amx16 => {
                 if fast8 {
@@ -293,12 +291,6 @@ impl InferenceNet {
             }
             p => p,
         };
-        if precision != Precision::Fp32 && !on_cpu {
-            return Err(ModelError::Device(format!(
-                "--precision {} runs on the CPU only; use fp32 on this device",
-                precision.name()
-            )));
-        }
         let quant = match precision {
             Precision::Fp32 | Precision::Auto => None,
             Precision::Bf16 => Some(QuantNet::bf16(&fp32, kernel16)),
@@ -325,7 +317,7 @@ impl InferenceNet {
             && qn.kernel() != Kernel::Amx
         {
             notes.push(format!(
-                "bf16: no bf16 hardware (CPU tier {tier}), computed in float32 on {}                  (fp32 is faster here)",
+                "bf16: no bf16 hardware (CPU tier {tier}), computed in float32 on {} (fp32 is faster here)",
                 qn.kernel().name()
             ));
         }
@@ -368,12 +360,6 @@ impl InferenceNet {
             k,
             notes: Vec::new(),
         }
-    }
-
-    /// Rows per batch of the burn-tensor (non-CPU) path.
-    pub fn with_batch_rows(mut self, rows: usize) -> InferenceNet {
-        self.fp32 = self.fp32.with_batch_rows(rows);
-        self
     }
 
     /// "fp32", "int8 (AMX)", "int8 (AVX2, recheck fp32)", "bf16 (portable)".
@@ -480,10 +466,9 @@ pub fn load_inference(
     which: Which,
     q: usize,
     fingerprint: &str,
-    device: &crate::Device,
     options: &InferenceOptions,
 ) -> Result<(RunConfig, InferenceNet)> {
-    let (config, fp32) = crate::run::load_model(run_dir, which, q, fingerprint, device)?;
+    let (config, fp32) = crate::run::load_model(run_dir, which, q, fingerprint)?;
     let calibration = match Calibration::load(run_dir, which) {
         Ok(c) => c,
         // Stale or broken calibration only matters to settings that use it.
