@@ -13,6 +13,9 @@ use p2net_models::{NetConfig, P2Net, measure_matmul_gflops};
 
 const N: usize = 120_000;
 
+/// One timed way of running the network on the frame.
+type Run<'a> = Box<dyn Fn() + 'a>;
+
 fn bench(c: &mut Criterion) {
     let device = Device::flex();
     let config = NetConfig::paper(20, 2);
@@ -35,7 +38,7 @@ fn bench(c: &mut Criterion) {
         burn::tensor::TensorData::new(features.clone(), [N, cols]),
         &device,
     );
-    let runs: [(&str, Box<dyn Fn()>); 2] = [
+    let runs: [(&str, Run); 2] = [
         (
             "host_path",
             Box::new(|| {

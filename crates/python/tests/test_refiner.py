@@ -96,8 +96,10 @@ def test_construction_errors(sim, tmp_path):
         p2net.Refiner(None, method="p2net")
     with pytest.raises(ValueError, match="weights"):
         p2net.Refiner(sim.run_dir, weights="first")
-    with pytest.raises(ValueError, match="unknown device"):
+    with pytest.raises(ValueError, match="refining runs on the CPU"):
         p2net.Refiner(sim.run_dir, device="tpu")
+    with pytest.raises(ValueError, match="refining runs on the CPU"):
+        p2net.Refiner(sim.run_dir, device="cuda")
     # A label config with other names: the run was trained under another.
     import shutil
     yaml = os.path.join(os.path.dirname(__file__), "..", "..", "..", "config", "semantic-kitti.yaml")
