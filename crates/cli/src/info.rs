@@ -147,17 +147,11 @@ fn inspect(ds: &Dataset, id: &str, config: &LabelConfig) -> SequenceInfo {
                 let labels =
                     read_labels(&seq.label_path(*f), expected).map_err(|e| e.to_string())?;
                 let mut h = vec![0u64; q];
-                for v in labels {
-                    let id = v & 0xFFFF;
-                    match lut.get(id) {
-                        Some(t) => h[t as usize] += 1,
-                        None => {
-                            return Err(format!(
-                                "{}: raw id {id} is outside the label config",
-                                seq.label_path(*f).display()
-                            ));
-                        }
-                    }
+                let train = lut
+                    .train_ids(&labels, &seq.label_path(*f))
+                    .map_err(|e| e.to_string())?;
+                for t in train {
+                    h[t as usize] += 1;
                 }
                 Ok(h)
             })

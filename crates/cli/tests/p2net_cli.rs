@@ -705,3 +705,58 @@ fn the_default_head_weighs_its_correction_on_validation() {
     assert_eq!(v["head"], "pool", "{v}");
     assert_eq!(v["correction_weight"], serde_json::Value::Null, "{v}");
 }
+
+/// One rule for raw label ids everywhere, the official one: `p2net refine`
+/// (its printed mIoU), `p2net eval` and `p2net calibrate`'s ground truth
+/// all refuse an id beyond the label config's table, naming the file, and
+/// agree on a frame whose unknown ids are below it (counted as unlabeled).
+#[test]
+fn refine_and_eval_read_raw_label_ids_by_one_rule() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, s) = tiny_noisy_sequence(tmp.path());
+    let label = d.join("sequences/00/labels/000001.label");
+    let mut labels = p2net_kitti::read_labels(&label, None).unwrap();
+    let refine = |out: &str| {
+        let mut cmd = p2net();
+        cmd.args(["refine", "--dataset", d.to_str().unwrap()])
+            .args(["--scores", s.to_str().unwrap(), "--sequences", "00"])
+            .args(["--method", "none", "--json", "--out"])
+            .arg(tmp.path().join(out));
+        cmd
+    };
+    let eval = |out: &str| {
+        let mut cmd = p2net();
+        cmd.args([
+            "eval",
+            "--dataset",
+            d.to_str().unwrap(),
+            "--sequences",
+            "00",
+        ])
+        .args(["--json", "--predictions"])
+        .arg(tmp.path().join(out));
+        cmd
+    };
+    // Below the table (359 ids), unknown to the config: unlabeled in both.
+    labels[0] = 300;
+    p2net_kitti::write_labels(&label, &labels).unwrap();
+    let refined = json(&run_ok(&mut refine("below")));
+    let evaluated = json(&run_ok(&mut eval("below")));
+    assert_eq!(
+        refined["miou"], evaluated["miou"],
+        "{refined} vs {evaluated}"
+    );
+    // Beyond it: refused by both, naming the label file.
+    labels[0] = 5000;
+    p2net_kitti::write_labels(&label, &labels).unwrap();
+    let err = run_err(&mut refine("beyond"));
+    assert!(
+        err.contains("000001.label") && err.contains("5000"),
+        "{err}"
+    );
+    let err = run_err(&mut eval("below"));
+    assert!(
+        err.contains("000001.label") && err.contains("5000"),
+        "{err}"
+    );
+}

@@ -229,6 +229,27 @@ impl RawToTrain {
         self.lut.get(rawid as usize).copied()
     }
 
+    /// The train id of every raw label word of the file `path` (the
+    /// instance in the upper half dropped) by the official evaluator's
+    /// rule: an id below the table's size that the config does not name is
+    /// 0 (unlabeled), an id beyond it is refused, naming the point. Every
+    /// reader of ground truth maps through this.
+    pub fn train_ids(&self, labels: &[u32], path: &Path) -> Result<Vec<u32>> {
+        labels
+            .iter()
+            .enumerate()
+            .map(|(index, &word)| {
+                let id = crate::semantic_id(word);
+                self.get(id).ok_or_else(|| KittiError::RawIdOutOfRange {
+                    path: path.to_path_buf(),
+                    index,
+                    id,
+                    table: self.table_len(),
+                })
+            })
+            .collect()
+    }
+
     /// Adds to `counts[c]` the points of `labels` (raw label words, the
     /// instance in the upper half ignored) whose train id is `c`; ids the
     /// map lacks, or beyond `counts`, count as 0.
@@ -247,6 +268,30 @@ impl RawToTrain {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The official rule, by hand: instance bits dropped, an unknown id
+    /// below the table is 0, one beyond it refused naming the point.
+    #[test]
+    fn train_ids_follow_the_official_rule() {
+        let lut = LabelConfig::semantic_kitti().raw_to_train();
+        let path = Path::new("x.label");
+        let words = [252 | (7 << 16), 60, 300, 0];
+        assert_eq!(lut.train_ids(&words, path).unwrap(), [1, 9, 0, 0]);
+        let err = lut.train_ids(&[10, 5000], path).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                KittiError::RawIdOutOfRange {
+                    index: 1,
+                    id: 5000,
+                    table: 359,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("x.label"), "{err}");
+    }
 
     #[test]
     fn official_config() {

@@ -52,6 +52,15 @@ pub enum KittiError {
     Safetensors { path: PathBuf, msg: String },
     #[error("sequence list {spec:?}: {msg}")]
     SequenceList { spec: String, msg: String },
+    #[error(
+        "{path}: point {index} has raw label id {id}, beyond the label config's lookup table ({table} ids; the official evaluator refuses it too)"
+    )]
+    RawIdOutOfRange {
+        path: PathBuf,
+        index: usize,
+        id: u32,
+        table: usize,
+    },
 }
 
 impl KittiError {

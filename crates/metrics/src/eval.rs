@@ -43,21 +43,23 @@ pub struct EvalSummary {
 }
 
 /// Maps raw labels (instance bits dropped) to train ids with the official
-/// lookup table.
+/// lookup table ([`RawToTrain::train_ids`], the rule of every ground-truth
+/// reader).
 fn to_train_ids(lut: &RawToTrain, labels: &[u32], path: &Path) -> Result<Vec<u32>, EvalError> {
-    labels
-        .iter()
-        .enumerate()
-        .map(|(index, v)| {
-            let id = v & 0xFFFF;
-            lut.get(id).ok_or_else(|| EvalError::RawIdOutOfRange {
-                path: path.to_path_buf(),
-                index,
-                id,
-                table: lut.table_len(),
-            })
-        })
-        .collect()
+    lut.train_ids(labels, path).map_err(|e| match e {
+        KittiError::RawIdOutOfRange {
+            path,
+            index,
+            id,
+            table,
+        } => EvalError::RawIdOutOfRange {
+            path,
+            index,
+            id,
+            table,
+        },
+        e => EvalError::Kitti(e),
+    })
 }
 
 /// Adds one frame (ground truth and prediction `.label` files, raw ids) to

@@ -2,19 +2,16 @@
 
 use std::sync::mpsc;
 
-use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses, semantic_id};
+use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses};
 use p2net_temporal::load_frame;
 
 use crate::{InputFrame, Prepared, Refined, Refiner, RefinerError, Result};
 
-/// Ground-truth train ids of a frame's `n` points (raw ids the label
-/// config does not know count as 0, ignored).
+/// Ground-truth train ids of a frame's `n` points, by the official rule
+/// ([`RawToTrain::train_ids`]: the same as `p2net eval`'s).
 pub fn ground_truth(seq: &Sequence, frame: u32, n: usize, map: &RawToTrain) -> Result<Vec<u32>> {
     let raw = seq.read_labels(frame, n)?;
-    Ok(raw
-        .iter()
-        .map(|&l| map.get(semantic_id(l)).unwrap_or(0))
-        .collect())
+    Ok(map.train_ids(&raw, &seq.label_path(frame))?)
 }
 
 /// Checks that sequence `id` of `ds` can be worked on before any work

@@ -258,10 +258,7 @@ pub fn predict_sequence(
             && sequence.label_path(frame).is_file()
         {
             let gt = sequence.read_labels(frame, scan.len())?;
-            let gt: Vec<u32> = gt
-                .iter()
-                .map(|&l| lut.get(l & 0xFFFF).unwrap_or(0))
-                .collect();
+            let gt = lut.train_ids(&gt, &sequence.label_path(frame))?;
             let pred: Vec<u32> = pred.iter().map(|&c| c as u32).collect();
             cm.add_all(&pred, &gt);
         }

@@ -111,10 +111,8 @@ impl TrainSource<Sample> for DatasetFrames<'_> {
             .unwrap_or_else(|| (0..scan.len()).collect());
         let xyz: Vec<[f32; 3]> = keep.iter().map(|&i| scan.xyz[i]).collect();
         let rem: Vec<f32> = keep.iter().map(|&i| scan.remission[i]).collect();
-        let labels = keep
-            .iter()
-            .map(|&i| self.lut.get(gt[i] & 0xFFFF).unwrap_or(0) as i64)
-            .collect();
+        let gt = self.lut.train_ids(&gt, &s.label_path(*frame))?;
+        let labels = keep.iter().map(|&i| gt[i] as i64).collect();
         Ok(Sample {
             prepared: self.arch.prepare(&xyz, &rem),
             labels,
@@ -179,10 +177,7 @@ pub fn validate(
         let gt = seq.read_labels(*f, scan.len())?;
         let (scores, _) = seg.infer_frame(&scan, frame_seed(seg.run.train.seed, s, *f))?;
         let pred: Vec<u32> = argmax_valid(&scores).iter().map(|&c| c as u32).collect();
-        let gt: Vec<u32> = gt
-            .iter()
-            .map(|&l| lut.get(l & 0xFFFF).unwrap_or(0))
-            .collect();
+        let gt = lut.train_ids(&gt, &seq.label_path(*f))?;
         cm.add_all(&pred, &gt);
     }
     Ok(cm.report(&labels.learning_ignore).miou)
