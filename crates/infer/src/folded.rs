@@ -234,7 +234,7 @@ impl FoldedNet {
                         self.head.logits(&g[..rows * w], out, q, x, cols, |r| r);
                     }
                     if probs {
-                        crate::softmax::softmax_rows(out, q);
+                        p2net_kitti::softmax_rows(out, q);
                     }
                 },
             );

@@ -34,7 +34,6 @@ mod run;
 pub mod rundir;
 mod shape;
 mod skip;
-mod softmax;
 
 pub use augment::ScoreAugment;
 pub use config::{Head, NetConfig};
@@ -47,6 +46,7 @@ pub use folded::{
     BATCH_NORM_EPSILON, FoldedLayer, FoldedNet, TrainedLayer, TrainedNorm, fold_layers,
 };
 pub use head::{PRIOR_FLOOR, ScoreHead};
+pub use p2net_kitti::{softmax_rows, softmax_rows_fast};
 pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
 pub use run::{load_folded, load_model, load_run_config};
 pub use rundir::{
@@ -54,7 +54,6 @@ pub use rundir::{
     Which, inverse_sqrt_weights,
 };
 pub use skip::{CONFIDENCE_GRID, DISTANCE_GRID, SkipRule, agreement};
-pub use softmax::{softmax_rows, softmax_rows_fast};
 
 /// The version of p2net (the workspace version), written into every run's
 /// `config.json`.

@@ -17,6 +17,7 @@ mod safetensors;
 mod scan;
 mod scores;
 mod seqlist;
+mod softmax;
 mod stats;
 mod subset;
 
@@ -34,10 +35,11 @@ pub use safetensors::{
 };
 pub use scan::{Scan, read_scan, write_scan};
 pub use scores::{
-    PROBABILITY_SUM_TOLERANCE, ScoreDtype, Scores, are_probabilities, read_matrix, read_scores,
-    softmax_rows, write_scores,
+    PROBABILITY_SUM_TOLERANCE, ScoreDtype, Scores, are_probabilities, argmax, read_matrix,
+    read_scores, write_scores,
 };
 pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};
+pub use softmax::{softmax_rows, softmax_rows_fast};
 pub use stats::{
     DECILES, KITTI_110_CLASS_SHARES, REAL_KITTI, RealReference, ScanStats, StatsSummary,
 };

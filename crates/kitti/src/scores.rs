@@ -26,7 +26,7 @@ impl Scores {
     }
 
     /// The train id with the highest score among `classes` for each point
-    /// (the first one on ties).
+    /// (the first one on ties; [`argmax`] over a subset).
     pub fn argmax_among(&self, classes: &[usize]) -> Vec<usize> {
         (0..self.n)
             .map(|i| {
@@ -69,7 +69,7 @@ pub fn read_scores(
         format!("{q} classes per point, but the label config has {classes} train ids")
     })?;
     if !are_probabilities(&scores) {
-        softmax_rows(&mut scores);
+        crate::softmax_rows(&mut scores.data, scores.q);
     }
     Ok(scores)
 }
@@ -99,23 +99,17 @@ pub fn are_probabilities(scores: &Scores) -> bool {
         })
 }
 
-/// Softmax of every row, in float64 after subtracting the row's maximum
-/// (no overflow for any finite logits).
-pub fn softmax_rows(scores: &mut Scores) {
-    if scores.q == 0 {
-        return;
-    }
-    let mut exp = vec![0.0f64; scores.q];
-    for row in scores.data.chunks_exact_mut(scores.q) {
-        let max = row.iter().fold(f32::NEG_INFINITY, |m, v| m.max(*v)) as f64;
-        for (e, v) in exp.iter_mut().zip(row.iter()) {
-            *e = (*v as f64 - max).exp();
-        }
-        let sum: f64 = exp.iter().sum();
-        for (v, e) in row.iter_mut().zip(&exp) {
-            *v = (e / sum) as f32;
+/// The index of a row's largest value, the first on ties (0 for an empty
+/// row): the one argmax over all classes.
+#[inline]
+pub fn argmax(row: &[f32]) -> usize {
+    let mut best = 0;
+    for c in 1..row.len() {
+        if row[c] > row[best] {
+            best = c;
         }
     }
+    best
 }
 
 /// Where the data of an `.npy` file starts: after the magic, the version,

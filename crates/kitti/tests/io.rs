@@ -369,7 +369,7 @@ fn logits_are_turned_into_probabilities() {
     assert!(are_probabilities(&near));
     // Huge logits do not overflow.
     let mut big = Scores::new(1, 3, vec![1000.0, 999.0, -1e30]);
-    softmax_rows(&mut big);
+    softmax_rows(&mut big.data, 3);
     let e = (-1f64).exp();
     assert!(
         (big.data[0] as f64 - 1.0 / (1.0 + e)).abs() < 1e-7,

@@ -4,7 +4,7 @@
 use std::num::NonZeroUsize;
 use std::sync::Arc;
 
-use p2net_kitti::Scores;
+use p2net_kitti::{Scores, argmax};
 use rayon::prelude::*;
 
 use crate::Result;
@@ -147,14 +147,4 @@ fn knn_vote_tree(tree: &FrameTree, scores: &Scores, params: &KnnVote) -> Scores 
             }
         });
     Scores::new(scores.n, q, data)
-}
-
-fn argmax(row: &[f32]) -> usize {
-    let mut best = 0;
-    for c in 1..row.len() {
-        if row[c] > row[best] {
-            best = c;
-        }
-    }
-    best
 }

@@ -254,15 +254,7 @@ pub fn argmax_labels(scores: &Scores) -> Vec<u32> {
         .data
         .par_chunks_exact(scores.q.max(1))
         .with_min_len(CHUNK)
-        .map(|row| {
-            let mut best = 0;
-            for c in 1..row.len() {
-                if row[c] > row[best] {
-                    best = c;
-                }
-            }
-            best as u32
-        })
+        .map(|row| p2net_kitti::argmax(row) as u32)
         .collect()
 }
 

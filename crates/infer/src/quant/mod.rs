@@ -760,7 +760,7 @@ impl QuantNet {
                         .collect(),
                 };
                 if probs {
-                    crate::softmax::softmax_rows_fast(out, q);
+                    p2net_kitti::softmax_rows_fast(out, q);
                 }
                 close
             })

@@ -1,5 +1,6 @@
-//! Row-wise softmax of the networks' logits, the one used by every CPU
-//! inference path (P²Net at every precision, the base segmenters).
+//! Row-wise softmax, the one of the project: of the networks' logits on
+//! every CPU inference path (P²Net at every precision, the base
+//! segmenters) and of score files that hold logits ([`crate::read_scores`]).
 //!
 //! The exponentials are most of its cost: glibc's `expf`, called once per
 //! value, was about 5 % of the int8 network's time per frame (perf). The
