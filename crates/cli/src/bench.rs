@@ -7,13 +7,15 @@ use std::cell::RefCell;
 use std::path::PathBuf;
 use std::rc::Rc;
 
+use p2net_refiner::bench::{Agreement, FastReport, P2netStage, refine_total};
+
 use anyhow::{Context, Result};
 
 use crate::args;
 use p2net_kitti::Dataset;
 use p2net_kitti::LabelConfig;
 use p2net_models::segmenters::Segmenter;
-use p2net_models::{InferenceNet, InferenceOptions, load_inference};
+use p2net_models::{InferenceOptions, load_inference};
 use p2net_temporal::bench::{BenchOptions, BenchReport, Machine, Stage, bench_sequence, machine};
 use p2net_temporal::{DEFAULT_PREV, FeatureLayout, Features, StreamStep};
 
@@ -62,67 +64,6 @@ pub struct Args {
 }
 
 type StageError = Box<dyn std::error::Error + Send + Sync>;
-
-/// What the P²Net stages saw, for the agreement of the fast setting with
-/// the fp32 reference on the same frames.
-#[derive(Default)]
-struct Agreement {
-    /// The reference labels of the current frame.
-    reference: Vec<usize>,
-    points: u64,
-    same: u64,
-    skipped: u64,
-    rechecked: u64,
-}
-
-/// The P²Net network on the frame's features, then the labels (argmax over
-/// the scored classes): the reference (fp32, every point) or a fast setting.
-pub(crate) struct P2netStage {
-    name: &'static str,
-    net: InferenceNet,
-    classes: Vec<usize>,
-    reference: bool,
-    seen: Rc<RefCell<Agreement>>,
-}
-
-impl P2netStage {
-    /// The fp32 reference stage named `p2net` (what [`refine_total`] adds).
-    pub(crate) fn reference(net: InferenceNet, config: &LabelConfig) -> P2netStage {
-        P2netStage {
-            name: "p2net",
-            net,
-            classes: config.scored_classes(),
-            reference: true,
-            seen: Rc::default(),
-        }
-    }
-}
-
-impl Stage for P2netStage {
-    fn name(&self) -> &str {
-        self.name
-    }
-    fn run(&mut self, _step: &StreamStep, features: &Features) -> Result<(), StageError> {
-        let q = self.net.num_classes();
-        let r = self.net.refine(&features.data, features.n, features.cols)?;
-        let labels = p2net_kitti::Scores::new(features.n, q, r.probs).argmax_among(&self.classes);
-        let mut seen = self.seen.borrow_mut();
-        if self.reference {
-            seen.reference = labels;
-        } else {
-            seen.points += labels.len() as u64;
-            seen.skipped += r.skipped as u64;
-            seen.rechecked += r.rechecked as u64;
-            let same = labels
-                .iter()
-                .zip(&seen.reference)
-                .filter(|(a, b)| a == b)
-                .count();
-            seen.same += same as u64;
-        }
-        Ok(())
-    }
-}
 
 /// A base segmenter on the frame's scan: scores for every point.
 struct SegmenterStage {
@@ -184,39 +125,21 @@ fn network_stages(
             run_config.net.k,
             args.prev.unwrap_or_default()
         );
-        let classes = config.scored_classes();
-        stages.push(Box::new(P2netStage {
-            name: "p2net",
-            net: reference,
-            classes: classes.clone(),
-            reference: true,
-            seen: seen.clone(),
-        }));
+        stages.push(Box::new(P2netStage::reference(
+            reference,
+            config,
+            seen.clone(),
+        )));
         let options = args.fast.options();
         if options != InferenceOptions::default() {
             let (_, fast) = load(&options)?;
             for note in fast.notes() {
                 eprintln!("note: {note}");
             }
-            stages.push(Box::new(P2netStage {
-                name: "p2net_fast",
-                net: fast,
-                classes,
-                reference: false,
-                seen: seen.clone(),
-            }));
+            stages.push(Box::new(P2netStage::fast(fast, config, seen.clone())));
         }
     }
     Ok(stages)
-}
-
-/// The fast setting of a bench run and how it compares with fp32.
-struct FastReport {
-    precision: String,
-    skip: Option<p2net_models::SkipRule>,
-    agreement: f64,
-    skipped_fraction: f64,
-    rechecked_fraction: f64,
 }
 
 /// The fast setting's description, from a stage list built by
@@ -235,14 +158,7 @@ fn fast_report(args: &Args, config: &LabelConfig, seen: &Agreement) -> Result<Op
         &config.fingerprint(),
         &options,
     )?;
-    let points = seen.points.max(1) as f64;
-    Ok(Some(FastReport {
-        precision: net.precision_name(),
-        skip: net.skip_rule(),
-        agreement: seen.same as f64 / points,
-        skipped_fraction: seen.skipped as f64 / points,
-        rechecked_fraction: seen.rechecked as f64 / points,
-    }))
+    Ok(Some(seen.report(&net)))
 }
 
 /// The feature timed: the --model run's (read from its config), else the
@@ -255,19 +171,6 @@ fn layout(args: &Args) -> Result<FeatureLayout> {
             .layout(),
         None => FeatureLayout::paper(args.prev.unwrap_or(DEFAULT_PREV)),
     })
-}
-
-/// Median over frames of align + nn + features + the named network stage:
-/// everything from a loaded frame to its labels.
-pub(crate) fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
-    let at = |name: &str| r.stages.iter().position(|s| s == name);
-    let (a, n, f, p) = (at("align")?, at("nn")?, at("features")?, at(network)?);
-    let per_frame: Vec<f64> = r
-        .per_frame
-        .iter()
-        .map(|t| t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p])
-        .collect();
-    Some(p2net_temporal::bench::median(&per_frame))
 }
 
 pub fn run(args: Args) -> Result<()> {

@@ -50,7 +50,11 @@ pub fn run(args: Args) -> Result<()> {
             )
         })
         .transpose()?;
-    let semantic = |v: &Vec<u32>| v.iter().map(|l| l & 0xFFFF).collect::<Vec<u32>>();
+    let semantic = |v: &Vec<u32>| {
+        v.iter()
+            .map(|&l| p2net_kitti::semantic_id(l))
+            .collect::<Vec<u32>>()
+    };
     let (rgb, label) = match (&pred, &gt) {
         (Some(p), _) | (None, Some(p)) => (class_colors(&config, p), Some(semantic(p))),
         (None, None) => {

@@ -74,6 +74,7 @@ enum Command {
 /// recommended refiner: peak RSS 24 -> 33 -> 44 MB over 30, 300 and 900
 /// small simulated frames).
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
+#[allow(unsafe_code)] // the one FFI call of the binary
 fn keep_freed_memory() {
     const M_TRIM_THRESHOLD: i32 = -1;
     const M_MMAP_THRESHOLD: i32 = -3;

@@ -5,17 +5,15 @@ use crate::args;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use p2net_kitti::{Dataset, RawToTrain, Sequence, SequencePoses};
-use p2net_metrics::ConfusionMatrix;
+use p2net_kitti::Dataset;
+use p2net_models::kitti::{KittiFrames, KittiValidation};
 use p2net_models::{
-    FoldedNet, Head, NetConfig, PointSampler, RunConfig, ScoreAugment, SourceError, TrainFrame,
-    TrainSettings, TrainSource, device_from_name, train,
+    FoldedNet, Head, NetConfig, RunConfig, ScoreAugment, SourceError, TrainSettings, TrainSource,
+    device_from_name, train,
 };
-use p2net_refiner::{Refiner, RefinerOptions, refine_sequence};
-use p2net_temporal::{FeatureLayout, features_for_frame};
+use p2net_temporal::FeatureLayout;
 
 use crate::common::{ConfigArg, LayoutArgs, TrainProgress, epoch_reports_json};
-use p2net_refiner::{ground_truth, preflight};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -167,55 +165,6 @@ pub enum ClassWeights {
     InverseSqrt,
 }
 
-/// Points of every train id in the labels of the training frames.
-fn train_id_counts(
-    seqs: &[(Sequence, SequencePoses)],
-    q: usize,
-    map: &RawToTrain,
-) -> Result<Vec<u64>> {
-    let mut counts = vec![0u64; q];
-    for (seq, _) in seqs {
-        for &frame in &seq.frames {
-            map.count_into(
-                &p2net_kitti::read_labels(&seq.label_path(frame), None)?,
-                &mut counts,
-            );
-        }
-    }
-    Ok(counts)
-}
-
-struct KittiFrames {
-    seqs: Vec<(Sequence, SequencePoses)>,
-    items: Vec<(usize, u32)>,
-    scores: Dataset,
-    layout: FeatureLayout,
-    q: usize,
-    map: RawToTrain,
-}
-
-impl TrainSource<TrainFrame> for KittiFrames {
-    fn num_frames(&self) -> usize {
-        self.items.len()
-    }
-
-    fn load(&self, index: usize, sampler: &PointSampler) -> Result<TrainFrame, SourceError> {
-        let (s, frame) = self.items[index];
-        let (seq, poses) = &self.seqs[s];
-        let f = features_for_frame(seq, poses, Some(&self.scores), frame, &self.layout, self.q)?;
-        let labels = ground_truth(seq, frame, f.n, &self.map)
-            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
-        Ok(sampler.apply(TrainFrame {
-            n: f.n,
-            cols: f.cols,
-            features: f.data,
-            labels,
-            class_weights: None,
-            head: Default::default(),
-        }))
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
     let config = args.config.load()?;
     let q = config.num_classes();
@@ -245,17 +194,8 @@ pub fn run(args: Args) -> Result<()> {
     };
 
     // Everything checked before any work: sequences, labels, poses, q.
-    let mut seqs = Vec::new();
-    let mut items = Vec::new();
-    for id in &train_ids {
-        let (seq, poses) = preflight(&ds, &scores, id, q, true)?;
-        items.extend(seq.frames.iter().map(|&f| (seqs.len(), f)));
-        seqs.push((seq, poses));
-    }
-    let mut val = Vec::new();
-    for id in &val_ids {
-        val.push(preflight(&ds, &scores, id, q, true)?);
-    }
+    let source = KittiFrames::open(&ds, &scores, &train_ids, layout, &config)?;
+    let val = KittiValidation::open(&ds, &scores, &val_ids, layout, &config, args.val_stride)?;
 
     let run_config = RunConfig {
         p2net_version: p2net_models::P2NET_VERSION.into(),
@@ -279,7 +219,7 @@ pub fn run(args: Args) -> Result<()> {
             class_weights: match args.class_weights {
                 ClassWeights::None => None,
                 ClassWeights::InverseSqrt => Some(p2net_models::inverse_sqrt_weights(
-                    &train_id_counts(&seqs, q, &config.raw_to_train())?,
+                    &source.train_id_counts()?,
                 )),
             },
             augment: args.augment.augment(),
@@ -294,49 +234,9 @@ pub fn run(args: Args) -> Result<()> {
             "device": args.device,
         }),
     };
-    let source = KittiFrames {
-        seqs,
-        items,
-        scores: Dataset::open(&args.scores)?,
-        layout,
-        q,
-        map: config.raw_to_train(),
-    };
     let frames = source.num_frames();
-    let ignore: Vec<bool> = (0..q).map(|c| config.is_ignored(c)).collect();
-    let map = config.raw_to_train();
-
-    let mut validate = |_epoch: usize, net: &FoldedNet| -> Result<f64, SourceError> {
-        if val.is_empty() {
-            return Ok(f64::NAN);
-        }
-        let mut conf = ConfusionMatrix::new(q);
-        let options = RefinerOptions {
-            config: config.clone(),
-            ..RefinerOptions::default()
-        };
-        let mut refiner = Refiner::with_network(net.clone(), layout, options)
-            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
-        for (seq, poses) in &val {
-            refine_sequence(
-                &mut refiner,
-                seq,
-                poses,
-                &scores,
-                args.val_stride,
-                |sf| -> Result<()> {
-                    let Some(refined) = sf.refined else {
-                        return Ok(());
-                    };
-                    let gt = ground_truth(seq, sf.frame, refined.probs.n, &map)?;
-                    conf.add_all(&refined.train_ids, &gt);
-                    Ok(())
-                },
-            )
-            .map_err(|e| -> SourceError { format!("{e:#}").into() })?;
-        }
-        Ok(conf.report(&ignore).miou)
-    };
+    let mut validate =
+        |_epoch: usize, net: &FoldedNet| -> Result<f64, SourceError> { Ok(val.miou(net)?) };
 
     let mut progress = TrainProgress::new(args.epochs);
     let summary = train(

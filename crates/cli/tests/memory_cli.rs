@@ -19,8 +19,9 @@ fn s(p: &Path) -> &str {
 }
 
 /// Runs `cmd` to its end; returns its peak resident set size in bytes.
-// The child is reaped by wait4, which std cannot see.
-#[allow(clippy::zombie_processes)]
+// The child is reaped by wait4, which std cannot see (the test's one FFI
+// call, hence unsafe).
+#[allow(clippy::zombie_processes, unsafe_code)]
 fn peak_rss(mut cmd: Command) -> u64 {
     // One malloc arena and one worker thread: fewer, steadier allocator
     // effects, so the peak reflects what the program keeps.

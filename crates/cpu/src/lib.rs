@@ -1,6 +1,6 @@
 //! The CPU's SIMD tier, detected once per process: the one dispatch table
 //! of every hand-written kernel in p2net (the int8/bf16 layers and the
-//! softmax in `p2net-models`, the kd-tree leaf scan in `p2net-temporal`).
+//! softmax in `p2net-kitti`, the kd-tree leaf scan in `p2net-temporal`).
 //!
 //! Tiers are ordered, each implying the ones below it:
 //!
@@ -18,6 +18,9 @@
 //! older switch) caps the tier below `amx` when `P2NET_CPU` is not set.
 //!
 //! This crate has no dependencies, so that every other crate can use it.
+
+// unsafe: CPU feature detection (cpuid, xgetbv) and the AMX permission syscall; every block has its SAFETY comment.
+#![allow(unsafe_code)]
 
 use std::fmt;
 use std::sync::OnceLock;

@@ -71,6 +71,8 @@ mod imp {
     /// # Safety
     /// [`support`] must have reported AMX.
     pub unsafe fn release() {
+        // SAFETY: the CPU has AMX (the caller's contract); tilerelease
+        // touches no memory.
         unsafe { asm!("tilerelease", options(nostack)) };
     }
 
@@ -95,6 +97,7 @@ mod imp {
         k_tiles: usize,
         c: *mut u8,
     ) {
+        // SAFETY: the caller's contract (# Safety above) covers both calls.
         unsafe {
             compute_32x32::<INT8>(a, lda, b0, b1, k_tiles);
             store_32x32(c);
@@ -110,6 +113,8 @@ mod imp {
         b1: *const u8,
         k_tiles: usize,
     ) {
+        // SAFETY: block_32x32's contract: tiles configured, a/b0/b1
+        // readable for k_tiles tiles.
         unsafe {
             asm!(
                 "tilezero tmm0",
@@ -162,6 +167,7 @@ mod imp {
     /// tmm0..tmm3 into `c`, row-major 32 x 32, 4 bytes each.
     #[inline(always)]
     unsafe fn store_32x32(c: *mut u8) {
+        // SAFETY: block_32x32's contract: c writable for 32 x 32 x 4 bytes.
         unsafe {
             asm!(
                 "tilestored [{c} + {s}*1], tmm0",

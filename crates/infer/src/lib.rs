@@ -22,6 +22,9 @@
 //! Training (burn, the engine, PointNet and PointNet++) is `p2net-models`,
 //! which depends on this crate and re-exports it.
 
+// unsafe: the SIMD and AMX kernels (quant/, amx.rs) and the gemm calls of the fp32 host path; every block has its SAFETY comment.
+#![allow(unsafe_code)]
+
 mod amx;
 mod augment;
 mod config;

@@ -229,6 +229,12 @@ impl RawToTrain {
         self.lut.get(rawid as usize).copied()
     }
 
+    /// The train id of one raw label word (the instance in the upper half
+    /// dropped); `None` for an id beyond the table.
+    pub fn train_id(&self, word: u32) -> Option<u32> {
+        self.get(crate::semantic_id(word))
+    }
+
     /// The train id of every raw label word of the file `path` (the
     /// instance in the upper half dropped) by the official evaluator's
     /// rule: an id below the table's size that the config does not name is
@@ -239,13 +245,13 @@ impl RawToTrain {
             .iter()
             .enumerate()
             .map(|(index, &word)| {
-                let id = crate::semantic_id(word);
-                self.get(id).ok_or_else(|| KittiError::RawIdOutOfRange {
-                    path: path.to_path_buf(),
-                    index,
-                    id,
-                    table: self.table_len(),
-                })
+                self.train_id(word)
+                    .ok_or_else(|| KittiError::RawIdOutOfRange {
+                        path: path.to_path_buf(),
+                        index,
+                        id: crate::semantic_id(word),
+                        table: self.table_len(),
+                    })
             })
             .collect()
     }
@@ -255,7 +261,7 @@ impl RawToTrain {
     /// map lacks, or beyond `counts`, count as 0.
     pub fn count_into(&self, labels: &[u32], counts: &mut [u64]) {
         for &word in labels {
-            let train = self.get(crate::semantic_id(word)).unwrap_or(0) as usize;
+            let train = self.train_id(word).unwrap_or(0) as usize;
             counts[if train < counts.len() { train } else { 0 }] += 1;
         }
     }

@@ -6,10 +6,14 @@
 //! rectified camera (cam0) of scan u, and "world" the Velodyne frame of
 //! scan 0 (as in SemanticKITTI's `generate_sequential.py`).
 
+// unsafe: the vectorised exponential of the softmax (softmax.rs); every block has its SAFETY comment.
+#![allow(unsafe_code)]
+
 mod atomic;
 mod config;
 mod dataset;
 mod error;
+mod inspect;
 mod labels;
 mod poses;
 mod read;
@@ -25,6 +29,7 @@ pub use atomic::{atomic_write, atomic_write_bytes};
 pub use config::{LabelConfig, MAX_RAW_ID, RawToTrain};
 pub use dataset::{Dataset, Sequence, frame_file_name, list_frames};
 pub use error::{KittiError, Result};
+pub use inspect::{SequenceInfo, dataset_stats, inspect_sequence, label_totals};
 pub use labels::{instance_id, read_labels, semantic_id, write_labels};
 pub use poses::{
     Calib, SequencePoses, read_calib, read_poses, read_times, write_calib, write_poses, write_times,

@@ -34,6 +34,7 @@
 mod device;
 pub mod engine;
 mod frame;
+pub mod kitti;
 pub mod layers;
 mod mlp_step;
 mod net;

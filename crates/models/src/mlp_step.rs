@@ -56,7 +56,8 @@ fn give(v: Vec<f32>) {
 
 /// `dst (m x n) = op(a) (m x k) * op(b) (k x n)`, all row-major; `a_t`:
 /// `a` holds the transpose of `op(a)` (`k x m`), `b_t` likewise (`n x k`).
-#[allow(clippy::too_many_arguments)]
+/// (unsafe: the one gemm call of the hand-written training step.)
+#[allow(clippy::too_many_arguments, unsafe_code)]
 fn matmul(
     m: usize,
     n: usize,

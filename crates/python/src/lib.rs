@@ -278,6 +278,25 @@ impl PyRefiner {
         ))
     }
 
+    /// Milliseconds the last ``push`` spent per stage, as ``p2net bench``
+    /// names them: ``align``, ``nn`` (of it ``nn_build`` and
+    /// ``nn_query``, which overlap), ``features`` and ``network``; ``None``
+    /// before the first push and for the methods without a history stage.
+    fn timing<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(t) = self.lock().last_times() else {
+            return Ok(None);
+        };
+        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+        let d = PyDict::new(py);
+        d.set_item("align", ms(t.history.align))?;
+        d.set_item("nn", ms(t.history.nn))?;
+        d.set_item("nn_build", ms(t.history.nn_build))?;
+        d.set_item("nn_query", ms(t.history.nn_query))?;
+        d.set_item("features", ms(t.history.features))?;
+        d.set_item("network", t.network_seconds * 1e3)?;
+        Ok(Some(d))
+    }
+
     /// Forgets the previous frames (a new sequence starts).
     fn reset(&self) {
         self.lock().reset();

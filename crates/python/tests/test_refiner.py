@@ -158,3 +158,24 @@ def test_the_gil_is_released_while_it_computes():
     # With the GIL held for the whole push the other thread could not run
     # (a few switches at the call's edges at most).
     assert during > 1000, f"the other thread ran {during} times during push"
+
+
+def test_timing_of_the_last_push(sim):
+    sequence = SEQUENCES[0]
+    refiner = p2net.Refiner(sim.run_dir, method="p2net")
+    assert refiner.timing() is None
+    for frame, _, _, _ in online.refine_sequence(
+        refiner, sim.dataset, sequence, lambda f, pts: sim.probs(sequence, f)
+    ):
+        t = refiner.timing()
+        assert set(t) == {"align", "nn", "nn_build", "nn_query", "features", "network"}
+        assert all(v >= 0.0 for v in t.values()), t
+        assert t["network"] > 0.0 and t["nn"] > 0.0, t
+    refiner.reset()
+    assert refiner.timing() is None
+    # The baselines without a history stage have no timing.
+    none = p2net.Refiner(None, method="none")
+    frame = sim.frames(sequence)[0]
+    pts = sim.scan(sequence, frame)
+    none.push(pts, sim.probs(sequence, frame), np.eye(4))
+    assert none.timing() is None

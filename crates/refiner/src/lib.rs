@@ -28,6 +28,7 @@
 //! # Ok::<(), p2net_refiner::RefinerError>(())
 //! ```
 
+pub mod bench;
 mod calibrate;
 mod error;
 mod pose;
@@ -41,7 +42,7 @@ use p2net_infer::{FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, l
 use p2net_kitti::{LabelConfig, Scan, Scores};
 use p2net_temporal::{
     CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, RangenetKnn,
-    RangenetKnnStream, knn_vote, rangenet_knn,
+    RangenetKnnStream, StageTimes, knn_vote, rangenet_knn,
 };
 
 pub use calibrate::{CalibrateOptions, Calibrated, calibrate};
@@ -313,6 +314,19 @@ pub struct Refiner {
     scorer: Scorer,
     run_config: Option<RunConfig>,
     pushed: usize,
+    /// The history stage's times of the last frame (temporal-vote, P²Net).
+    last_history: Option<StageTimes>,
+    /// [`Refiner::last_times`].
+    last_times: Option<FrameTimes>,
+}
+
+/// Where the time of the last refined frame went: the history stage
+/// (aligning, nearest neighbours, features: `p2net bench`'s `align`, `nn`,
+/// `features`) and the network (P²Net).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameTimes {
+    pub history: StageTimes,
+    pub network_seconds: f64,
 }
 
 impl Refiner {
@@ -412,6 +426,8 @@ impl Refiner {
             scorer,
             run_config,
             pushed: 0,
+            last_history: None,
+            last_times: None,
         };
         refiner.reset();
         Ok(refiner)
@@ -467,12 +483,26 @@ impl Refiner {
             r.reset();
         }
         self.pushed = 0;
+        self.last_history = None;
+        self.last_times = None;
     }
 
     /// Refines the next frame.
     pub fn push(&mut self, frame: InputFrame) -> Result<Refined> {
         let prepared = self.prepare(frame)?;
-        self.scorer.finish(prepared)
+        let refined = self.scorer.finish(prepared)?;
+        self.last_times = self.last_history.map(|history| FrameTimes {
+            history,
+            network_seconds: refined.network_seconds,
+        });
+        Ok(refined)
+    }
+
+    /// Where the time of the last [`Refiner::push`] went; `None` for the
+    /// methods without a history stage (none, knn-vote, rangenet-knn and
+    /// its temporal version) and before the first push.
+    pub fn last_times(&self) -> Option<FrameTimes> {
+        self.last_times
     }
 
     /// The first half of [`Refiner::push`]: checks the frame, adds it to
@@ -529,10 +559,12 @@ impl Refiner {
             }
             (Method::TemporalVote, Some(stream)) => {
                 let step = stream.push(what, world_from_velo, scan, scores)?;
+                self.last_history = Some(step.times);
                 Prepared::Scores(step.temporal_vote(self.options.max_dist))
             }
             (Method::P2net, Some(stream)) => {
                 let step = stream.push(what, world_from_velo, scan, scores)?;
+                self.last_history = Some(step.times);
                 if refine {
                     Prepared::Features(step.features())
                 } else {

@@ -502,7 +502,10 @@ impl SequenceSim {
                 summary.min_points = summary.min_points.min(n);
                 summary.max_points = summary.max_points.max(n);
                 for l in &frame.labels {
-                    *summary.raw_counts.entry(l & 0xFFFF).or_insert(0) += 1;
+                    *summary
+                        .raw_counts
+                        .entry(p2net_kitti::semantic_id(*l))
+                        .or_insert(0) += 1;
                 }
                 if tx.send((f, frame)).is_err() {
                     break; // the writer failed; its error is reported below

@@ -58,6 +58,9 @@
 //! machine wall time mostly measures the other jobs: align + nn went from
 //! ~60 to ~38 ms CPU per simulated 104k-point frame with our tree.
 
+// unsafe: the vectorised kd-tree leaf scan (leaf_tree.rs); every block has its SAFETY comment.
+#![allow(unsafe_code)]
+
 mod align;
 pub mod baselines;
 pub mod bench;

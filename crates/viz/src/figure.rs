@@ -8,7 +8,7 @@ use crate::{BevView, CHANGED, CORRECT, NEUTRAL, WRONG, compose, legend, render_p
 pub fn class_colors(config: &LabelConfig, raw: &[u32]) -> Vec<[u8; 3]> {
     let lut = config.raw_to_train();
     raw.iter()
-        .map(|v| match lut.get(v & 0xFFFF) {
+        .map(|&v| match lut.train_id(v) {
             Some(t) if !config.is_ignored(t as usize) => config.train_rgb(t as usize),
             _ => NEUTRAL,
         })
@@ -42,7 +42,8 @@ impl FrameFigure<'_> {
     fn correctness(&self, pred: &[u32]) -> (Vec<[u8; 3]>, f64) {
         let lut = self.config.raw_to_train();
         let gt = self.ground_truth.expect("checked by caller");
-        let train = |v: u32| lut.get(v & 0xFFFF).unwrap_or(0) as usize;
+        // For colours only: an id the table lacks is drawn as unlabeled.
+        let train = |v: u32| lut.train_id(v).unwrap_or(0) as usize;
         let (mut right, mut valid) = (0usize, 0usize);
         let colors = gt
             .iter()
@@ -113,7 +114,7 @@ impl FrameFigure<'_> {
                 .iter()
                 .zip(r)
                 .map(|(a, b)| {
-                    if a & 0xFFFF != b & 0xFFFF {
+                    if p2net_kitti::semantic_id(*a) != p2net_kitti::semantic_id(*b) {
                         changed += 1;
                         CHANGED
                     } else {

@@ -11,8 +11,8 @@ use p2net_temporal::{
 };
 
 use super::{Args, Paths, Variant};
-use crate::bench::{P2netStage, refine_total};
 use crate::common::one_sequence;
+use p2net_refiner::bench::{P2netStage, refine_total};
 
 /// A baseline on each frame's correspondences.
 struct VoteStage {
@@ -138,7 +138,8 @@ pub(super) fn time_row(
                 &config.fingerprint(),
                 &InferenceOptions::default(),
             )?;
-            let stage: Box<dyn Stage> = Box::new(P2netStage::reference(net, config));
+            let stage: Box<dyn Stage> =
+                Box::new(P2netStage::reference(net, config, Default::default()));
             let r = bench_sequence(
                 &seq,
                 &poses,

@@ -47,7 +47,7 @@ pub unsafe fn u8i8_split_avx2(
     k_groups: usize,
     c: *mut i32,
 ) {
-    // SAFETY (whole body): every access is within the sizes documented.
+    // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
         let lo7 = _mm256_set1_epi8(0x7f);
         let hi1 = _mm256_set1_epi8(0x80u8 as i8);
@@ -97,7 +97,7 @@ pub unsafe fn u8i8_widen_avx2(
     k_pairs: usize,
     c: *mut i32,
 ) {
-    // SAFETY (whole body): every access is within the sizes documented.
+    // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
         for (cs, b) in [b0, b1].into_iter().enumerate() {
             for r0 in (0..32).step_by(MR) {
@@ -179,7 +179,7 @@ pub unsafe fn u8i8_vnni_avx512(
     c: *mut i32,
 ) {
     const R: usize = 8;
-    // SAFETY (whole body): every access is within the sizes documented.
+    // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
         for r0 in (0..32).step_by(R) {
             let mut acc = [[_mm512_setzero_si512(); 2]; R];
@@ -219,7 +219,7 @@ pub unsafe fn float_block_avx2<const BF16: bool>(
     k: usize,
     c: *mut f32,
 ) {
-    // SAFETY (whole body): every access is within the sizes documented.
+    // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
         let elem = if BF16 { 2 } else { 4 };
         for cs in 0..2 {

@@ -365,7 +365,7 @@ unsafe fn epilogue_avx2(
 ) {
     use std::arch::x86_64::*;
     let n_pad = layer.n_pad;
-    // SAFETY (whole body): all pointers stay within c (4096 bytes),
+    // SAFETY: (whole body) all pointers stay within c (4096 bytes),
     // layer.mul/add (n_pad >= n0 + 32) and output (asserted by the caller).
     unsafe {
         let zero = _mm256_setzero_ps();
@@ -447,7 +447,7 @@ unsafe fn epilogue_avx512(
 ) {
     use std::arch::x86_64::*;
     let n_pad = layer.n_pad;
-    // SAFETY (whole body): all pointers stay within c (4096 bytes),
+    // SAFETY: (whole body) all pointers stay within c (4096 bytes),
     // layer.mul/add (n_pad >= n0 + 32) and output (rows_pad x n_pad
     // elements, asserted by the caller).
     unsafe {

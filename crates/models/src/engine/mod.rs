@@ -210,7 +210,7 @@ pub struct TrainSummary {
     pub train_frames: usize,
     /// A P²Net with a pool-residual head: the correction weight of
     /// `best.safetensors` where this call chose it (set by
-    /// [`crate::train()`]; `None` elsewhere).
+    /// P²Net's `train`; `None` elsewhere).
     pub correction_weight: Option<f32>,
 }
 

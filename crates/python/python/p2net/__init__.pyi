@@ -74,6 +74,12 @@ class Refiner:
         points, wrong q, non-finite values or a pose that is not rigid; the
         refiner is unchanged then and takes the next frame.
         """
+    def timing(self) -> Optional[Dict[str, float]]:
+        """Milliseconds the last ``push`` spent per stage, as ``p2net bench``
+        names them: ``align``, ``nn`` (of it ``nn_build`` and ``nn_query``,
+        which overlap), ``features``, ``network``. ``None`` before the first
+        push and for the methods without a history stage (none, knn-vote,
+        rangenet-knn and its temporal version)."""
     def reset(self) -> None:
         """Forgets the previous frames: the next push starts a new sequence."""
     @property

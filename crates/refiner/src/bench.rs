@@ -1,0 +1,134 @@
+//! P²Net as stages of `p2net_temporal::bench` (`p2net bench`, `p2net
+//! ablate`'s timing): the fp32 reference and a fast setting on the same
+//! frames' features, the labels each gives, and how often the fast
+//! setting's labels equal the reference's ([`Agreement`]).
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use p2net_infer::{InferenceNet, SkipRule};
+use p2net_kitti::{LabelConfig, Scores};
+use p2net_temporal::bench::{BenchReport, Stage, median};
+use p2net_temporal::{Features, StreamStep};
+
+type StageError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What the P²Net stages of one bench run saw: the reference's labels of
+/// the current frame and, over all frames, the fast stage's points, how
+/// many of its labels equal the reference's, and how many points it
+/// skipped or rechecked.
+#[derive(Debug, Default)]
+pub struct Agreement {
+    pub reference: Vec<usize>,
+    pub points: u64,
+    pub same: u64,
+    pub skipped: u64,
+    pub rechecked: u64,
+}
+
+/// The fast setting of a bench run beside the fp32 reference.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FastReport {
+    /// [`InferenceNet::precision_name`].
+    pub precision: String,
+    pub skip: Option<SkipRule>,
+    /// Fraction of points whose label equals the reference's.
+    pub agreement: f64,
+    pub skipped_fraction: f64,
+    pub rechecked_fraction: f64,
+}
+
+impl Agreement {
+    /// The fast network `net`'s report from what its stage saw.
+    pub fn report(&self, net: &InferenceNet) -> FastReport {
+        let points = self.points.max(1) as f64;
+        FastReport {
+            precision: net.precision_name(),
+            skip: net.skip_rule(),
+            agreement: self.same as f64 / points,
+            skipped_fraction: self.skipped as f64 / points,
+            rechecked_fraction: self.rechecked as f64 / points,
+        }
+    }
+}
+
+/// The P²Net network on the frame's features, then the labels (argmax over
+/// the scored classes): the reference (fp32, every point, stage `p2net`)
+/// or a fast setting (stage `p2net_fast`), both recording into one
+/// [`Agreement`]. The reference stage must come first.
+pub struct P2netStage {
+    name: &'static str,
+    net: InferenceNet,
+    classes: Vec<usize>,
+    reference: bool,
+    seen: Rc<RefCell<Agreement>>,
+}
+
+impl P2netStage {
+    /// The fp32 reference stage, named `p2net` (what [`refine_total`] adds).
+    pub fn reference(
+        net: InferenceNet,
+        config: &LabelConfig,
+        seen: Rc<RefCell<Agreement>>,
+    ) -> P2netStage {
+        P2netStage {
+            name: "p2net",
+            net,
+            classes: config.scored_classes(),
+            reference: true,
+            seen,
+        }
+    }
+
+    /// A fast setting's stage, named `p2net_fast`.
+    pub fn fast(
+        net: InferenceNet,
+        config: &LabelConfig,
+        seen: Rc<RefCell<Agreement>>,
+    ) -> P2netStage {
+        P2netStage {
+            reference: false,
+            name: "p2net_fast",
+            ..P2netStage::reference(net, config, seen)
+        }
+    }
+}
+
+impl Stage for P2netStage {
+    fn name(&self) -> &str {
+        self.name
+    }
+    fn run(&mut self, _step: &StreamStep, features: &Features) -> Result<(), StageError> {
+        let q = self.net.num_classes();
+        let r = self.net.refine(&features.data, features.n, features.cols)?;
+        let labels = Scores::new(features.n, q, r.probs).argmax_among(&self.classes);
+        let mut seen = self.seen.borrow_mut();
+        if self.reference {
+            seen.reference = labels;
+        } else {
+            seen.points += labels.len() as u64;
+            seen.skipped += r.skipped as u64;
+            seen.rechecked += r.rechecked as u64;
+            let same = labels
+                .iter()
+                .zip(&seen.reference)
+                .filter(|(a, b)| a == b)
+                .count();
+            seen.same += same as u64;
+        }
+        Ok(())
+    }
+}
+
+/// Median over frames of align + nn + features + the named network stage:
+/// everything from a loaded frame to its labels.
+pub fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
+    let at = |name: &str| r.stages.iter().position(|s| s == name);
+    let (a, n, f, p) = (at("align")?, at("nn")?, at("features")?, at(network)?);
+    let per_frame: Vec<f64> = r
+        .per_frame
+        .iter()
+        .map(|t| t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p])
+        .collect();
+    Some(median(&per_frame))
+}
