@@ -256,6 +256,16 @@ impl RawToTrain {
             .collect()
     }
 
+    /// Adds to `counts[c]` the points of the file `path`'s `labels` whose
+    /// train id is `c`, by the official rule of [`RawToTrain::train_ids`]
+    /// (an id beyond the table is refused). `counts` holds `q` counters.
+    pub fn count_train_ids(&self, labels: &[u32], path: &Path, counts: &mut [u64]) -> Result<()> {
+        for t in self.train_ids(labels, path)? {
+            counts[t as usize] += 1;
+        }
+        Ok(())
+    }
+
     /// Adds to `counts[c]` the points of `labels` (raw label words, the
     /// instance in the upper half ignored) whose train id is `c`; ids the
     /// map lacks, or beyond `counts`, count as 0.

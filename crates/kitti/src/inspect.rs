@@ -131,12 +131,8 @@ pub fn inspect_sequence(ds: &Dataset, id: &str, config: &LabelConfig) -> Sequenc
                 let labels =
                     read_labels(&seq.label_path(*f), expected).map_err(|e| e.to_string())?;
                 let mut h = vec![0u64; q];
-                let train = lut
-                    .train_ids(&labels, &seq.label_path(*f))
+                lut.count_train_ids(&labels, &seq.label_path(*f), &mut h)
                     .map_err(|e| e.to_string())?;
-                for t in train {
-                    h[t as usize] += 1;
-                }
                 Ok(h)
             })
             .collect();

@@ -68,10 +68,9 @@ impl KittiFrames {
         let mut counts = vec![0u64; self.q];
         for (seq, _) in &self.seqs {
             for &frame in &seq.frames {
-                let labels = p2net_kitti::read_labels(&seq.label_path(frame), None)?;
-                for t in self.map.train_ids(&labels, &seq.label_path(frame))? {
-                    counts[t as usize] += 1;
-                }
+                let path = seq.label_path(frame);
+                let labels = p2net_kitti::read_labels(&path, None)?;
+                self.map.count_train_ids(&labels, &path, &mut counts)?;
             }
         }
         Ok(counts)

@@ -209,9 +209,10 @@ pub fn train(
             let trial = net.with_correction_weight(&config.net, weight);
             let miou = validate(epoch, &trial.fold(&config.net))?;
             if miou.is_nan() {
-                // No validation: the correction stays off.
-                *net = net.with_correction_weight(&config.net, 0.0);
-                chosen.push((epoch, 0.0));
+                // No validation: the correction stays off (the weights
+                // are smallest first, and the first is 0).
+                debug_assert_eq!(weight, 0.0);
+                *net = trial;
                 return Ok(miou);
             }
             if best.as_ref().is_none_or(|(m, ..)| miou > *m) {
