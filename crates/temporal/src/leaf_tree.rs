@@ -46,6 +46,8 @@ pub(crate) struct LeafTree {
     z: Vec<f32>,
     /// The caller's index of the point in each slot.
     index: Vec<u32>,
+    /// The slot of each caller's index (`index` inverted).
+    slot_of: Vec<u32>,
     /// The leaf scan: scalar, AVX2 or AVX-512 (never above the CPU's).
     scan: Scan,
 }
@@ -116,6 +118,13 @@ impl LeafTree {
             y: column(1),
             z: column(2),
             index: items.iter().map(|it| it.i).collect(),
+            slot_of: {
+                let mut slot_of = vec![0u32; n];
+                for (slot, it) in items.iter().enumerate() {
+                    slot_of[it.i as usize] = slot as u32;
+                }
+                slot_of
+            },
             scan: Scan::of(p2net_cpu::selected_or_native()),
         }
     }
@@ -198,7 +207,18 @@ impl LeafTree {
     }
 
     #[inline(always)]
-    fn search<const SCAN: u8>(&self, q: &[f32; 3], mut best: Best) -> Best {
+    fn search<const SCAN: u8>(&self, q: &[f32; 3], best: Best) -> Best {
+        let mut best = best;
+        self.descend::<SCAN, Best>(q, &mut best);
+        best
+    }
+
+    /// The depth-first search shared by every query: near child first,
+    /// far cells pushed when their lower bound (incremental per-axis
+    /// offsets) is within the collector's bound, each reached leaf handed to
+    /// the collector's scan.
+    #[inline(always)]
+    fn descend<const SCAN: u8, C: Collector>(&self, q: &[f32; 3], found: &mut C) {
         let first_leaf = (1usize << self.levels) - 1;
         let mut stack = [(0u32, 0.0f32, [0.0f32; 3]); MAX_LEVELS];
         let mut sp = 0;
@@ -213,7 +233,7 @@ impl LeafTree {
                     (2 * node + 2, 2 * node + 1)
                 };
                 let far_rd = rd - off[a] * off[a] + diff * diff;
-                if far_rd <= best.d2 * SLACK {
+                if far_rd <= found.bound() * SLACK {
                     let mut o = off;
                     o[a] = diff;
                     stack[sp] = (far as u32, far_rd, o);
@@ -226,28 +246,172 @@ impl LeafTree {
                 self.leaf_start[leaf] as usize,
                 self.leaf_start[leaf + 1] as usize,
             );
-            #[cfg(target_arch = "x86_64")]
-            match SCAN {
-                // SAFETY: AVX512 is only passed by nearest_run_avx512; s..e
-                // is a leaf of at most LEAF slots.
-                AVX512 => unsafe { self.scan_avx512(q, s, e, &mut best) },
-                // SAFETY: AVX2 is only passed by nearest_run_avx2; as above.
-                AVX2 => unsafe { self.scan_avx2(q, s, e, &mut best) },
-                _ => self.scan_scalar(q, s, e, &mut best),
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            self.scan_scalar(q, s, e, &mut best);
+            found.scan::<SCAN>(self, q, s, e);
             loop {
                 if sp == 0 {
-                    return best;
+                    return;
                 }
                 sp -= 1;
                 let (n, r, o) = stack[sp];
-                if r <= best.d2 * SLACK {
+                if r <= found.bound() * SLACK {
                     (node, rd, off) = (n as usize, r, o);
                     break;
                 }
             }
+        }
+    }
+
+    /// The `k` nearest points of every query, nearest first (ties: the
+    /// lower caller index first): `index[i * k..][..k]` and `dist2` alike.
+    /// A tree of fewer than `k` points repeats its farthest one. The same
+    /// answers on every scan tier (the same distances; tested against brute
+    /// force).
+    pub(crate) fn nearest_k_run(
+        &self,
+        queries: &[[f32; 3]],
+        k: usize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        assert!(k > 0 && index.len() == queries.len() * k && dist2.len() == index.len());
+        #[cfg(target_arch = "x86_64")]
+        match self.scan {
+            // SAFETY: as in nearest_run.
+            Scan::Avx512 => unsafe { self.nearest_k_run_avx512(queries, k, index, dist2) },
+            // SAFETY: as in nearest_run.
+            Scan::Avx2 => unsafe { self.nearest_k_run_avx2(queries, k, index, dist2) },
+            Scan::Scalar => self.nearest_k_run_with::<SCALAR>(queries, k, index, dist2),
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        self.nearest_k_run_with::<SCALAR>(queries, k, index, dist2);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn nearest_k_run_avx512(
+        &self,
+        queries: &[[f32; 3]],
+        k: usize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        self.nearest_k_run_with::<AVX512>(queries, k, index, dist2);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn nearest_k_run_avx2(
+        &self,
+        queries: &[[f32; 3]],
+        k: usize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        self.nearest_k_run_with::<AVX2>(queries, k, index, dist2);
+    }
+
+    #[inline(always)]
+    fn nearest_k_run_with<const SCAN: u8>(
+        &self,
+        queries: &[[f32; 3]],
+        k: usize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        let mut found = KBest::new(k);
+        let mut previous: Option<&[u32]> = None;
+        for ((q, idx), d2) in queries
+            .iter()
+            .zip(index.chunks_exact_mut(k))
+            .zip(dist2.chunks_exact_mut(k))
+        {
+            // The previous query's k neighbours (distinct, or all the
+            // points of a smaller tree) bound this one's k-th distance:
+            // the search starts with that bound instead of infinity.
+            let hint = previous.map(|near| {
+                near.iter()
+                    .map(|&i| self.dist2(q, self.slot_of[i as usize] as usize))
+                    .fold(0.0f32, f32::max)
+            });
+            found.clear(hint);
+            self.descend::<SCAN, KBest>(q, &mut found);
+            let keys = found.sorted();
+            let last = keys.len() - 1;
+            for r in 0..k {
+                let key = keys[r.min(last)];
+                idx[r] = key as u32;
+                d2[r] = f32::from_bits((key >> 32) as u32);
+            }
+            previous = Some(idx);
+        }
+    }
+
+    /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 8),
+    /// infinity in the lanes beyond.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn dist_avx2(&self, q: &[f32; 3], j: usize, lanes: usize) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        // All ones in the lanes below `lanes`.
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), lane);
+        // SAFETY: maskload reads only the lanes j..j + lanes, which the
+        // caller keeps inside the columns.
+        unsafe {
+            let dx = _mm256_sub_ps(
+                _mm256_set1_ps(q[0]),
+                _mm256_maskload_ps(self.x.as_ptr().add(j), mask),
+            );
+            let dy = _mm256_sub_ps(
+                _mm256_set1_ps(q[1]),
+                _mm256_maskload_ps(self.y.as_ptr().add(j), mask),
+            );
+            let dz = _mm256_sub_ps(
+                _mm256_set1_ps(q[2]),
+                _mm256_maskload_ps(self.z.as_ptr().add(j), mask),
+            );
+            let d = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                _mm256_mul_ps(dz, dz),
+            );
+            _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), d, _mm256_castsi256_ps(mask))
+        }
+    }
+
+    /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 16),
+    /// infinity in the lanes beyond.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn dist_avx512(
+        &self,
+        q: &[f32; 3],
+        j: usize,
+        lanes: usize,
+    ) -> std::arch::x86_64::__m512 {
+        use std::arch::x86_64::*;
+        let mask: __mmask16 = ((1u32 << lanes) - 1) as u16;
+        // SAFETY: the masked loads read only lanes j..j + lanes, which the
+        // caller keeps inside the columns.
+        unsafe {
+            let dx = _mm512_sub_ps(
+                _mm512_set1_ps(q[0]),
+                _mm512_maskz_loadu_ps(mask, self.x.as_ptr().add(j)),
+            );
+            let dy = _mm512_sub_ps(
+                _mm512_set1_ps(q[1]),
+                _mm512_maskz_loadu_ps(mask, self.y.as_ptr().add(j)),
+            );
+            let dz = _mm512_sub_ps(
+                _mm512_set1_ps(q[2]),
+                _mm512_maskz_loadu_ps(mask, self.z.as_ptr().add(j)),
+            );
+            let d = _mm512_add_ps(
+                _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                _mm512_mul_ps(dz, dz),
+            );
+            _mm512_mask_mov_ps(_mm512_set1_ps(f32::INFINITY), mask, d)
         }
     }
 
@@ -271,27 +435,10 @@ impl LeafTree {
     #[inline]
     unsafe fn scan_avx512(&self, q: &[f32; 3], s: usize, e: usize, best: &mut Best) {
         use std::arch::x86_64::*;
-        let (qx, qy, qz) = (
-            _mm512_set1_ps(q[0]),
-            _mm512_set1_ps(q[1]),
-            _mm512_set1_ps(q[2]),
-        );
-        let inf = _mm512_set1_ps(f32::INFINITY);
         let mut j = s;
         while j < e {
-            let lanes = (e - j).min(16);
-            let mask: __mmask16 = ((1u32 << lanes) - 1) as u16;
-            // SAFETY: lanes j..j + lanes are inside the columns.
-            let d = unsafe {
-                let dx = _mm512_sub_ps(qx, _mm512_maskz_loadu_ps(mask, self.x.as_ptr().add(j)));
-                let dy = _mm512_sub_ps(qy, _mm512_maskz_loadu_ps(mask, self.y.as_ptr().add(j)));
-                let dz = _mm512_sub_ps(qz, _mm512_maskz_loadu_ps(mask, self.z.as_ptr().add(j)));
-                let d = _mm512_add_ps(
-                    _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
-                    _mm512_mul_ps(dz, dz),
-                );
-                _mm512_mask_mov_ps(inf, mask, d)
-            };
+            // SAFETY: lanes j..j + 16 clipped to the leaf's end.
+            let d = unsafe { self.dist_avx512(q, j, (e - j).min(16)) };
             let closer = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, _mm512_set1_ps(best.d2));
             if closer != 0 {
                 let m = _mm512_reduce_min_ps(d);
@@ -313,30 +460,10 @@ impl LeafTree {
     #[inline]
     unsafe fn scan_avx2(&self, q: &[f32; 3], s: usize, e: usize, best: &mut Best) {
         use std::arch::x86_64::*;
-        let (qx, qy, qz) = (
-            _mm256_set1_ps(q[0]),
-            _mm256_set1_ps(q[1]),
-            _mm256_set1_ps(q[2]),
-        );
-        let inf = _mm256_set1_ps(f32::INFINITY);
-        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let mut j = s;
         while j < e {
-            let lanes = (e - j).min(8) as i32;
-            // All ones in the lanes below `lanes`.
-            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes), lane);
-            // SAFETY: maskload reads only the lanes j..j + lanes, inside the
-            // columns.
-            let d = unsafe {
-                let dx = _mm256_sub_ps(qx, _mm256_maskload_ps(self.x.as_ptr().add(j), mask));
-                let dy = _mm256_sub_ps(qy, _mm256_maskload_ps(self.y.as_ptr().add(j), mask));
-                let dz = _mm256_sub_ps(qz, _mm256_maskload_ps(self.z.as_ptr().add(j), mask));
-                let d = _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
-                    _mm256_mul_ps(dz, dz),
-                );
-                _mm256_blendv_ps(inf, d, _mm256_castsi256_ps(mask))
-            };
+            // SAFETY: lanes j..j + 8 clipped to the leaf's end.
+            let d = unsafe { self.dist_avx2(q, j, (e - j).min(8)) };
             let closer = _mm256_cmp_ps::<_CMP_LT_OQ>(d, _mm256_set1_ps(best.d2));
             if _mm256_movemask_ps(closer) != 0 {
                 // The smallest lane: min over halves, pairs, neighbours.
@@ -351,6 +478,191 @@ impl LeafTree {
             }
             j += 8;
         }
+    }
+}
+
+/// What a search collects as it reaches leaves: the nearest point
+/// ([`Best`]) or the k nearest ([`KBest`]).
+trait Collector {
+    /// Cells and points farther than this (squared) cannot change the
+    /// answer.
+    fn bound(&self) -> f32;
+    /// Takes what slots `s..e` (one leaf) offer, scanning as `SCAN` says.
+    fn scan<const SCAN: u8>(&mut self, tree: &LeafTree, q: &[f32; 3], s: usize, e: usize);
+}
+
+impl Collector for Best {
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        self.d2
+    }
+
+    #[inline(always)]
+    fn scan<const SCAN: u8>(&mut self, tree: &LeafTree, q: &[f32; 3], s: usize, e: usize) {
+        #[cfg(target_arch = "x86_64")]
+        match SCAN {
+            // SAFETY: AVX512 is only passed by nearest_run_avx512; s..e
+            // is a leaf of at most LEAF slots.
+            AVX512 => unsafe { tree.scan_avx512(q, s, e, self) },
+            // SAFETY: AVX2 is only passed by nearest_run_avx2; as above.
+            AVX2 => unsafe { tree.scan_avx2(q, s, e, self) },
+            _ => tree.scan_scalar(q, s, e, self),
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        tree.scan_scalar(q, s, e, self);
+    }
+}
+
+/// The k nearest so far. Each candidate is one key, its squared distance's
+/// bits above its caller index: squared distances are never negative, so
+/// the keys order as (distance, index) do. Candidates within the bound are
+/// appended as a leaf offers them, and cut back to the k smallest after
+/// each leaf ([`KBest::settle`]): cheaper than keeping them sorted, since
+/// the first leaves offer nearly all their points.
+struct KBest {
+    k: usize,
+    keys: Vec<u64>,
+    /// Keys at or above this are not among the k nearest: the k-th
+    /// smallest once k are held, before that the hint's or `u64::MAX`.
+    bound: u64,
+}
+
+impl KBest {
+    fn new(k: usize) -> KBest {
+        KBest {
+            k,
+            keys: Vec::with_capacity(k + LEAF),
+            bound: u64::MAX,
+        }
+    }
+
+    /// Starts a query; with `within`, a squared distance known to hold
+    /// the k nearest (ties at it included).
+    fn clear(&mut self, within: Option<f32>) {
+        self.keys.clear();
+        self.bound = within.map_or(u64::MAX, |d| KBest::key(d, u32::MAX));
+    }
+
+    #[inline(always)]
+    fn key(d: f32, i: u32) -> u64 {
+        ((d.to_bits() as u64) << 32) | i as u64
+    }
+
+    /// Takes the point of caller index `i` at squared distance `d` if it
+    /// may be among the k nearest.
+    #[inline(always)]
+    fn offer(&mut self, d: f32, i: u32) {
+        let key = KBest::key(d, i);
+        if key < self.bound {
+            self.keys.push(key);
+        }
+    }
+
+    /// Keeps the k smallest keys, and their largest as the bound.
+    #[inline(always)]
+    fn settle(&mut self) {
+        if self.keys.len() > self.k {
+            self.keys.select_nth_unstable(self.k - 1);
+            self.keys.truncate(self.k);
+        }
+        if self.keys.len() == self.k {
+            self.bound = *self.keys.iter().max().unwrap();
+        }
+    }
+
+    /// The keys held, nearest first.
+    fn sorted(&mut self) -> &[u64] {
+        self.settle();
+        self.keys.sort_unstable();
+        &self.keys
+    }
+}
+
+impl Collector for KBest {
+    /// The k-th distance once k are held (a tie at it may still enter).
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        if self.bound == u64::MAX {
+            f32::INFINITY
+        } else {
+            f32::from_bits((self.bound >> 32) as u32)
+        }
+    }
+
+    #[inline(always)]
+    fn scan<const SCAN: u8>(&mut self, tree: &LeafTree, q: &[f32; 3], s: usize, e: usize) {
+        #[cfg(target_arch = "x86_64")]
+        match SCAN {
+            AVX512 => {
+                use std::arch::x86_64::*;
+                let mut j = s;
+                while j < e {
+                    let lanes = (e - j).min(16);
+                    // SAFETY: AVX512 is only passed by nearest_k_run_avx512;
+                    // lanes j..j + 16 clipped to the leaf's end.
+                    let d = unsafe { tree.dist_avx512(q, j, lanes) };
+                    // SAFETY: as above (AVX-512 F). The lanes past the
+                    // leaf's end are masked off: their infinity would pass
+                    // an infinite bound.
+                    let mut near = unsafe {
+                        _mm512_cmp_ps_mask::<_CMP_LE_OQ>(d, _mm512_set1_ps(self.bound()))
+                    } & ((1u32 << lanes) - 1) as u16;
+                    if near != 0 {
+                        let mut lanes = [0f32; 16];
+                        // SAFETY: as above; 16 floats written.
+                        unsafe { _mm512_storeu_ps(lanes.as_mut_ptr(), d) };
+                        while near != 0 {
+                            let l = near.trailing_zeros() as usize;
+                            near &= near - 1;
+                            self.offer(lanes[l], tree.index[j + l]);
+                        }
+                    }
+                    j += 16;
+                }
+                self.settle();
+                return;
+            }
+            AVX2 => {
+                use std::arch::x86_64::*;
+                let mut j = s;
+                while j < e {
+                    let lanes = (e - j).min(8);
+                    // SAFETY: AVX2 is only passed by nearest_k_run_avx2;
+                    // lanes j..j + 8 clipped to the leaf's end.
+                    let d = unsafe { tree.dist_avx2(q, j, lanes) };
+                    // SAFETY: as above (AVX). The lanes past the leaf's end
+                    // are masked off: their infinity would pass an infinite
+                    // bound.
+                    let mut near = unsafe {
+                        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(
+                            d,
+                            _mm256_set1_ps(self.bound()),
+                        ))
+                    } & ((1i32 << lanes) - 1);
+                    if near != 0 {
+                        let mut lanes = [0f32; 8];
+                        // SAFETY: as above; 8 floats written.
+                        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), d) };
+                        while near != 0 {
+                            let l = near.trailing_zeros() as usize;
+                            near &= near - 1;
+                            self.offer(lanes[l], tree.index[j + l]);
+                        }
+                    }
+                    j += 8;
+                }
+                self.settle();
+                return;
+            }
+            _ => {}
+        }
+        for slot in s..e {
+            let d = tree.dist2(q, slot);
+            if d <= self.bound() {
+                self.offer(d, tree.index[slot]);
+            }
+        }
+        self.settle();
     }
 }
 
@@ -570,6 +882,87 @@ mod tests {
             };
             let tree = LeafTree::build(&pts).with_tier(tier).unwrap();
             assert_eq!(run(&tree), scalar, "{tier}");
+        }
+    }
+
+    /// The k nearest by exhaustive search: (squared distance as the tree
+    /// computes it, index), sorted, the farthest repeated up to k.
+    fn brute_k(points: &[[f32; 3]], q: &[f32; 3], k: usize) -> Vec<(f32, u32)> {
+        let mut all: Vec<(f32, u32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (brute(&[*p], q), i as u32))
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.truncate(k);
+        while all.len() < k {
+            all.push(*all.last().unwrap());
+        }
+        all
+    }
+
+    /// Every tier's k nearest equal brute force's, order and ties
+    /// included (ties to the lower index); the tiers this CPU lacks are
+    /// reported as skipped.
+    #[test]
+    fn k_nearest_match_brute_force_on_every_tier() {
+        use p2net_cpu::{CpuTier, tier_or_skip};
+        let seed = 21u64;
+        println!("seed {seed}");
+        let mut r = Lcg(seed);
+        let mut cloud: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                [
+                    r.unit() * 30.0 - 15.0,
+                    r.unit() * 30.0 - 15.0,
+                    r.unit() * 2.0,
+                ]
+            })
+            .collect();
+        // Duplicates and a coarse grid: many exact ties.
+        cloud.extend(vec![[1.0f32, 2.0, 0.5]; 40]);
+        cloud.extend((0..400).map(|i| [(i % 20) as f32 * 0.5, (i / 20) as f32 * 0.5, 0.0]));
+        let mut qs: Vec<[f32; 3]> = (0..600)
+            .map(|_| {
+                [
+                    r.unit() * 34.0 - 17.0,
+                    r.unit() * 34.0 - 17.0,
+                    r.unit() * 3.0 - 0.5,
+                ]
+            })
+            .collect();
+        qs.extend_from_slice(&cloud[..300]);
+        qs.extend_from_slice(&cloud[3000..3100]);
+        let cases: [(&[[f32; 3]], usize); 5] = [
+            (&cloud, 1),
+            (&cloud, 9),
+            (&cloud, 45),
+            (&cloud[..5], 9),
+            (&cloud[..1], 3),
+        ];
+        for tier in [CpuTier::Scalar, CpuTier::Avx2, CpuTier::Avx512] {
+            let name = format!("leaf_tree::k_nearest_match_brute_force_on_every_tier[{tier}]");
+            let Some(tier) = tier_or_skip(tier, &name) else {
+                continue;
+            };
+            for &(pts, k) in &cases {
+                let tree = LeafTree::build(pts).with_tier(tier).unwrap();
+                let (mut idx, mut d2) = (vec![0u32; qs.len() * k], vec![0f32; qs.len() * k]);
+                tree.nearest_k_run(&qs, k, &mut idx, &mut d2);
+                for (i, q) in qs.iter().enumerate() {
+                    let got: Vec<(f32, u32)> = d2[i * k..][..k]
+                        .iter()
+                        .copied()
+                        .zip(idx[i * k..][..k].iter().copied())
+                        .collect();
+                    assert_eq!(
+                        got,
+                        brute_k(pts, q, k),
+                        "{tier}, {} points, k {k}, query {i} {q:?}",
+                        pts.len()
+                    );
+                }
+            }
         }
     }
 

@@ -165,6 +165,26 @@ impl FrameTree {
             .for_each(|((idx, d2), qs)| self.nearest.nearest_run(qs, idx, d2));
     }
 
+    /// The `k` nearest points of every query (tree coordinates), nearest
+    /// first, ties to the lower index: `index[i * k..][..k]`, `dist2`
+    /// alike; a frame of fewer than `k` points repeats its farthest. In
+    /// parallel as [`FrameTree::nearest_all_into`].
+    pub fn nearest_k_into(
+        &self,
+        queries: &[[f32; 3]],
+        k: NonZeroUsize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
+        let k = k.get();
+        assert!(index.len() == queries.len() * k && dist2.len() == index.len());
+        index
+            .par_chunks_mut(CHUNK * k)
+            .zip(dist2.par_chunks_mut(CHUNK * k))
+            .zip(queries.par_chunks(CHUNK))
+            .for_each(|((idx, d2), qs)| self.nearest.nearest_k_run(qs, k, idx, d2));
+    }
+
     /// Up to `k` nearest points to `q` (tree coordinates) within squared
     /// distance `max_dist2` (inclusive), nearest first: (index, squared
     /// distance).

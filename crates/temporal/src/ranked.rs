@@ -45,31 +45,36 @@ pub fn nearest_excluding(
             index,
         };
     }
-    let want = NonZeroUsize::new(count + 1).unwrap();
+    let want = count + 1;
+    let mut found = vec![0u32; queries.len() * want];
+    let mut dist2 = vec![0f32; found.len()];
+    tree.nearest_k_into(
+        queries,
+        NonZeroUsize::new(want).unwrap(),
+        &mut found,
+        &mut dist2,
+    );
     index
         .par_chunks_mut(CHUNK * count)
-        .enumerate()
-        .for_each(|(chunk, out)| {
-            let start = chunk * CHUNK;
-            for (r, row) in out.chunks_exact_mut(count).enumerate() {
-                let i = start + r;
-                let found = tree.nearest_n_within(&queries[i], want, f32::INFINITY);
-                let mut kept: Vec<u32> = Vec::with_capacity(count + 1);
-                let mut dropped = false;
-                for (m, _) in &found {
-                    if !dropped && *m == exclude[i] {
-                        dropped = true;
-                    } else {
-                        kept.push(*m);
-                    }
-                }
-                kept.truncate(count);
-                let pad = kept.last().copied().unwrap_or(exclude[i]);
-                for (slot, value) in row
-                    .iter_mut()
-                    .zip(kept.iter().chain(std::iter::repeat(&pad)))
-                {
-                    *slot = *value;
+        .zip(found.par_chunks(CHUNK * want))
+        .zip(exclude.par_chunks(CHUNK))
+        .for_each(|((out, found), exclude)| {
+            for ((row, near), &ex) in out
+                .chunks_exact_mut(count)
+                .zip(found.chunks_exact(want))
+                .zip(exclude)
+            {
+                // The first occurrence of `ex` dropped, else the farthest
+                // (`near` repeats a small frame's farthest point, so what
+                // is left is the old rule's padding too).
+                let drop = near.iter().position(|&m| m == ex).unwrap_or(count);
+                let mut kept = near
+                    .iter()
+                    .enumerate()
+                    .filter(|&(r, _)| r != drop)
+                    .map(|(_, &m)| m);
+                for slot in row.iter_mut() {
+                    *slot = kept.next().unwrap();
                 }
             }
         });
