@@ -15,6 +15,16 @@ pub(crate) fn log_score(p: f32) -> f32 {
     p.max(PRIOR_FLOOR).ln()
 }
 
+/// `dst[i] = log_score(src[i])`: the log the head applies to a score group.
+type LogScores = fn(&[f32], &mut [f32]);
+
+/// [`log_score`] of every value (the reference: `f32::ln`).
+fn log_scores(src: &[f32], dst: &mut [f32]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = log_score(s);
+    }
+}
+
 /// The network's output as class logits.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub enum ScoreHead {
@@ -91,12 +101,49 @@ impl ScoreHead {
         cols: usize,
         row: impl Fn(usize) -> usize,
     ) {
+        self.logits_by(net, logits, q, features, cols, row, log_scores);
+    }
+
+    /// [`ScoreHead::logits`] with the vectorised log of the reduced-precision
+    /// path (`crate::ln`: within 2 ulp of `f32::ln`, the same bits on every
+    /// CPU tier).
+    pub fn logits_fast(
+        &self,
+        net: &[f32],
+        logits: &mut [f32],
+        q: usize,
+        features: &[f32],
+        cols: usize,
+        row: impl Fn(usize) -> usize,
+    ) {
+        self.logits_by(
+            net,
+            logits,
+            q,
+            features,
+            cols,
+            row,
+            crate::ln::log_scores_fast,
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn logits_by(
+        &self,
+        net: &[f32],
+        logits: &mut [f32],
+        q: usize,
+        features: &[f32],
+        cols: usize,
+        row: impl Fn(usize) -> usize,
+        ln: LogScores,
+    ) {
         let w = self.output_width(q);
         debug_assert_eq!(net.len() / w, logits.len() / q);
         match self {
             ScoreHead::Direct | ScoreHead::Residual { .. } => {
                 logits.copy_from_slice(net);
-                self.logits_in_place(logits, q, features, cols, row);
+                self.logits_in_place_by(logits, q, features, cols, row, ln);
             }
             ScoreHead::Pool {
                 columns,
@@ -104,6 +151,13 @@ impl ScoreHead {
                 correction,
                 ..
             } => {
+                // One call of `ln` per row over the span of its score
+                // groups (the columns between them, a few geometric ones,
+                // are logged too and not read): per group, the calls cost
+                // more than the vectorised logs.
+                let from = columns.iter().copied().min().unwrap_or(0);
+                let to = columns.iter().map(|&c| c + q).max().unwrap_or(0);
+                let mut logs = vec![0.0f32; to.saturating_sub(from)];
                 for (r, (out, g)) in logits
                     .chunks_exact_mut(q)
                     .zip(net.chunks_exact(w))
@@ -115,10 +169,11 @@ impl ScoreHead {
                     } else {
                         out.fill(0.0);
                     }
+                    ln(&x[from..to], &mut logs);
                     for (j, (&c, &gj)) in columns.iter().zip(g).enumerate() {
                         let weight = gj + if j == *own { 1.0 } else { 0.0 };
-                        for (o, &p) in out.iter_mut().zip(&x[c..c + q]) {
-                            *o += weight * log_score(p);
+                        for (o, &l) in out.iter_mut().zip(&logs[c - from..][..q]) {
+                            *o += weight * l;
                         }
                     }
                 }
@@ -136,13 +191,39 @@ impl ScoreHead {
         cols: usize,
         row: impl Fn(usize) -> usize,
     ) {
+        self.logits_in_place_by(out, q, features, cols, row, log_scores);
+    }
+
+    /// [`ScoreHead::logits_in_place`] with the vectorised log, as
+    /// [`ScoreHead::logits_fast`].
+    pub fn logits_in_place_fast(
+        &self,
+        out: &mut [f32],
+        q: usize,
+        features: &[f32],
+        cols: usize,
+        row: impl Fn(usize) -> usize,
+    ) {
+        self.logits_in_place_by(out, q, features, cols, row, crate::ln::log_scores_fast);
+    }
+
+    fn logits_in_place_by(
+        &self,
+        out: &mut [f32],
+        q: usize,
+        features: &[f32],
+        cols: usize,
+        row: impl Fn(usize) -> usize,
+        ln: LogScores,
+    ) {
         match self {
             ScoreHead::Direct => {}
             ScoreHead::Residual { column } => {
+                let mut logs = vec![0.0f32; q];
                 for (r, out) in out.chunks_exact_mut(q).enumerate() {
-                    let own = &features[row(r) * cols + column..][..q];
-                    for (o, &p) in out.iter_mut().zip(own) {
-                        *o += log_score(p);
+                    ln(&features[row(r) * cols + column..][..q], &mut logs);
+                    for (o, &l) in out.iter_mut().zip(&logs) {
+                        *o += l;
                     }
                 }
             }

@@ -32,6 +32,7 @@ mod error;
 mod fast;
 mod folded;
 mod head;
+mod ln;
 mod quant;
 mod run;
 pub mod rundir;

@@ -74,6 +74,7 @@ pub(super) fn layer_x86(
     kernel: Kernel,
     c: &mut [u8; 4096],
     wide: &mut Vec<i16>,
+    wide_f32: &mut Vec<f32>,
 ) {
     layer_x86_with(
         layer,
@@ -82,7 +83,7 @@ pub(super) fn layer_x86(
         output,
         kernel,
         c,
-        wide,
+        (wide, wide_f32),
         super::WIDEN_I16,
     )
 }
@@ -97,7 +98,7 @@ fn layer_x86_with(
     output: &mut [u8],
     kernel: Kernel,
     c: &mut [u8; 4096],
-    wide: &mut Vec<i16>,
+    (wide, wide_f32): (&mut Vec<i16>, &mut Vec<f32>),
     widen_i16: bool,
 ) {
     #[cfg(target_arch = "x86_64")]
@@ -117,6 +118,17 @@ fn layer_x86_with(
                 // SAFETY: the Avx2 kernel is only chosen on a CPU with AVX2
                 // (Kernel::available); wide holds 32 * k_pad >= a.len().
                 unsafe { g::widen_u8(a, wide) };
+            }
+            // bf16 activations widened to float32 once per block: the
+            // float kernel then broadcasts each from memory (one load)
+            // instead of shifting it into place (four instructions), for
+            // the same values and so the same sums.
+            if layer.kind == Kind::Bf16 {
+                wide_f32.clear();
+                wide_f32.extend(
+                    a.chunks_exact(2)
+                        .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16)),
+                );
             }
             for n0 in (0..layer.n_pad).step_by(32) {
                 // SAFETY: `a` is 32 rows of lda bytes; the packed weights
@@ -149,8 +161,8 @@ fn layer_x86_with(
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
                             g::u8i8_split_avx2(a.as_ptr(), lda, b0, b1, lda / 4, cp as *mut i32)
                         }
-                        Kind::Bf16 => g::float_block_avx2::<true>(
-                            a.as_ptr(),
+                        Kind::Bf16 => g::float_block_avx2::<false>(
+                            wide_f32.as_ptr() as *const u8,
                             layer.k_pad,
                             layer.plain_f32[n0..].as_ptr(),
                             layer.n_pad,
@@ -173,7 +185,9 @@ fn layer_x86_with(
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (layer, input, rows_pad, output, kernel, c, wide, widen_i16);
+        let _ = (
+            layer, input, rows_pad, output, kernel, c, wide, wide_f32, widen_i16,
+        );
         unreachable!("the x86 kernels exist only on x86_64");
     }
 }
@@ -739,9 +753,16 @@ mod tests {
                     continue;
                 }
                 let mut fast = vec![0xaau8; size];
-                let (mut c, mut wide) = ([0u8; 4096], Vec::new());
+                let (mut c, mut wide, mut wide_f32) = ([0u8; 4096], Vec::new(), Vec::new());
                 layer_x86_with(
-                    &layer, &input, rows, &mut fast, kernel, &mut c, &mut wide, widen,
+                    &layer,
+                    &input,
+                    rows,
+                    &mut fast,
+                    kernel,
+                    &mut c,
+                    (&mut wide, &mut wide_f32),
+                    widen,
                 );
                 assert_eq!(fast, slow, "{what}, {out:?}");
             }

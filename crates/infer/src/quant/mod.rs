@@ -743,11 +743,11 @@ impl QuantNet {
                     };
                     if self.head.in_place() {
                         self.block_forward(count, s, out);
-                        self.head.logits_in_place(out, q, features, cols, row);
+                        self.head.logits_in_place_fast(out, q, features, cols, row);
                     } else {
                         let mut net = vec![0.0f32; count * w];
                         self.block_forward(count, s, &mut net);
-                        self.head.logits(&net, out, q, features, cols, row);
+                        self.head.logits_fast(&net, out, q, features, cols, row);
                     }
                 });
                 let close: Vec<u32> = match self.recheck {
@@ -834,6 +834,7 @@ impl QuantNet {
                     self.kernel,
                     &mut s.c.0,
                     &mut s.wide,
+                    &mut s.wide_f32,
                 ),
                 Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
@@ -886,6 +887,9 @@ struct Scratch {
     c: Box<CBlock>,
     /// 32 rows of u8 activations widened to i16 (the AVX2 int8 kernel).
     wide: Vec<i16>,
+    /// 32 rows of bf16 activations widened to float32 (the AVX2 bf16
+    /// layers).
+    wide_f32: Vec<f32>,
 }
 
 thread_local! {
@@ -903,6 +907,7 @@ impl Scratch {
             logits: AlignedBytes::zeroed(logits_bytes),
             c: Box::new(CBlock([0; 4096])),
             wide: Vec::new(),
+            wide_f32: Vec::new(),
         }
     }
 
