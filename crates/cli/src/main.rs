@@ -7,6 +7,7 @@ mod bench;
 mod calibrate;
 mod common;
 mod demo;
+mod distill;
 mod eval;
 mod export;
 mod features;
@@ -42,6 +43,8 @@ enum Command {
     Bench(bench::Args),
     /// Train P²Net on the scores of training sequences
     Train(train::Args),
+    /// Train a (small) P²Net on a teacher run's refined probabilities and the labels
+    Distill(distill::Args),
     /// Refine the scores of sequences and write predictions
     Refine(refine::Args),
     /// Measure what fast inference needs (int8 ranges, the skip rule) on validation sequences
@@ -96,7 +99,7 @@ fn main() {
     let cli = Cli::parse();
     if matches!(
         cli.command,
-        Command::Train(_) | Command::TrainBase(_) | Command::Predict(_)
+        Command::Train(_) | Command::Distill(_) | Command::TrainBase(_) | Command::Predict(_)
     ) {
         keep_freed_memory();
     }
@@ -107,6 +110,7 @@ fn main() {
         Command::Features(a) => features::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
+        Command::Distill(a) => distill::run(a),
         Command::Refine(a) => refine::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::TrainBase(a) => train_base::run(a),

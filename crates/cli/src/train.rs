@@ -165,7 +165,20 @@ pub enum ClassWeights {
     InverseSqrt,
 }
 
+/// The teacher of `p2net distill`: its run, its probabilities of the
+/// training frames (a scores root) and their share of the loss.
+pub struct Teacher {
+    pub run: PathBuf,
+    pub scores: Dataset,
+    pub weight: f32,
+}
+
 pub fn run(args: Args) -> Result<()> {
+    run_with(args, None)
+}
+
+/// `p2net train`, or with a teacher `p2net distill`'s training.
+pub fn run_with(args: Args, teacher: Option<Teacher>) -> Result<()> {
     let config = args.config.load()?;
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
@@ -195,6 +208,10 @@ pub fn run(args: Args) -> Result<()> {
 
     // Everything checked before any work: sequences, labels, poses, q.
     let source = KittiFrames::open(&ds, &scores, &train_ids, layout, &config)?;
+    let source = match &teacher {
+        None => source,
+        Some(t) => source.with_teacher(t.scores.clone(), t.weight)?,
+    };
     let val = KittiValidation::open(&ds, &scores, &val_ids, layout, &config, args.val_stride)?;
 
     let run_config = RunConfig {
@@ -234,6 +251,15 @@ pub fn run(args: Args) -> Result<()> {
             "device": args.device,
         }),
     };
+    let mut run_config = run_config;
+    if let Some(t) = &teacher {
+        // Only distilled runs name a teacher: a plain run's config.json is
+        // as before (and resumes as before).
+        run_config.extra["teacher"] = serde_json::json!({
+            "run": t.run.display().to_string(),
+            "weight": t.weight,
+        });
+    }
     let frames = source.num_frames();
     let mut validate =
         |_epoch: usize, net: &FoldedNet| -> Result<f64, SourceError> { Ok(val.miou(net)?) };

@@ -21,6 +21,23 @@ pub struct TrainFrame {
     /// The run's head ([`NetConfig::score_head`]), set by [`train`] on
     /// every frame: the loss is taken of its logits.
     pub head: ScoreHead,
+    /// A teacher's probabilities to learn beside the labels (`p2net
+    /// distill`); `None`: the labels alone.
+    pub soft: Option<SoftTargets>,
+}
+
+/// Soft targets of every row: a teacher network's probabilities. The loss
+/// of a labelled row is `(1 - weight) CE(label) + weight CE(probs)`, so a
+/// student learns the teacher's refinement where it is unsure and the
+/// ground truth everywhere.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SoftTargets {
+    /// `n x q`, row-major.
+    pub probs: Vec<f32>,
+    /// Classes per row.
+    pub q: usize,
+    /// The teacher's share of the loss, in `[0, 1]`.
+    pub weight: f32,
 }
 
 impl TrainFrame {
@@ -37,6 +54,14 @@ impl TrainFrame {
             labels: keep.iter().map(|&i| self.labels[i]).collect(),
             class_weights: self.class_weights.clone(),
             head: self.head.clone(),
+            soft: self.soft.as_ref().map(|s| SoftTargets {
+                probs: keep
+                    .iter()
+                    .flat_map(|&i| s.probs[i * s.q..(i + 1) * s.q].iter().copied())
+                    .collect(),
+                q: s.q,
+                weight: s.weight,
+            }),
         }
     }
 }
@@ -69,11 +94,23 @@ impl Batch for TrainFrame {
             labels: Vec::with_capacity(parts.iter().map(|p| p.n).sum()),
             class_weights: parts.first().and_then(|p| p.class_weights.clone()),
             head: parts.first().map(|p| p.head.clone()).unwrap_or_default(),
+            soft: parts.first().and_then(|p| {
+                p.soft.as_ref().map(|s| SoftTargets {
+                    probs: Vec::new(),
+                    q: s.q,
+                    weight: s.weight,
+                })
+            }),
         };
         for p in parts {
             all.n += p.n;
             all.features.extend(p.features);
             all.labels.extend(p.labels);
+            match (&mut all.soft, p.soft) {
+                (None, None) => {}
+                (Some(a), Some(s)) if a.q == s.q && a.weight == s.weight => a.probs.extend(s.probs),
+                _ => return Err("frames with and without the same soft targets".into()),
+            }
         }
         Ok(all)
     }

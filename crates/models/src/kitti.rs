@@ -11,7 +11,7 @@ use p2net_refiner::{
 use p2net_temporal::{FeatureLayout, features_for_frame};
 
 use crate::engine::{PointSampler, SourceError, TrainSource};
-use crate::{FoldedNet, TrainFrame};
+use crate::{FoldedNet, SoftTargets, TrainFrame};
 
 /// The sequences `ids` of `ds`, each checked before any work (scans,
 /// labels, poses, a first score file of the label config's q).
@@ -35,6 +35,9 @@ pub struct KittiFrames {
     layout: FeatureLayout,
     q: usize,
     map: RawToTrain,
+    /// `p2net distill`: the teacher's probabilities (a scores root) and
+    /// their share of the loss.
+    teacher: Option<(Dataset, f32)>,
 }
 
 impl KittiFrames {
@@ -59,7 +62,38 @@ impl KittiFrames {
             layout,
             q,
             map: config.raw_to_train(),
+            teacher: None,
         })
+    }
+
+    /// The frames with a teacher's probabilities as soft targets beside
+    /// the labels (`weight`: the teacher's share of the loss, in [0, 1]),
+    /// read from the scores root `teacher` ([`write_teacher_scores`]);
+    /// every training frame's file is checked first.
+    pub fn with_teacher(
+        mut self,
+        teacher: Dataset,
+        weight: f32,
+    ) -> Result<KittiFrames, RefinerError> {
+        if !(0.0..=1.0).contains(&weight) {
+            return Err(RefinerError::Option {
+                what: "the teacher's weight".into(),
+                msg: format!("{weight} is not in [0, 1]"),
+            });
+        }
+        for (seq, _) in &self.seqs {
+            for &f in &seq.frames {
+                let path = teacher.frame_path(&seq.id, "scores", f, "npy");
+                if !path.is_file() {
+                    return Err(RefinerError::Sequence {
+                        id: seq.id.clone(),
+                        msg: format!("no teacher probabilities {}", path.display()),
+                    });
+                }
+            }
+        }
+        self.teacher = Some((teacher, weight));
+        Ok(self)
     }
 
     /// Points of every train id in the labels of the training frames (for
@@ -87,6 +121,19 @@ impl TrainSource<TrainFrame> for KittiFrames {
         let (seq, poses) = &self.seqs[s];
         let f = features_for_frame(seq, poses, Some(&self.scores), frame, &self.layout, self.q)?;
         let labels = ground_truth(seq, frame, f.n, &self.map)?;
+        let soft = match &self.teacher {
+            None => None,
+            Some((teacher, weight)) => {
+                let path = teacher.frame_path(&seq.id, "scores", frame, "npy");
+                let probs = p2net_kitti::read_scores(&path, Some(f.n), Some(self.q))
+                    .map_err(RefinerError::from)?;
+                Some(SoftTargets {
+                    probs: probs.data,
+                    q: self.q,
+                    weight: *weight,
+                })
+            }
+        };
         Ok(sampler.apply(TrainFrame {
             n: f.n,
             cols: f.cols,
@@ -94,6 +141,7 @@ impl TrainSource<TrainFrame> for KittiFrames {
             labels,
             class_weights: None,
             head: Default::default(),
+            soft,
         }))
     }
 }
@@ -159,4 +207,56 @@ impl KittiValidation {
         let ignore: Vec<bool> = (0..q).map(|c| self.config.is_ignored(c)).collect();
         Ok(conf.report(&ignore).miou)
     }
+}
+
+/// Refines every frame of the sequences `ids` with the teacher `refiner`
+/// (float32) and writes its probabilities as a scores root at `out`
+/// (`out/sequences/XX/scores/NNNNNN.npy`, float32, each file written
+/// atomically): the soft targets of `p2net distill`. A sequence whose
+/// files are all there already (an interrupted distill run) is kept as it
+/// is. `progress(done, total)` after each frame. Returns the root.
+pub fn write_teacher_scores(
+    refiner: &mut Refiner,
+    ds: &Dataset,
+    scores: &Dataset,
+    ids: &[String],
+    out: &std::path::Path,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Dataset, RefinerError> {
+    let q = refiner.num_classes();
+    let seqs = open_sequences(ds, scores, ids, q)?;
+    let root = Dataset::new(out);
+    let total: usize = seqs.iter().map(|(s, _)| s.frames.len()).sum();
+    let mut done = 0;
+    for (seq, poses) in &seqs {
+        let complete = seq
+            .frames
+            .iter()
+            .all(|&f| root.frame_path(&seq.id, "scores", f, "npy").is_file());
+        if complete {
+            done += seq.frames.len();
+            progress(done, total);
+            continue;
+        }
+        refine_sequence(
+            refiner,
+            seq,
+            poses,
+            scores,
+            1,
+            |sf| -> Result<(), RefinerError> {
+                if let Some(refined) = sf.refined {
+                    p2net_kitti::write_scores(
+                        &root.frame_path(&seq.id, "scores", sf.frame, "npy"),
+                        &refined.probs,
+                        p2net_kitti::ScoreDtype::F32,
+                    )?;
+                }
+                done += 1;
+                progress(done, total);
+                Ok(())
+            },
+        )?;
+    }
+    Ok(root)
 }

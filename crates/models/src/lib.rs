@@ -48,7 +48,7 @@ pub use engine::{
 pub use net::P2Net;
 /// The burn-free inference side, re-exported (see [`p2net_infer`]).
 pub use p2net_infer::*;
-pub use train::{FrameSource, TrainFrame, train};
+pub use train::{FrameSource, SoftTargets, TrainFrame, train};
 
 /// Re-exported so that callers can name devices without depending on burn.
 pub use burn::tensor::Device;

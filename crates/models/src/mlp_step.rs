@@ -260,6 +260,15 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
     // logits `classes` wide (the same but for a pool head).
     let head = &batch.head;
     let classes = head.num_classes(q);
+    let soft = batch.soft.as_ref();
+    if let Some(st) = soft {
+        assert!(
+            st.q == classes && st.probs.len() == batch.n * classes,
+            "soft targets of {} classes for {} rows, the network has {classes}",
+            st.q,
+            batch.n
+        );
+    }
     let nll: f64 = g
         .par_chunks_mut(q)
         .zip(batch.labels.par_iter())
@@ -293,14 +302,34 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 }
                 let p_label = out[label as usize] as f64 / s;
                 let inv = (w / (s * labelled)) as f32;
+                // With soft targets (`p2net distill`) the target is
+                // (1 - a) onehot(label) + a teacher, and the gradient
+                // softmax - target as before.
+                let mut soft_nll = 0.0f64;
+                let alpha = soft.map_or(0.0, |s| s.weight as f64);
+                if let Some(st) = soft {
+                    let t = &st.probs[i * classes..(i + 1) * classes];
+                    for (&v, &tc) in out.iter().zip(t) {
+                        if tc > 0.0 {
+                            soft_nll -= tc as f64 * (v as f64 / s).max(f64::MIN_POSITIVE).ln();
+                        }
+                    }
+                }
                 for v in out.iter_mut() {
                     *v *= inv;
                 }
-                out[label as usize] -= (w / labelled) as f32;
+                out[label as usize] -= ((1.0 - alpha) * w / labelled) as f32;
+                if let Some(st) = soft {
+                    let t = &st.probs[i * classes..(i + 1) * classes];
+                    let a = (alpha * w / labelled) as f32;
+                    for (v, &tc) in out.iter_mut().zip(t) {
+                        *v -= a * tc;
+                    }
+                }
                 if pooled {
                     head.backward_row(logits, x, row);
                 }
-                -w * p_label.max(f64::MIN_POSITIVE).ln()
+                -w * ((1.0 - alpha) * p_label.max(f64::MIN_POSITIVE).ln() - alpha * soft_nll)
             },
         )
         .collect::<Vec<f64>>()
@@ -504,9 +533,21 @@ mod tests {
         matches_burn_autodiff(None, Head::PoolResidual);
     }
 
+    /// With a teacher's soft targets (`p2net distill`), unweighted and with
+    /// class weights.
+    #[test]
+    fn soft_target_gradients_match_burn_autodiff() {
+        matches_burn_autodiff_with(None, Head::PoolResidual, Some(0.4));
+        matches_burn_autodiff_with(Some(vec![0.3, 1.0, 2.0, 0.5, 1.5]), Head::Direct, Some(0.7));
+    }
+
     fn matches_burn_autodiff(class_weights: Option<Vec<f32>>, head: Head) {
+        matches_burn_autodiff_with(class_weights, head, None);
+    }
+
+    fn matches_burn_autodiff_with(class_weights: Option<Vec<f32>>, head: Head, soft: Option<f32>) {
         let seed = 7;
-        println!("seed {seed}, class weights {class_weights:?}, head {head:?}");
+        println!("seed {seed}, class weights {class_weights:?}, head {head:?}, soft {soft:?}");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = NetConfig {
             q: 5,
@@ -525,6 +566,21 @@ mod tests {
             labels: (0..n).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: class_weights.as_deref().map(Into::into),
             head: config.score_head(),
+            soft: soft.map(|weight| {
+                let mut r = ChaCha8Rng::seed_from_u64(9);
+                let probs = (0..n)
+                    .flat_map(|_| {
+                        let raw: Vec<f32> = (0..5).map(|_| r.random_range(0.0f32..1.0)).collect();
+                        let sum: f32 = raw.iter().sum();
+                        raw.into_iter().map(move |v| v / sum)
+                    })
+                    .collect();
+                crate::SoftTargets {
+                    probs,
+                    q: 5,
+                    weight,
+                }
+            }),
         };
         let ad = Device::flex().autodiff();
         // A random last layer instead of the residual and pool heads'
@@ -556,6 +612,7 @@ mod tests {
             labels: (0..n + 37).map(|_| rng.random_range(0..5u32)).collect(),
             class_weights: None,
             head: config.score_head(),
+            soft: None,
         };
         let _ = gradients(&model, &other);
         let again = gradients(&model, &batch);
@@ -616,11 +673,39 @@ mod tests {
                 logits
             }
         };
-        let loss = CrossEntropyLossConfig::new()
+        let hard = CrossEntropyLossConfig::new()
             .with_pad_tokens(Some(vec![0]))
             .with_weights(class_weights.clone())
             .init(&ad)
-            .forward(h, y);
+            .forward(h.clone(), y);
+        let loss = match &batch.soft {
+            None => hard,
+            Some(st) => {
+                // sum_i w_i (-sum_c t_ic ln p_ic) / sum_i w_i over the
+                // labelled rows, mixed with the hard loss.
+                let w: Vec<f32> = batch
+                    .labels
+                    .iter()
+                    .map(|&l| match (l, &class_weights) {
+                        (0, _) => 0.0,
+                        (l, Some(cw)) => cw[l as usize],
+                        (_, None) => 1.0,
+                    })
+                    .collect();
+                let total: f32 = w.iter().sum();
+                let w = Tensor::<2>::from_data(TensorData::new(w, [n, 1]), &ad);
+                let t = Tensor::<2>::from_data(TensorData::new(st.probs.clone(), [n, 5]), &ad);
+                let soft_loss = burn::tensor::activation::log_softmax(h, 1)
+                    .mul(t)
+                    .sum_dim(1)
+                    .mul(w)
+                    .sum()
+                    .neg()
+                    .div_scalar(total);
+                hard.mul_scalar(1.0 - st.weight)
+                    .add(soft_loss.mul_scalar(st.weight))
+            }
+        };
         let loss_value = loss.clone().into_scalar::<f32>() as f64;
         let grads = GradientsParams::from_grads(loss.backward(), &reference);
         assert!(

@@ -1,7 +1,7 @@
 //! P²Net on the training engine: a frame is a feature matrix and its labels
 //! ([`TrainFrame`]), several frames of a step are stacked into one batch.
 
-pub use crate::frame::TrainFrame;
+pub use crate::frame::{SoftTargets, TrainFrame};
 
 use std::path::Path;
 use std::sync::Arc;

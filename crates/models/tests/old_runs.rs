@@ -54,6 +54,7 @@ impl TrainSource<TrainFrame> for Random {
             labels: (0..n).map(|_| rng.random_range(0..20)).collect(),
             class_weights: None,
             head: Default::default(),
+            soft: None,
         }))
     }
 }

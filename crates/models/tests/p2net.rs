@@ -231,6 +231,7 @@ fn toy_frame(n: usize, seed: u64) -> TrainFrame {
         labels,
         class_weights: None,
         head: Default::default(),
+        soft: None,
     }
 }
 
