@@ -8,7 +8,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use kiddo::SquaredEuclidean;
-use p2net_temporal::{CorrespondenceStream, Features, FrameTree, synthetic, transform_points};
+use p2net_temporal::{
+    CorrespondenceStream, Features, FrameTree, nearest_others, synthetic, transform_points,
+};
 
 fn frames() -> Vec<(glam::DMat4, p2net_kitti::Scan, p2net_kitti::Scores)> {
     let street = synthetic::Street::new(7, 40.0);
@@ -102,6 +104,41 @@ fn bench(c: &mut Criterion) {
     let step = stream
         .push("2", f[2].0, f[2].1.clone(), f[2].2.clone())
         .unwrap();
+    // The spatial neighbours of the default feature: each point's 8
+    // nearest others in its own frame, by the leaf tree (what the stream
+    // runs: `spatial8`, and its search alone: `spatial8_search`) and by
+    // kiddo (what it ran before), in the same run.
+    let own = FrameTree::build(&cur.1.xyz, "cur").unwrap();
+    g.bench_function("spatial8", |b| {
+        b.iter(|| nearest_others(black_box(&own), 8))
+    });
+    let k9 = std::num::NonZeroUsize::new(9).unwrap();
+    g.bench_function("spatial8_search", |b| {
+        b.iter(|| {
+            let n = own.len();
+            let (mut i, mut d) = (vec![0u32; n * 9], vec![0f32; n * 9]);
+            own.nearest_k_into(black_box(own.points()), k9, &mut i, &mut d);
+            i
+        })
+    });
+    let kiddo_own: Plain = Plain::new_from_slice(own.points()).unwrap();
+    g.bench_function("spatial8_kiddo", |b| {
+        b.iter(|| {
+            use rayon::prelude::*;
+            own.points()
+                .par_iter()
+                .map(|q| {
+                    kiddo_own
+                        .query(q)
+                        .nearest_n::<SquaredEuclidean<f32>>(k9)
+                        .execute()
+                        .into_iter()
+                        .map(|r| r.item as u64)
+                        .sum::<u64>()
+                })
+                .sum::<u64>()
+        })
+    });
     let mut out = Features::empty();
     g.bench_function("features_k2", |b| {
         b.iter(|| step.features_into(black_box(&mut out)))

@@ -274,57 +274,68 @@ impl LeafTree {
         dist2: &mut [f32],
     ) {
         assert!(k > 0 && index.len() == queries.len() * k && dist2.len() == index.len());
+        self.nearest_k_by(|r| queries[r], k, index, dist2);
+    }
+
+    fn nearest_k_by(
+        &self,
+        query: impl Fn(usize) -> [f32; 3],
+        k: usize,
+        index: &mut [u32],
+        dist2: &mut [f32],
+    ) {
         #[cfg(target_arch = "x86_64")]
         match self.scan {
             // SAFETY: as in nearest_run.
-            Scan::Avx512 => unsafe { self.nearest_k_run_avx512(queries, k, index, dist2) },
+            Scan::Avx512 => unsafe { self.nearest_k_avx512(query, k, index, dist2) },
             // SAFETY: as in nearest_run.
-            Scan::Avx2 => unsafe { self.nearest_k_run_avx2(queries, k, index, dist2) },
-            Scan::Scalar => self.nearest_k_run_with::<SCALAR>(queries, k, index, dist2),
+            Scan::Avx2 => unsafe { self.nearest_k_avx2(query, k, index, dist2) },
+            Scan::Scalar => self.nearest_k_with::<SCALAR>(query, k, index, dist2),
         }
         #[cfg(not(target_arch = "x86_64"))]
-        self.nearest_k_run_with::<SCALAR>(queries, k, index, dist2);
+        self.nearest_k_with::<SCALAR>(query, k, index, dist2);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn nearest_k_run_avx512(
+    unsafe fn nearest_k_avx512(
         &self,
-        queries: &[[f32; 3]],
+        query: impl Fn(usize) -> [f32; 3],
         k: usize,
         index: &mut [u32],
         dist2: &mut [f32],
     ) {
-        self.nearest_k_run_with::<AVX512>(queries, k, index, dist2);
+        self.nearest_k_with::<AVX512>(query, k, index, dist2);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn nearest_k_run_avx2(
+    unsafe fn nearest_k_avx2(
         &self,
-        queries: &[[f32; 3]],
+        query: impl Fn(usize) -> [f32; 3],
         k: usize,
         index: &mut [u32],
         dist2: &mut [f32],
     ) {
-        self.nearest_k_run_with::<AVX2>(queries, k, index, dist2);
+        self.nearest_k_with::<AVX2>(query, k, index, dist2);
     }
 
     #[inline(always)]
-    fn nearest_k_run_with<const SCAN: u8>(
+    fn nearest_k_with<const SCAN: u8>(
         &self,
-        queries: &[[f32; 3]],
+        query: impl Fn(usize) -> [f32; 3],
         k: usize,
         index: &mut [u32],
         dist2: &mut [f32],
     ) {
         let mut found = KBest::new(k);
         let mut previous: Option<&[u32]> = None;
-        for ((q, idx), d2) in queries
-            .iter()
-            .zip(index.chunks_exact_mut(k))
+        for (r, (idx, d2)) in index
+            .chunks_exact_mut(k)
             .zip(dist2.chunks_exact_mut(k))
+            .enumerate()
         {
+            let q = &query(r);
             // The previous query's k neighbours (distinct, or all the
             // points of a smaller tree) bound this one's k-th distance:
             // the search starts with that bound instead of infinity.

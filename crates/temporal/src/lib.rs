@@ -90,7 +90,7 @@ pub use rangenet::{
     MAX_KNN, MAX_SEARCH, ProjectedPoints, RangeImage, RangeProjection, RangenetKnn,
     RangenetKnnStream, argmax_labels, rangenet_knn,
 };
-pub use ranked::{RankedNeighbours, nearest_excluding};
+pub use ranked::{RankedNeighbours, nearest_excluding, nearest_others};
 pub use stream::{
     CorrespondenceStream, Correspondences, FeatureStream, Frame, Slot, StageTimes, StreamStep,
     correspond, features_for_frame, step_for_frame,

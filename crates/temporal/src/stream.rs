@@ -10,7 +10,7 @@ pub use crate::frame::{Correspondences, Frame, Slot};
 use crate::io::{load_frame, validate_scan, validate_scores};
 use crate::layout::FeatureLayout;
 use crate::nn::{FrameTree, Neighbours};
-use crate::ranked::{RankedNeighbours, nearest_excluding};
+use crate::ranked::{RankedNeighbours, nearest_excluding, nearest_others};
 use crate::{Result, TemporalError, transform_points};
 
 /// Wall time of each stage for one frame.
@@ -100,7 +100,6 @@ fn add_variant_neighbours(
     let t0 = Instant::now();
     let more = layout.neighbours - 1;
     let mut done: Vec<(Arc<Frame>, Arc<RankedNeighbours>)> = Vec::new();
-    let mut identity: Option<Arc<Neighbours>> = None;
     for slot in &mut corr.slots {
         if more == 0 {
             break;
@@ -113,8 +112,7 @@ fn add_variant_neighbours(
         let ranked = if Arc::ptr_eq(&slot.frame, current) {
             // Frame 0 as its own previous frame: the nearest is the point
             // itself, the next ones its nearest other points.
-            let id = identity.get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())));
-            nearest_excluding(tree, tree.points(), &id.index, more)
+            nearest_others(tree, more)
         } else {
             let to_u = tree.rotation() * slot.frame.velo_from_world * current.world_from_velo;
             let queries = transform_points(to_u, &current.scan.xyz);
@@ -125,14 +123,7 @@ fn add_variant_neighbours(
         slot.more = Some(ranked);
     }
     if layout.spatial > 0 {
-        let tree = &current.tree;
-        let id = identity.get_or_insert_with(|| Arc::new(Neighbours::identity(current.len())));
-        corr.spatial = Some(Arc::new(nearest_excluding(
-            tree,
-            tree.points(),
-            &id.index,
-            layout.spatial,
-        )));
+        corr.spatial = Some(Arc::new(nearest_others(&current.tree, layout.spatial)));
     }
     times.nn += t0.elapsed();
 }
