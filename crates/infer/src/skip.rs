@@ -67,8 +67,22 @@ impl SkipRule {
         use rayon::prelude::*;
         features
             .par_chunks_exact(cols)
-            .map(|row| self.skips(agreement(row, q, k)))
+            .map(|row| self.skips_row(row, q, k))
             .collect()
+    }
+
+    /// `self.skips(agreement(row, q, k))`, stopping at the first score
+    /// group that fails the rule (most rows fail at the point's own).
+    pub fn skips_row(&self, row: &[f32], q: usize, k: usize) -> bool {
+        let (class, conf) = valid_argmax(&row[k * (q + 5) + 1..k * (q + 5) + 1 + q]);
+        if conf < self.min_confidence {
+            return false;
+        }
+        (0..k).all(|j| {
+            let block = &row[j * (q + 5)..(j + 1) * (q + 5)];
+            let (c, p) = valid_argmax(&block[5..]);
+            c == class && p >= self.min_confidence && block[4] <= self.max_dist
+        })
     }
 
     pub fn describe(&self) -> String {
@@ -76,5 +90,65 @@ impl SkipRule {
             "segmenter and all neighbours agree with confidence >= {}, neighbours within {} m",
             self.min_confidence, self.max_dist
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The early-exit check is the rule applied to [`agreement`], on rows
+    /// built to agree, to disagree at each group, and at the thresholds.
+    #[test]
+    fn skips_row_is_the_rule_on_agreement() {
+        let (q, k) = (4usize, 2usize);
+        let cols = k * (q + 5) + 1 + q;
+        let seed = 3u64;
+        println!("seed {seed}");
+        let mut s = seed;
+        let mut unit = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let rule = SkipRule {
+            min_confidence: 0.5,
+            max_dist: 0.25,
+        };
+        let (mut skipped, mut kept) = (0, 0);
+        for _ in 0..20_000 {
+            let mut row = vec![0.0f32; cols];
+            let class = 1 + (unit() * 3.0) as usize;
+            let group = |g: &mut [f32], unit: &mut dyn FnMut() -> f32| {
+                for v in g.iter_mut() {
+                    *v = unit() * 0.3;
+                }
+                // Mostly the same class on top, at or around the threshold.
+                let top = if unit() < 0.9 {
+                    class
+                } else {
+                    1 + (unit() * 3.0) as usize
+                };
+                g[top] = [0.5, 0.49, 0.8][(unit() * 3.0) as usize];
+            };
+            for j in 0..k {
+                let b = &mut row[j * (q + 5)..(j + 1) * (q + 5)];
+                b[4] = [0.25, 0.26, 0.1][(unit() * 3.0) as usize];
+                group(&mut b[5..], &mut unit);
+            }
+            group(&mut row[k * (q + 5) + 1..], &mut unit);
+            let want = rule.skips(agreement(&row, q, k));
+            assert_eq!(rule.skips_row(&row, q, k), want, "{row:?}");
+            if want {
+                skipped += 1;
+            } else {
+                kept += 1;
+            }
+        }
+        assert!(
+            skipped > 1000 && kept > 1000,
+            "{skipped} skipped, {kept} kept"
+        );
     }
 }

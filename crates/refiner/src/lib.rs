@@ -241,7 +241,15 @@ pub struct Scorer {
     classes: Vec<usize>,
     train_to_raw: Vec<u32>,
     q: usize,
+    /// Feature matrices the network is done with, for the next frames: a
+    /// fresh one of a 64-beam frame is ~120 MB, page-faulted in and zeroed
+    /// by the kernel at every frame (a tenth of refine's time, perf).
+    spare: Arc<std::sync::Mutex<Vec<Vec<f32>>>>,
 }
+
+/// Spare feature matrices kept: as many as frames can be in flight
+/// (`refine_sequence` prepares up to two ahead of the network).
+const SPARE_FEATURES: usize = 3;
 
 impl Scorer {
     /// The one place where refined probabilities come from the network,
@@ -255,9 +263,24 @@ impl Scorer {
                     msg: "P²Net features but no network loaded".into(),
                 })?;
                 let r = net.refine(&f.data, f.n, f.cols)?;
+                self.give_back(f.data);
                 Ok((Scores::new(f.n, self.q, r.probs), r.skipped))
             }
         }
+    }
+
+    /// A feature matrix's buffer back to the spares.
+    fn give_back(&self, data: Vec<f32>) {
+        let mut spare = self.spare.lock().unwrap_or_else(|e| e.into_inner());
+        if spare.len() < SPARE_FEATURES {
+            spare.push(data);
+        }
+    }
+
+    /// A spare feature buffer (its values are overwritten), or a new one.
+    fn take_spare(&self) -> Vec<f32> {
+        let mut spare = self.spare.lock().unwrap_or_else(|e| e.into_inner());
+        spare.pop().unwrap_or_default()
     }
 
     /// The P²Net network as loaded (precision, skip rule), if any.
@@ -414,6 +437,7 @@ impl Refiner {
             classes: options.config.scored_classes(),
             train_to_raw: (0..q).map(|c| options.config.train_to_raw(c)).collect(),
             q,
+            spare: Default::default(),
         };
         let mut refiner = Refiner {
             method: options.method,
@@ -566,7 +590,10 @@ impl Refiner {
                 let step = stream.push(what, world_from_velo, scan, scores)?;
                 self.last_history = Some(step.times);
                 if refine {
-                    Prepared::Features(step.features())
+                    let mut f = Features::empty();
+                    f.data = self.scorer.take_spare();
+                    step.features_into(&mut f);
+                    Prepared::Features(f)
                 } else {
                     Prepared::Scores(Scores::new(0, self.q, Vec::new()))
                 }
