@@ -16,6 +16,8 @@ use crate::head::PRIOR_FLOOR;
 
 /// Cephes' `logf` polynomial for `ln(1 + f) - f + f^2 / 2` over
 /// `f = m - 1`, `m` in `[sqrt(1/2), sqrt(2))`, highest power first.
+/// (Cephes' digits as published; each rounds to its float32.)
+#[allow(clippy::excessive_precision)]
 const POLY: [f32; 9] = [
     7.037_683_6e-2,
     -1.151_461_03e-1,
@@ -29,7 +31,7 @@ const POLY: [f32; 9] = [
 ];
 /// `ln 2` split in two: the high part exact in a few bits, so that
 /// `e * LN2_HI` is exact for every exponent.
-const LN2_HI: f32 = 0.693_359_375;
+const LN2_HI: f32 = 355.0 / 512.0;
 const LN2_LO: f32 = -2.121_944_4e-4;
 const SQRT_HALF: f32 = std::f32::consts::FRAC_1_SQRT_2;
 

@@ -73,8 +73,7 @@ pub(super) fn layer_x86(
     output: &mut [u8],
     kernel: Kernel,
     c: &mut [u8; 4096],
-    wide: &mut Vec<i16>,
-    wide_f32: &mut Vec<f32>,
+    wide: (&mut Vec<i16>, &mut Vec<f32>),
 ) {
     layer_x86_with(
         layer,
@@ -83,7 +82,7 @@ pub(super) fn layer_x86(
         output,
         kernel,
         c,
-        (wide, wide_f32),
+        wide,
         super::WIDEN_I16,
     )
 }

@@ -833,8 +833,7 @@ impl QuantNet {
                     target,
                     self.kernel,
                     &mut s.c.0,
-                    &mut s.wide,
-                    &mut s.wide_f32,
+                    (&mut s.wide, &mut s.wide_f32),
                 ),
                 Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
