@@ -41,7 +41,7 @@ pub struct LayoutArgs {
     #[arg(long, value_name = "k", default_value_t = 1, value_parser = crate::args::neighbours)]
     pub neighbours: usize,
     /// Nearest other points of the current frame taken too, with their
-    /// offsets and scores (0 = the paper) [default: `p2net train` 8, the
+    /// offsets and scores (0 = the paper) [default: `p2net train` 4, the
     /// recommended refiner; elsewhere 0]
     #[arg(long, value_name = "k", value_parser = crate::args::spatial)]
     pub spatial: Option<usize>,

@@ -48,18 +48,19 @@ pub struct Args {
     pub lr_decay: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Hidden layer widths (the paper's: 128,1024,512,256,128)
+    /// Hidden layer widths (the paper's: 128,1024,512,256,128; the
+    /// default was chosen by measurement, docs/realtime.md)
     #[arg(
         long,
         value_name = "LIST",
-        default_value = "64,64",
+        default_value = "32",
         value_delimiter = ',',
         value_parser = args::layer_width
     )]
     pub hidden: Vec<usize>,
     /// The paper's network: --head direct --hidden 128,1024,512,256,128
     /// --spatial 0 --neighbours 1 (the defaults are the recommended
-    /// refiner: the pool head, 64,64, 8 spatial neighbours)
+    /// refiner: the pool head, one hidden layer of 32, 4 spatial neighbours)
     #[arg(long, conflicts_with_all = ["head", "hidden", "spatial", "neighbours"])]
     pub paper: bool,
     /// cpu (burn flex) or cuda (needs a build with --features cuda)
@@ -105,8 +106,9 @@ pub struct Args {
 }
 
 /// Spatial neighbours of `p2net train` without `--spatial`: the
-/// recommended refiner's (docs/strong-segmenters.md).
-pub const RECOMMENDED_SPATIAL: usize = 8;
+/// recommended refiner's (docs/strong-segmenters.md; 4 rather than 8 by
+/// the measurements in docs/realtime.md: as accurate, a fifth faster).
+pub const RECOMMENDED_SPATIAL: usize = 4;
 
 /// `--head`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

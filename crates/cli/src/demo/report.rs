@@ -292,11 +292,11 @@ impl Report<'_> {
             if st.p2net_paper {
                 "the paper's network (`p2net train --paper`)"
             } else if st.val.is_empty() {
-                "the recommended refiner (`p2net train`'s defaults without validation: pool head, hidden 64,64, \
-                 8 spatial neighbours)"
+                "the recommended refiner (`p2net train`'s defaults without validation: pool head, one hidden layer of 32, \
+                 4 spatial neighbours)"
             } else {
                 "the recommended refiner (`p2net train`'s defaults: pool-residual head, its correction weighted \
-                 on the validation sequences, hidden 64,64, 8 spatial neighbours)"
+                 on the validation sequences, one hidden layer of 32, 4 spatial neighbours)"
             },
             st.p2net_points,
             st.p2net_epochs, st.p2net_lr
