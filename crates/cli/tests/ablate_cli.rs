@@ -9,36 +9,10 @@ use std::path::Path;
 use std::process::Command;
 
 mod support;
-use support::write_noisy_scores;
-
-fn p2net() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_p2net"))
-}
-
-fn run_ok(cmd: &mut Command) -> (String, String) {
-    let out = cmd.output().expect("run p2net");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "{cmd:?} failed:\n{stdout}\n{stderr}");
-    (stdout, stderr)
-}
-
-fn run_err(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("run p2net");
-    assert!(!out.status.success(), "{cmd:?} should have failed");
-    assert!(
-        !String::from_utf8_lossy(&out.stderr).contains("panicked"),
-        "{cmd:?} panicked"
-    );
-    String::from_utf8_lossy(&out.stderr).to_string()
-}
+use support::{p2net, run_err, run_ok, s, write_noisy_scores};
 
 fn json(s: &str) -> serde_json::Value {
     serde_json::from_str(s).unwrap_or_else(|e| panic!("bad JSON {e}: {s}"))
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 /// The budget every variant trains with (and the plain `p2net train`).

@@ -8,31 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod support;
-use support::write_noisy_scores;
-
-fn p2net() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_p2net"))
-}
-
-fn run_ok(cmd: &mut Command) -> (String, String) {
-    let out = cmd.output().expect("run p2net");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "{cmd:?} failed:\n{stdout}\n{stderr}");
-    (stdout, stderr)
-}
-
-fn run_err(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("run p2net");
-    assert!(!out.status.success(), "{cmd:?} should have failed");
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(!stderr.contains("panicked"), "{cmd:?} panicked: {stderr}");
-    stderr
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+use support::{p2net, run_err, run_ok, s, write_noisy_scores};
 
 const BUDGET: [&str; 10] = [
     "--epochs",

@@ -2,10 +2,39 @@
 #![allow(dead_code)]
 
 use std::path::Path;
+use std::process::Command;
 
 use p2net_kitti::{Dataset, LabelConfig, ScoreDtype, Scores, semantic_id, write_scores};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// The binary under test.
+pub fn p2net() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_p2net"))
+}
+
+/// Runs `cmd`, which must succeed: (stdout, stderr).
+pub fn run_ok(cmd: &mut Command) -> (String, String) {
+    let out = cmd.output().expect("run p2net");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{cmd:?} failed:\n{stdout}\n{stderr}");
+    (stdout, stderr)
+}
+
+/// Runs `cmd`, which must fail without a panic: its stderr.
+pub fn run_err(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("run p2net");
+    assert!(!out.status.success(), "{cmd:?} should have failed");
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!stderr.contains("panicked"), "{cmd:?} panicked: {stderr}");
+    stderr
+}
+
+/// A path as the `&str` an argument takes.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
 
 /// A noisy single-frame segmenter: every point independently (so the
 /// errors differ from frame to frame) gets a wrong top class with
