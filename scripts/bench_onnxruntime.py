@@ -128,7 +128,8 @@ def onnx_model(layers, net, cols_in):
         else:
             nodes.append(helper.make_node("Identity", ["pooled"], ["logits"]))
     elif head == "residual":
-        own = score_columns(net)[0][score_columns(net)[1]]
+        cols, own_at = score_columns(net)
+        own = cols[own_at]
         inits += [
             numpy_helper.from_array(np.arange(own, own + q, dtype=np.int64), "own_idx"),
             numpy_helper.from_array(np.array(PRIOR_FLOOR, dtype=np.float32), "floor"),

@@ -216,7 +216,7 @@ pub fn run_with(args: Args, teacher: Option<Teacher>) -> Result<()> {
     };
     let val = KittiValidation::open(&ds, &scores, &val_ids, layout, &config, args.val_stride)?;
 
-    let run_config = RunConfig {
+    let mut run_config = RunConfig {
         p2net_version: p2net_models::P2NET_VERSION.into(),
         net: NetConfig {
             q,
@@ -253,7 +253,6 @@ pub fn run_with(args: Args, teacher: Option<Teacher>) -> Result<()> {
             "device": args.device,
         }),
     };
-    let mut run_config = run_config;
     if let Some(t) = &teacher {
         // Only distilled runs name a teacher: a plain run's config.json is
         // as before (and resumes as before).

@@ -28,11 +28,10 @@ pub const DISTANCE_GRID: [f32; 4] = [0.1, 0.25, 0.5, 1.0];
 /// neighbours, with the largest neighbour distance; `None` when the K + 1
 /// argmaxes disagree.
 pub fn agreement(row: &[f32], q: usize, k: usize) -> Option<(usize, f32, f32)> {
-    let own = &row[k * (q + 5) + 1..k * (q + 5) + 1 + q];
-    let (class, mut conf) = valid_argmax(own);
+    let (class, mut conf) = valid_argmax(own_scores(row, q, k));
     let mut far = 0.0f32;
     for j in 0..k {
-        let block = &row[j * (q + 5)..(j + 1) * (q + 5)];
+        let block = nearest_block(row, q, j);
         let (c, p) = valid_argmax(&block[5..]);
         if c != class {
             return None;
@@ -41,6 +40,17 @@ pub fn agreement(row: &[f32], q: usize, k: usize) -> Option<(usize, f32, f32)> {
         far = far.max(block[4]);
     }
     Some((class, conf, far))
+}
+
+/// The point's own scores in a feature row of `k` previous frames.
+fn own_scores(row: &[f32], q: usize, k: usize) -> &[f32] {
+    &row[k * (q + 5) + 1..k * (q + 5) + 1 + q]
+}
+
+/// The block of the nearest point in previous frame `j + 1`: offset x, y,
+/// z, remission, distance, then its `q` scores.
+fn nearest_block(row: &[f32], q: usize, j: usize) -> &[f32] {
+    &row[j * (q + 5)..(j + 1) * (q + 5)]
 }
 
 fn valid_argmax(p: &[f32]) -> (usize, f32) {
@@ -74,12 +84,12 @@ impl SkipRule {
     /// `self.skips(agreement(row, q, k))`, stopping at the first score
     /// group that fails the rule (most rows fail at the point's own).
     pub fn skips_row(&self, row: &[f32], q: usize, k: usize) -> bool {
-        let (class, conf) = valid_argmax(&row[k * (q + 5) + 1..k * (q + 5) + 1 + q]);
+        let (class, conf) = valid_argmax(own_scores(row, q, k));
         if conf < self.min_confidence {
             return false;
         }
         (0..k).all(|j| {
-            let block = &row[j * (q + 5)..(j + 1) * (q + 5)];
+            let block = nearest_block(row, q, j);
             let (c, p) = valid_argmax(&block[5..]);
             c == class && p >= self.min_confidence && block[4] <= self.max_dist
         })

@@ -307,8 +307,8 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                 // softmax - target as before.
                 let mut soft_nll = 0.0f64;
                 let alpha = soft.map_or(0.0, |s| s.weight as f64);
-                if let Some(st) = soft {
-                    let t = &st.probs[i * classes..(i + 1) * classes];
+                let teacher = soft.map(|st| &st.probs[i * classes..(i + 1) * classes]);
+                if let Some(t) = teacher {
                     for (&v, &tc) in out.iter().zip(t) {
                         if tc > 0.0 {
                             soft_nll -= tc as f64 * (v as f64 / s).max(f64::MIN_POSITIVE).ln();
@@ -319,8 +319,7 @@ pub(crate) fn gradients(model: &P2Net, batch: &TrainFrame) -> StepGrads {
                     *v *= inv;
                 }
                 out[label as usize] -= ((1.0 - alpha) * w / labelled) as f32;
-                if let Some(st) = soft {
-                    let t = &st.probs[i * classes..(i + 1) * classes];
+                if let Some(t) = teacher {
                     let a = (alpha * w / labelled) as f32;
                     for (v, &tc) in out.iter_mut().zip(t) {
                         *v -= a * tc;

@@ -38,25 +38,6 @@ pub fn nearest_excluding(
     count: usize,
 ) -> RankedNeighbours {
     assert_eq!(queries.len(), exclude.len());
-    rank_excluding(exclude, count, |want, found, dist2| {
-        tree.nearest_k_into(queries, want, found, dist2)
-    })
-}
-
-/// [`nearest_excluding`] of the frame's own points, each leaving itself
-/// out: the spatial neighbours.
-pub fn nearest_others(tree: &FrameTree, count: usize) -> RankedNeighbours {
-    let exclude: Vec<u32> = (0..tree.len() as u32).collect();
-    nearest_excluding(tree, tree.points(), &exclude, count)
-}
-
-/// The `count + 1` nearest of every query (by `search`), `exclude[i]`
-/// dropped as [`nearest_excluding`] says.
-fn rank_excluding(
-    exclude: &[u32],
-    count: usize,
-    search: impl FnOnce(NonZeroUsize, &mut [u32], &mut [f32]),
-) -> RankedNeighbours {
     let mut index = vec![0u32; exclude.len() * count];
     if count == 0 {
         return RankedNeighbours {
@@ -67,7 +48,12 @@ fn rank_excluding(
     let want = count + 1;
     let mut found = vec![0u32; exclude.len() * want];
     let mut dist2 = vec![0f32; found.len()];
-    search(NonZeroUsize::new(want).unwrap(), &mut found, &mut dist2);
+    tree.nearest_k_into(
+        queries,
+        NonZeroUsize::new(want).unwrap(),
+        &mut found,
+        &mut dist2,
+    );
     index
         .par_chunks_mut(CHUNK * count)
         .zip(found.par_chunks(CHUNK * want))
@@ -96,4 +82,11 @@ fn rank_excluding(
         per_point: count,
         index,
     }
+}
+
+/// [`nearest_excluding`] of the frame's own points, each leaving itself
+/// out: the spatial neighbours.
+pub fn nearest_others(tree: &FrameTree, count: usize) -> RankedNeighbours {
+    let exclude: Vec<u32> = (0..tree.len() as u32).collect();
+    nearest_excluding(tree, tree.points(), &exclude, count)
 }
