@@ -234,6 +234,22 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// Whether the fast stage built its own rows (a skip rule): see
+/// [`refine_total`].
+fn own_rows(fast: Option<&FastReport>) -> bool {
+    fast.is_some_and(|f| f.parts_ms.is_some())
+}
+
+/// The median of nn's variant-neighbour part (the full frame's).
+fn median_variants(r: &BenchReport) -> f64 {
+    p2net_temporal::bench::median(
+        &r.per_frame
+            .iter()
+            .map(|t| t.nn_variants_ms)
+            .collect::<Vec<_>>(),
+    )
+}
+
 fn to_json(
     r: &BenchReport,
     m: &Machine,
@@ -248,8 +264,8 @@ fn to_json(
         .zip(&r.median_ms)
         .map(|(s, v)| (s.clone(), serde_json::json!(v)))
         .collect();
-    let fp32_total = refine_total(r, "p2net");
-    let fast_total = refine_total(r, "p2net_fast");
+    let fp32_total = refine_total(r, "p2net", false);
+    let fast_total = refine_total(r, "p2net_fast", own_rows(fast));
     if let Some(t) = fast_total.or(fp32_total) {
         stages.insert("refine_total".into(), serde_json::json!(t));
     }
@@ -267,9 +283,12 @@ fn to_json(
             "agreement": f.agreement,
             "skipped_fraction": f.skipped_fraction,
             "rechecked_fraction": f.rechecked_fraction,
+            "parts_ms": f.parts_ms.map(|p| serde_json::json!({
+                "skip_rule": p[0], "neighbours": p[1], "features": p[2], "network": p[3],
+            })),
             "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_fast")),
             "refine_total_speedup": ratio(fp32_total, fast_total),
-            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again in bf16; speedups: fp32 time / fast time, same run",
+            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again at higher precision; parts_ms: with a skip rule p2net_fast decides the skipped points first, then searches the spatial and further neighbours and builds the features of the others only (refine_total: align + the previous-frame part of nn + p2net_fast); speedups: fp32 time / fast time, same run",
         })
     });
     serde_json::json!({
@@ -328,14 +347,14 @@ fn print_table(
     for (s, v) in r.stages.iter().zip(&r.median_ms) {
         println!("{s:<10} {v:>12.2}");
     }
-    if let Some(t) = refine_total(r, "p2net") {
+    if let Some(t) = refine_total(r, "p2net", false) {
         println!(
             "{:<10} {t:>12.2}  (align + nn + features + p2net + argmax, fp32)",
             "refine"
         );
     }
-    if let (Some(t), Some(f)) = (refine_total(r, "p2net_fast"), fast) {
-        let fp32 = refine_total(r, "p2net").unwrap_or(f64::NAN);
+    if let (Some(t), Some(f)) = (refine_total(r, "p2net_fast", own_rows(fast)), fast) {
+        let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
         println!(
             "{:<10} {t:>12.2}  (the same with p2net_fast: {}, skip {}; {:.2}x faster than fp32 in this run)",
             "refine",
@@ -344,11 +363,21 @@ fn print_table(
             fp32 / t
         );
         println!(
-            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped, {:.1} % run again in bf16 (int8 near ties)",
+            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped, {:.1} % run again at higher precision (int8 near ties)",
             100.0 * f.agreement,
             100.0 * f.skipped_fraction,
             100.0 * f.rechecked_fraction
         );
+        if let Some(p) = f.parts_ms {
+            println!(
+                "p2net_fast: skip rule first {:.2} ms, then for the points left the spatial neighbours {:.2}, features {:.2}, network {:.2} (the refine total counts nn without its spatial part, {:.2} ms)",
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                median_variants(r)
+            );
+        }
     }
     println!(
         "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",

@@ -403,38 +403,18 @@ impl InferenceNet {
     /// network.
     pub fn refine(&self, features: &[f32], n: usize, cols: usize) -> Result<Refinement> {
         let Some(rule) = self.skip else {
-            let (probs, rechecked) = match &self.quant {
-                None => (self.fp32.predict_proba(features, n, cols)?, 0),
-                Some(q) => q.predict_proba_counted(features, n, cols, None)?,
-            };
+            let (probs, rechecked) = self.scores_of_rows(features, n, cols, None)?;
             return Ok(Refinement {
                 probs,
                 skipped: 0,
                 rechecked,
             });
         };
-        if cols != self.input_dim() || features.len() != n * cols {
-            return Err(ModelError::Input(format!(
-                "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
-                features.len(),
-                self.input_dim()
-            )));
-        }
+        self.check_matrix(features, n, cols)?;
         let q = self.q;
         let mask = rule.mask(features, cols, q, self.k);
         let keep: Vec<u32> = (0..n as u32).filter(|&i| !mask[i as usize]).collect();
-        let (net, rechecked) = match &self.quant {
-            // The reduced-precision net reads the kept rows in place.
-            Some(quant) => quant.predict_proba_counted(features, n, cols, Some(&keep))?,
-            None => {
-                let mut packed = Vec::with_capacity(keep.len() * cols);
-                for &i in &keep {
-                    let i = i as usize;
-                    packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
-                }
-                (self.fp32.predict_proba(&packed, keep.len(), cols)?, 0)
-            }
-        };
+        let (net, rechecked) = self.scores_of_rows(features, n, cols, Some(&keep))?;
         let own = self.k * (q + 5) + 1;
         let mut probs = vec![0.0f32; n * q];
         for (i, skipped) in mask.iter().enumerate() {
@@ -442,15 +422,81 @@ impl InferenceNet {
                 probs[i * q..(i + 1) * q].copy_from_slice(&features[i * cols + own..][..q]);
             }
         }
-        for (r, &i) in keep.iter().enumerate() {
-            let i = i as usize;
-            probs[i * q..(i + 1) * q].copy_from_slice(&net[r * q..(r + 1) * q]);
-        }
+        scatter_rows(&mut probs, &keep, &net, q);
         Ok(Refinement {
             probs,
             skipped: n - keep.len(),
             rechecked,
         })
+    }
+
+    /// [`InferenceNet::refine`] with the skip rule decided before the
+    /// features were built (`SkipRule::skips_row` on each point's
+    /// previous-frame blocks, e.g. `p2net_refiner::network_rows`): `features`
+    /// holds only the rows `rows` (ascending) of the frame's matrix, which
+    /// the network scores whatever the rule; every other point keeps its
+    /// own scores, row i of `own` (the frame's `n x q` segmenter scores).
+    /// Gives what `refine` gives on the whole matrix.
+    pub fn refine_rows(
+        &self,
+        features: &[f32],
+        cols: usize,
+        rows: &[u32],
+        own: &[f32],
+    ) -> Result<Refinement> {
+        let q = self.q;
+        let n = own.len() / q;
+        if own.len() != n * q || rows.last().is_some_and(|&r| r as usize >= n) {
+            return Err(ModelError::Input(format!(
+                "{} rows of a frame of {} scores of {q} classes",
+                rows.len(),
+                own.len()
+            )));
+        }
+        let (net, rechecked) = self.scores_of_rows(features, rows.len(), cols, None)?;
+        let mut probs = own.to_vec();
+        scatter_rows(&mut probs, rows, &net, q);
+        Ok(Refinement {
+            probs,
+            skipped: n - rows.len(),
+            rechecked,
+        })
+    }
+
+    fn check_matrix(&self, features: &[f32], n: usize, cols: usize) -> Result<()> {
+        if cols != self.input_dim() || features.len() != n * cols {
+            return Err(ModelError::Input(format!(
+                "feature matrix of {} floats as {n} x {cols}; the network takes {} columns",
+                features.len(),
+                self.input_dim()
+            )));
+        }
+        Ok(())
+    }
+
+    /// The network's probabilities of the listed rows (every row: `None`)
+    /// at this net's precision, and how many int8 ran again (near ties).
+    fn scores_of_rows(
+        &self,
+        features: &[f32],
+        n: usize,
+        cols: usize,
+        rows: Option<&[u32]>,
+    ) -> Result<(Vec<f32>, usize)> {
+        match (&self.quant, rows) {
+            // The reduced-precision net reads the listed rows in place.
+            (Some(quant), _) => quant.predict_proba_counted(features, n, cols, rows),
+            (None, None) => Ok((self.fp32.predict_proba(features, n, cols)?, 0)),
+            (None, Some(keep)) => {
+                self.check_matrix(features, n, cols)?;
+                let mut packed = Vec::with_capacity(keep.len() * cols);
+                for &i in keep {
+                    let i = i as usize;
+                    packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
+                }
+                Ok((self.fp32.predict_proba(&packed, keep.len(), cols)?, 0))
+            }
+        }
     }
 
     /// [`InferenceNet::refine`]'s probabilities.
@@ -477,4 +523,12 @@ pub fn load_inference(
     };
     let net = InferenceNet::new(fp32, config.net.k, calibration.as_ref(), options)?;
     Ok((config, net))
+}
+
+/// Row r of `net` (`q` probabilities) into row `rows[r]` of `probs`.
+fn scatter_rows(probs: &mut [f32], rows: &[u32], net: &[f32], q: usize) {
+    for (r, &i) in rows.iter().enumerate() {
+        let i = i as usize;
+        probs[i * q..(i + 1) * q].copy_from_slice(&net[r * q..(r + 1) * q]);
+    }
 }

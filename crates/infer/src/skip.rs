@@ -84,15 +84,24 @@ impl SkipRule {
     /// `self.skips(agreement(row, q, k))`, stopping at the first score
     /// group that fails the rule (most rows fail at the point's own).
     pub fn skips_row(&self, row: &[f32], q: usize, k: usize) -> bool {
-        let (class, conf) = valid_argmax(own_scores(row, q, k));
-        if conf < self.min_confidence {
+        let own = own_scores(row, q, k);
+        if !self.may_skip(own) {
             return false;
         }
+        let (class, _) = valid_argmax(own);
         (0..k).all(|j| {
             let block = nearest_block(row, q, j);
             let (c, p) = valid_argmax(&block[5..]);
             c == class && p >= self.min_confidence && block[4] <= self.max_dist
         })
+    }
+
+    /// Whether a point with segmenter scores `own` (`q` values) passes
+    /// the rule's first test, its own confidence: a point that fails it is
+    /// never skipped, whatever its neighbours (most points fail here, so a
+    /// caller can decide them before building their feature rows).
+    pub fn may_skip(&self, own: &[f32]) -> bool {
+        valid_argmax(own).1 >= self.min_confidence
     }
 
     pub fn describe(&self) -> String {
@@ -150,6 +159,8 @@ mod tests {
             group(&mut row[k * (q + 5) + 1..], &mut unit);
             let want = rule.skips(agreement(&row, q, k));
             assert_eq!(rule.skips_row(&row, q, k), want, "{row:?}");
+            // A point failing the first test is never skipped.
+            assert!(rule.may_skip(own_scores(&row, q, k)) || !want, "{row:?}");
             if want {
                 skipped += 1;
             } else {

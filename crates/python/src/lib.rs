@@ -280,7 +280,9 @@ impl PyRefiner {
 
     /// Milliseconds the last ``push`` spent per stage, as ``p2net bench``
     /// names them: ``align``, ``nn`` (of it ``nn_build`` and
-    /// ``nn_query``, which overlap), ``features`` and ``network``; ``None``
+    /// ``nn_query``, which overlap), ``skip`` (deciding which points the
+    /// skip rule leaves to their own scores), ``features`` and
+    /// ``network``; ``None``
     /// before the first push and for the methods without a history stage.
     fn timing<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let Some(t) = self.lock().last_times() else {
@@ -292,6 +294,7 @@ impl PyRefiner {
         d.set_item("nn", ms(t.history.nn))?;
         d.set_item("nn_build", ms(t.history.nn_build))?;
         d.set_item("nn_query", ms(t.history.nn_query))?;
+        d.set_item("skip", ms(t.history.skip))?;
         d.set_item("features", ms(t.history.features))?;
         d.set_item("network", t.network_seconds * 1e3)?;
         Ok(Some(d))

@@ -168,9 +168,11 @@ def test_timing_of_the_last_push(sim):
         refiner, sim.dataset, sequence, lambda f, pts: sim.probs(sequence, f)
     ):
         t = refiner.timing()
-        assert set(t) == {"align", "nn", "nn_build", "nn_query", "features", "network"}
+        assert set(t) == {
+            "align", "nn", "nn_build", "nn_query", "skip", "features", "network"
+        }
         assert all(v >= 0.0 for v in t.values()), t
-        assert t["network"] > 0.0 and t["nn"] > 0.0, t
+        assert t["network"] > 0.0 and t["nn"] > 0.0 and t["features"] > 0.0, t
     refiner.reset()
     assert refiner.timing() is None
     # The baselines without a history stage have no timing.

@@ -1,15 +1,21 @@
 //! P²Net as stages of `p2net_temporal::bench` (`p2net bench`, `p2net
 //! ablate`'s timing): the fp32 reference and a fast setting on the same
-//! frames' features, the labels each gives, and how often the fast
-//! setting's labels equal the reference's ([`Agreement`]).
+//! frames, the labels each gives, and how often the fast setting's labels
+//! equal the reference's ([`Agreement`]). A fast setting with a skip rule
+//! runs as the [`crate::Refiner`] does: the rule first, then the further
+//! neighbours and features of the points left to the network only.
 
 use std::cell::RefCell;
 use std::rc::Rc;
+use std::sync::Arc;
+use std::time::Instant;
 
 use p2net_infer::{InferenceNet, SkipRule};
 use p2net_kitti::{LabelConfig, Scores};
 use p2net_temporal::bench::{BenchReport, Stage, median};
 use p2net_temporal::{Features, StreamStep};
+
+use crate::kept::network_rows;
 
 type StageError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -24,6 +30,9 @@ pub struct Agreement {
     pub same: u64,
     pub skipped: u64,
     pub rechecked: u64,
+    /// Per frame, the fast stage's parts with a skip rule (ms): the rule,
+    /// the further neighbours, the features, the network.
+    pub parts_ms: Vec<[f64; 4]>,
 }
 
 /// The fast setting of a bench run beside the fp32 reference.
@@ -36,6 +45,10 @@ pub struct FastReport {
     pub agreement: f64,
     pub skipped_fraction: f64,
     pub rechecked_fraction: f64,
+    /// With a skip rule: the medians of [`Agreement::parts_ms`] (the fast
+    /// stage then searches the further neighbours and builds the features
+    /// of the points it scores itself: [`refine_total`]).
+    pub parts_ms: Option<[f64; 4]>,
 }
 
 impl Agreement {
@@ -48,6 +61,11 @@ impl Agreement {
             agreement: self.same as f64 / points,
             skipped_fraction: self.skipped as f64 / points,
             rechecked_fraction: self.rechecked as f64 / points,
+            parts_ms: (!self.parts_ms.is_empty()).then(|| {
+                let part =
+                    |k: usize| median(&self.parts_ms.iter().map(|p| p[k]).collect::<Vec<_>>());
+                [part(0), part(1), part(2), part(3)]
+            }),
         }
     }
 }
@@ -62,6 +80,8 @@ pub struct P2netStage {
     classes: Vec<usize>,
     reference: bool,
     seen: Rc<RefCell<Agreement>>,
+    /// The fast stage's feature matrix, reused from frame to frame.
+    features: Features,
 }
 
 impl P2netStage {
@@ -77,6 +97,7 @@ impl P2netStage {
             classes: config.scored_classes(),
             reference: true,
             seen,
+            features: Features::empty(),
         }
     }
 
@@ -98,10 +119,33 @@ impl Stage for P2netStage {
     fn name(&self) -> &str {
         self.name
     }
-    fn run(&mut self, _step: &StreamStep, features: &Features) -> Result<(), StageError> {
+    fn run(&mut self, step: &StreamStep, features: &Features) -> Result<(), StageError> {
         let q = self.net.num_classes();
-        let r = self.net.refine(&features.data, features.n, features.cols)?;
-        let labels = Scores::new(features.n, q, r.probs).argmax_among(&self.classes);
+        let r = match self.net.skip_rule().filter(|_| !self.reference) {
+            None => self.net.refine(&features.data, features.n, features.cols)?,
+            Some(rule) => {
+                // The Refiner's way (`Refiner::push`): the rule on the
+                // previous-frame neighbours, then the rest for the points
+                // the network scores.
+                let t0 = Instant::now();
+                let mut own = step.clone();
+                let rows: Arc<[u32]> = network_rows(&rule, &own).into();
+                let t1 = Instant::now();
+                own.search_variants(Some(rows.clone()));
+                let t2 = Instant::now();
+                own.features_into(&mut self.features);
+                let t3 = Instant::now();
+                let f = &self.features;
+                let r = self
+                    .net
+                    .refine_rows(&f.data, f.cols, &rows, &step.current.scores.data)?;
+                let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+                let parts = [ms(t0, t1), ms(t1, t2), ms(t2, t3), ms(t3, Instant::now())];
+                self.seen.borrow_mut().parts_ms.push(parts);
+                r
+            }
+        };
+        let labels = Scores::new(step.current.len(), q, r.probs).argmax_among(&self.classes);
         let mut seen = self.seen.borrow_mut();
         if self.reference {
             seen.reference = labels;
@@ -121,14 +165,20 @@ impl Stage for P2netStage {
 }
 
 /// Median over frames of align + nn + features + the named network stage:
-/// everything from a loaded frame to its labels.
-pub fn refine_total(r: &BenchReport, network: &str) -> Option<f64> {
+/// everything from a loaded frame to its labels. With `own_rows` (a fast
+/// stage with a skip rule, [`FastReport::parts_ms`]) the stage searched the
+/// further neighbours and built the features it needs itself: align + the
+/// previous-frame part of nn + the stage.
+pub fn refine_total(r: &BenchReport, network: &str, own_rows: bool) -> Option<f64> {
     let at = |name: &str| r.stages.iter().position(|s| s == name);
     let (a, n, f, p) = (at("align")?, at("nn")?, at("features")?, at(network)?);
     let per_frame: Vec<f64> = r
         .per_frame
         .iter()
-        .map(|t| t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p])
+        .map(|t| match own_rows {
+            false => t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p],
+            true => t.ms[a] + (t.ms[n] - t.nn_variants_ms) + t.ms[p],
+        })
         .collect();
     Some(median(&per_frame))
 }

@@ -31,11 +31,13 @@
 pub mod bench;
 mod calibrate;
 mod error;
+mod kept;
 mod pose;
 mod sequence;
 
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Instant;
 
 use glam::DMat4;
 use p2net_infer::{FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, load_inference};
@@ -47,6 +49,7 @@ use p2net_temporal::{
 
 pub use calibrate::{CalibrateOptions, Calibrated, calibrate};
 pub use error::{RefinerError, Result};
+pub use kept::network_rows;
 pub use pose::{check_rigid, world_from_velo_kitti};
 pub use sequence::{SequenceFrame, ground_truth, preflight, prepare_sequence, refine_sequence};
 
@@ -230,6 +233,13 @@ pub enum Prepared {
     Scores(Scores),
     /// The P²Net input.
     Features(Features),
+    /// The P²Net input of the points the skip rule leaves to the network
+    /// (`features.rows`); every other point keeps its own scores,
+    /// `frame`'s.
+    Kept {
+        features: Features,
+        frame: Arc<Frame>,
+    },
 }
 
 /// The stateless second half of a [`Refiner`]: the network (P²Net) and the
@@ -258,15 +268,30 @@ impl Scorer {
         match prepared {
             Prepared::Scores(s) => Ok((s, 0)),
             Prepared::Features(f) => {
-                let net = self.net.as_ref().ok_or_else(|| RefinerError::Option {
-                    what: "scorer".into(),
-                    msg: "P²Net features but no network loaded".into(),
-                })?;
-                let r = net.refine(&f.data, f.n, f.cols)?;
+                let r = self.network_or_error()?.refine(&f.data, f.n, f.cols)?;
                 self.give_back(f.data);
                 Ok((Scores::new(f.n, self.q, r.probs), r.skipped))
             }
+            Prepared::Kept { features, frame } => {
+                let net = self.network_or_error()?;
+                let own = &frame.scores;
+                let r = match &features.rows {
+                    Some(rows) => {
+                        net.refine_rows(&features.data, features.cols, rows, &own.data)?
+                    }
+                    None => net.refine(&features.data, features.n, features.cols)?,
+                };
+                self.give_back(features.data);
+                Ok((Scores::new(own.n, self.q, r.probs), r.skipped))
+            }
         }
+    }
+
+    fn network_or_error(&self) -> Result<&InferenceNet> {
+        self.net.as_deref().ok_or_else(|| RefinerError::Option {
+            what: "scorer".into(),
+            msg: "P²Net features but no network loaded".into(),
+        })
     }
 
     /// A feature matrix's buffer back to the spares.
@@ -291,7 +316,7 @@ impl Scorer {
     /// Probabilities and labels of a prepared frame.
     pub fn finish(&self, prepared: Prepared) -> Result<Refined> {
         let t0 = std::time::Instant::now();
-        let on_net = matches!(prepared, Prepared::Features(_));
+        let on_net = !matches!(prepared, Prepared::Scores(_));
         let (probs, skipped) = self.probabilities(prepared)?;
         let network_seconds = if on_net {
             t0.elapsed().as_secs_f64()
@@ -372,6 +397,17 @@ impl Refiner {
         layout: FeatureLayout,
         options: RefinerOptions,
     ) -> Result<Refiner> {
+        let k = layout.prev;
+        Refiner::with_inference_net(InferenceNet::from_fp32(net, k), layout, options)
+    }
+
+    /// [`Refiner::with_network`] at the precision and with the skip rule
+    /// of an [`InferenceNet`] (e.g. one made with a calibration in memory).
+    pub fn with_inference_net(
+        net: InferenceNet,
+        layout: FeatureLayout,
+        options: RefinerOptions,
+    ) -> Result<Refiner> {
         layout.validate()?;
         let cols = layout.columns(options.config.num_classes());
         if net.input_dim() != cols {
@@ -383,7 +419,6 @@ impl Refiner {
                 ),
             });
         }
-        let k = layout.prev;
         let mut refiner = Refiner::build(
             RefinerOptions {
                 method: Method::P2net,
@@ -391,9 +426,9 @@ impl Refiner {
             },
             None,
         )?;
-        refiner.k = k;
+        refiner.k = layout.prev;
         refiner.layout = layout;
-        refiner.scorer.net = Some(Arc::new(InferenceNet::from_fp32(net, k)));
+        refiner.scorer.net = Some(Arc::new(net));
         refiner.reset();
         Ok(refiner)
     }
@@ -587,14 +622,33 @@ impl Refiner {
                 Prepared::Scores(step.temporal_vote(self.options.max_dist))
             }
             (Method::P2net, Some(stream)) => {
-                let step = stream.push(what, world_from_velo, scan, scores)?;
-                self.last_history = Some(step.times);
+                // The variant neighbours are searched only for a frame that
+                // is refined, and with a skip rule only for the points it
+                // leaves to the network (decided first, [`network_rows`]).
+                let mut step = stream.push_nearest(what, world_from_velo, scan, scores)?;
                 if refine {
+                    let rule = self.scorer.net.as_ref().and_then(|n| n.skip_rule());
+                    let t0 = Instant::now();
+                    let rows = rule.map(|rule| Arc::from(network_rows(&rule, &step)));
+                    step.times.skip = t0.elapsed();
+                    let kept = rows.is_some();
+                    step.search_variants(rows);
                     let mut f = Features::empty();
                     f.data = self.scorer.take_spare();
+                    let t1 = Instant::now();
                     step.features_into(&mut f);
-                    Prepared::Features(f)
+                    step.times.features = t1.elapsed();
+                    self.last_history = Some(step.times);
+                    if kept {
+                        Prepared::Kept {
+                            features: f,
+                            frame: step.current,
+                        }
+                    } else {
+                        Prepared::Features(f)
+                    }
                 } else {
+                    self.last_history = Some(step.times);
                     Prepared::Scores(Scores::new(0, self.q, Vec::new()))
                 }
             }

@@ -369,3 +369,102 @@ fn variant_network_gets_its_feature() {
     let e = Refiner::with_network(random_net(3), layout, options(Method::P2net)).unwrap_err();
     assert!(e.to_string().contains("feature columns"), "{e}");
 }
+
+/// With a skip rule the refiner decides the skipped points first and
+/// builds features (and searches spatial neighbours) for the others only;
+/// the result must be what the rule gives on the whole feature matrix, bit
+/// for bit, in fp32 and int8, with some points skipped and some not.
+#[test]
+fn skip_rule_decided_first_gives_what_the_whole_matrix_gives() {
+    use p2net_infer::{
+        ActivationRanges, Calibration, InferenceNet, InferenceOptions, Precision, SkipChoice,
+        SkipMode, SkipRule,
+    };
+    use p2net_temporal::{FeatureLayout, FeatureStream};
+    let seed = 43;
+    println!("seed {seed}");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let layout = FeatureLayout {
+        prev: 2,
+        neighbours: 1,
+        spatial: 4,
+    };
+    let n = 400;
+    // One scene seen from a moving pose: points keep their class, most
+    // with a confident segmenter, so that the rule skips some.
+    let (scene, _) = random_frame(&mut rng, n);
+    let class: Vec<usize> = (0..n).map(|_| rng.random_range(1..Q)).collect();
+    let frames: Vec<(Scan, Scores, DMat4)> = (0..5)
+        .map(|t| {
+            let pose = DMat4::from_translation(DVec3::new(0.2 * t as f64, 0.0, 0.0));
+            let mut scan = scene.clone();
+            for p in &mut scan.xyz {
+                p[0] -= 0.2 * t as f32;
+                p[1] += rng.random_range(-0.02..0.02);
+            }
+            let mut data = vec![0.0f32; n * Q];
+            for (i, row) in data.chunks_exact_mut(Q).enumerate() {
+                let top = rng.random_range(0.3..1.0f32);
+                row.fill((1.0 - top) / (Q - 1) as f32);
+                row[class[i]] = top;
+            }
+            (scan, Scores::new(n, Q, data), pose)
+        })
+        .collect();
+    let fp32 = random_net_for(9, layout.columns(Q));
+    let mut ranges = ActivationRanges::zeros(&fp32);
+    let mut stream = FeatureStream::with_layout(layout).unwrap();
+    let whole: Vec<_> = frames
+        .iter()
+        .map(|(scan, s, pose)| stream.push(*pose, scan, s).unwrap())
+        .collect();
+    for f in &whole {
+        ranges.observe(&fp32, &f.data, f.n).unwrap();
+    }
+    let calibration = Calibration {
+        p2net_version: "test".into(),
+        weights: "memory".into(),
+        weights_checksum: "0".into(),
+        sequences: Vec::new(),
+        frames: whole.len(),
+        points: (n * whole.len()) as u64,
+        ranges,
+        int8_agreement: None,
+        skip: SkipChoice {
+            rule: Some(SkipRule {
+                min_confidence: 0.6,
+                max_dist: 0.5,
+            }),
+            full_miou: 0.0,
+            tolerance: 0.0,
+            min_agreement: 0.0,
+            trials: Vec::new(),
+        },
+    };
+    for precision in [Precision::Fp32, Precision::Int8] {
+        let options = InferenceOptions {
+            precision,
+            skip: SkipMode::Auto,
+        };
+        let net = InferenceNet::new(fp32.clone(), 2, Some(&calibration), &options).unwrap();
+        assert!(net.skip_rule().is_some());
+        let mut refiner =
+            Refiner::with_inference_net(net.clone(), layout, self::options(Method::P2net)).unwrap();
+        let (mut skipped, mut scored) = (0, 0);
+        for (t, ((scan, s, pose), f)) in frames.iter().zip(&whole).enumerate() {
+            let want = net.refine(&f.data, f.n, f.cols).unwrap();
+            let got = refiner
+                .push(InputFrame::new(scan.clone(), s.clone(), *pose))
+                .unwrap();
+            assert_eq!(got.probs.data, want.probs, "{precision:?} frame {t}");
+            assert_eq!(got.skipped, want.skipped, "{precision:?} frame {t}");
+            skipped += got.skipped;
+            scored += n - got.skipped;
+        }
+        println!("{precision:?}: {skipped} points skipped, {scored} scored");
+        assert!(
+            skipped > 100 && scored > 100,
+            "{skipped} skipped, {scored} scored"
+        );
+    }
+}

@@ -110,7 +110,7 @@ fn bench(c: &mut Criterion) {
     // kiddo (what it ran before), in the same run.
     let own = FrameTree::build(&cur.1.xyz, "cur").unwrap();
     g.bench_function("spatial8", |b| {
-        b.iter(|| nearest_others(black_box(&own), 8))
+        b.iter(|| nearest_others(black_box(&own), 8, None))
     });
     let k9 = std::num::NonZeroUsize::new(9).unwrap();
     g.bench_function("spatial8_search", |b| {

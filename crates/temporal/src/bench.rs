@@ -43,6 +43,9 @@ pub struct FrameTiming {
     pub ms: Vec<f64>,
     pub nn_build_ms: f64,
     pub nn_query_ms: f64,
+    /// Of `nn`: a variant layout's further neighbours (after the build and
+    /// queries, which overlap).
+    pub nn_variants_ms: f64,
     /// CPU time of the process (all threads) during `load`, `align + nn`
     /// and `features`, ms; `None` where /proc is not available.
     pub cpu_ms: Option<[f64; 3]>,
@@ -161,6 +164,7 @@ pub fn bench_frames(
             ms,
             nn_build_ms: self::ms(step.times.nn_build),
             nn_query_ms: self::ms(step.times.nn_query),
+            nn_variants_ms: self::ms(step.times.nn_variants),
             cpu_ms,
         };
         on_frame(&timing);

@@ -1,3 +1,5 @@
+use std::sync::Arc;
+
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -17,6 +19,9 @@ pub struct Features {
     pub k: usize,
     pub q: usize,
     pub layout: FeatureLayout,
+    /// The frame's points the rows are (row r: point `rows[r]`); `None`:
+    /// row i is point i, every point.
+    pub rows: Option<Arc<[u32]>>,
     pub data: Vec<f32>,
 }
 
@@ -56,6 +61,7 @@ impl Features {
             k: 0,
             q: 0,
             layout: FeatureLayout::paper(0),
+            rows: None,
             data: Vec::new(),
         }
     }
@@ -76,9 +82,43 @@ fn write_block(block: &mut [f32], frame: &Frame, t_from_u: &glam::DMat4, m: usiz
     block[5..5 + q].copy_from_slice(&frame.scores.data[m * q..(m + 1) * q]);
 }
 
-/// Fills `out` (its buffer is reused: every value is overwritten).
+/// The paper's part of point `i`'s feature row (the previous-frame nearest
+/// blocks, then `r_t, c_t`: the first `FeatureLayout::paper(k).columns(q)`
+/// values, all a skip rule reads) into `row`.
+pub fn paper_row(current: &Frame, corr: &Correspondences, i: usize, row: &mut [f32]) {
+    let q = current.scores.q;
+    let bc = block_columns(q);
+    let p = &current.scan.xyz[i];
+    let pt = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    write_paper_part(current, corr, i, pt, bc, row);
+}
+
+/// [`paper_row`] with the point and block width at hand; returns the
+/// columns written.
+#[inline]
+fn write_paper_part(
+    current: &Frame,
+    corr: &Correspondences,
+    i: usize,
+    pt: DVec3,
+    bc: usize,
+    row: &mut [f32],
+) -> usize {
+    let q = current.scores.q;
+    let mut off = 0;
+    for slot in &corr.slots {
+        let m = slot.neighbours.index[i] as usize;
+        write_block(&mut row[off..off + bc], &slot.frame, &slot.t_from_u, m, pt);
+        off += bc;
+    }
+    row[off] = current.scan.remission[i];
+    row[off + 1..off + 1 + q].copy_from_slice(&current.scores.data[i * q..(i + 1) * q]);
+    off + q + 1
+}
+
+/// Fills `out` with the rows of the points `corr.rows` (every point when
+/// `None`); its buffer is reused: every value is overwritten.
 pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut Features) {
-    let n = current.len();
     let q = current.scores.q;
     let layout = corr.layout();
     let k = layout.prev;
@@ -87,34 +127,29 @@ pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut 
     // The paper's rows end after the own block (no per-row checks for
     // the variants' blocks on the paper's path).
     let paper = layout.is_paper();
+    let rows = corr.rows.as_deref();
+    let n = rows.map_or(current.len(), |r| r.len());
     let data = &mut out.data;
     data.resize(n * cols, 0.0);
     let xyz = &current.scan.xyz;
-    let rem = &current.scan.remission;
-    let sc = &current.scores.data;
     data.par_chunks_mut(ROWS * cols)
         .enumerate()
-        .for_each(|(chunk, rows)| {
+        .for_each(|(chunk, out_rows)| {
             let start = chunk * ROWS;
-            for (r, row) in rows.chunks_exact_mut(cols).enumerate() {
-                let i = start + r;
+            for (r, row) in out_rows.chunks_exact_mut(cols).enumerate() {
+                // Row r of the matrix: point i of the frame; the variant
+                // neighbours are listed by row.
+                let r = start + r;
+                let i = rows.map_or(r, |rows| rows[r] as usize);
                 let p = &xyz[i];
                 let pt = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                let mut off = 0;
-                for slot in &corr.slots {
-                    let m = slot.neighbours.index[i] as usize;
-                    write_block(&mut row[off..off + bc], &slot.frame, &slot.t_from_u, m, pt);
-                    off += bc;
-                }
-                row[off] = rem[i];
-                row[off + 1..off + 1 + q].copy_from_slice(&sc[i * q..(i + 1) * q]);
-                off += q + 1;
+                let mut off = write_paper_part(current, corr, i, pt, bc, row);
                 if paper {
                     continue;
                 }
                 for slot in &corr.slots {
                     if let Some(more) = &slot.more {
-                        for &m in more.of(i) {
+                        for &m in more.of(r) {
                             let b = &mut row[off..off + bc];
                             write_block(b, &slot.frame, &slot.t_from_u, m as usize, pt);
                             off += bc;
@@ -122,7 +157,7 @@ pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut 
                     }
                 }
                 if let Some(spatial) = &corr.spatial {
-                    for &m in spatial.of(i) {
+                    for &m in spatial.of(r) {
                         let b = &mut row[off..off + bc];
                         write_block(b, current, &glam::DMat4::IDENTITY, m as usize, pt);
                         off += bc;
@@ -136,4 +171,5 @@ pub(crate) fn build_features(current: &Frame, corr: &Correspondences, out: &mut 
     out.k = k;
     out.q = q;
     out.layout = layout;
+    out.rows = corr.rows.clone();
 }

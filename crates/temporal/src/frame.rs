@@ -82,6 +82,11 @@ pub struct Correspondences {
     /// With [`FeatureLayout::spatial`] = s > 0: the s nearest other points
     /// of frame t itself, nearest first.
     pub spatial: Option<Arc<RankedNeighbours>>,
+    /// The points of frame t that the variant neighbours (`more`,
+    /// `spatial`: row r is point `rows[r]`) and the features are for;
+    /// `None`: every point. The previous-frame nearest neighbours are
+    /// always of every point (the skip rule reads them).
+    pub rows: Option<Arc<[u32]>>,
 }
 
 impl Correspondences {

@@ -79,7 +79,7 @@ pub mod synthetic;
 pub use align::{transform_points, transform_points_into};
 pub use baselines::{KnnVote, KnnVoteMode, knn_vote, knn_vote_points, temporal_vote};
 pub use error::TemporalError;
-pub use features::Features;
+pub use features::{Features, paper_row};
 pub use io::{load_frame, uniform_scores, validate_scan, validate_scores};
 pub use layout::{
     FeatureLayout, MAX_NEIGHBOURS, MAX_SPATIAL, block_columns, feature_column_names,

@@ -85,8 +85,18 @@ pub fn nearest_excluding(
 }
 
 /// [`nearest_excluding`] of the frame's own points, each leaving itself
-/// out: the spatial neighbours.
-pub fn nearest_others(tree: &FrameTree, count: usize) -> RankedNeighbours {
-    let exclude: Vec<u32> = (0..tree.len() as u32).collect();
-    nearest_excluding(tree, tree.points(), &exclude, count)
+/// out: the spatial neighbours. Of the points `rows` only when given (row
+/// r of the result is point `rows[r]`), else of every point.
+pub fn nearest_others(tree: &FrameTree, count: usize, rows: Option<&[u32]>) -> RankedNeighbours {
+    match rows {
+        None => {
+            let exclude: Vec<u32> = (0..tree.len() as u32).collect();
+            nearest_excluding(tree, tree.points(), &exclude, count)
+        }
+        Some(rows) => {
+            let points = tree.points();
+            let queries: Vec<[f32; 3]> = rows.iter().map(|&i| points[i as usize]).collect();
+            nearest_excluding(tree, &queries, rows, count)
+        }
+    }
 }

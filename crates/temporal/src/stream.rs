@@ -25,8 +25,13 @@ pub struct StageTimes {
     pub nn_build: Duration,
     /// Of `nn`: the queries.
     pub nn_query: Duration,
+    /// Of `nn`: a variant layout's further neighbours (after the queries).
+    pub nn_variants: Duration,
     /// Filling the feature matrix.
     pub features: Duration,
+    /// Deciding which points a skip rule leaves to their own scores
+    /// (the refiner, before the features; 0 without a rule).
+    pub skip: Duration,
 }
 
 /// The result of pushing frame t: the frame, its correspondences, times.
@@ -35,9 +40,25 @@ pub struct StreamStep {
     pub current: Arc<Frame>,
     pub correspondences: Correspondences,
     pub times: StageTimes,
+    /// The stream's layout (the correspondences have its variant
+    /// neighbours once [`StreamStep::search_variants`] ran).
+    pub layout: FeatureLayout,
 }
 
 impl StreamStep {
+    /// Searches the layout's further neighbours for the points `rows` of
+    /// frame t only (`None`: every point), replacing any searched before;
+    /// the features are then built for these rows. Counted in `nn`.
+    pub fn search_variants(&mut self, rows: Option<Arc<[u32]>>) {
+        self.correspondences.rows = rows;
+        add_variant_neighbours(
+            &self.current,
+            &mut self.correspondences,
+            &self.layout,
+            &mut self.times,
+        );
+    }
+
     /// The P²Net feature matrix of frame t.
     pub fn features(&self) -> Features {
         let mut out = Features::empty();
@@ -87,7 +108,8 @@ pub fn correspond(
 
 /// The further neighbours of a variant layout (nothing for the paper's):
 /// per distinct searched frame its 2nd .. k-th nearest points, and frame
-/// t's own nearest other points. Counted in the nn stage's time.
+/// t's own nearest other points, of the points `corr.rows`. Counted in the
+/// nn stage's time.
 fn add_variant_neighbours(
     current: &Arc<Frame>,
     corr: &mut Correspondences,
@@ -98,6 +120,8 @@ fn add_variant_neighbours(
         return;
     }
     let t0 = Instant::now();
+    let rows = corr.rows.clone();
+    let rows = rows.as_deref();
     let more = layout.neighbours - 1;
     let mut done: Vec<(Arc<Frame>, Arc<RankedNeighbours>)> = Vec::new();
     for slot in &mut corr.slots {
@@ -112,20 +136,37 @@ fn add_variant_neighbours(
         let ranked = if Arc::ptr_eq(&slot.frame, current) {
             // Frame 0 as its own previous frame: the nearest is the point
             // itself, the next ones its nearest other points.
-            nearest_others(tree, more)
+            nearest_others(tree, more, rows)
         } else {
             let to_u = tree.rotation() * slot.frame.velo_from_world * current.world_from_velo;
-            let queries = transform_points(to_u, &current.scan.xyz);
-            nearest_excluding(tree, &queries, &slot.neighbours.index, more)
+            let nearest = &slot.neighbours.index;
+            match rows {
+                None => {
+                    let queries = transform_points(to_u, &current.scan.xyz);
+                    nearest_excluding(tree, &queries, nearest, more)
+                }
+                Some(rows) => {
+                    let xyz = &current.scan.xyz;
+                    let points: Vec<[f32; 3]> = rows.iter().map(|&i| xyz[i as usize]).collect();
+                    let queries = transform_points(to_u, &points);
+                    let exclude: Vec<u32> = rows.iter().map(|&i| nearest[i as usize]).collect();
+                    nearest_excluding(tree, &queries, &exclude, more)
+                }
+            }
         };
         let ranked = Arc::new(ranked);
         done.push((slot.frame.clone(), ranked.clone()));
         slot.more = Some(ranked);
     }
     if layout.spatial > 0 {
-        corr.spatial = Some(Arc::new(nearest_others(&current.tree, layout.spatial)));
+        corr.spatial = Some(Arc::new(nearest_others(
+            &current.tree,
+            layout.spatial,
+            rows,
+        )));
     }
     times.nn += t0.elapsed();
+    times.nn_variants += t0.elapsed();
 }
 
 /// Per distinct searched frame, its neighbours.
@@ -226,6 +267,7 @@ fn assemble(
     Correspondences {
         slots,
         spatial: None,
+        rows: None,
     }
 }
 
@@ -282,6 +324,22 @@ impl CorrespondenceStream {
         scan: Scan,
         scores: Scores,
     ) -> Result<StreamStep> {
+        let mut step = self.push_nearest(label, world_from_velo, scan, scores)?;
+        step.search_variants(None);
+        Ok(step)
+    }
+
+    /// [`CorrespondenceStream::push`] with the previous-frame nearest
+    /// neighbours only: a variant layout's further neighbours are left to
+    /// [`StreamStep::search_variants`] (e.g. for the points a skip rule
+    /// leaves to the network).
+    pub fn push_nearest(
+        &mut self,
+        label: impl Into<String>,
+        world_from_velo: DMat4,
+        scan: Scan,
+        scores: Scores,
+    ) -> Result<StreamStep> {
         let label = label.into();
         if let Some(q) = self.q
             && scores.q != q
@@ -321,8 +379,7 @@ impl CorrespondenceStream {
             scores,
             tree,
         });
-        let mut correspondences = assemble(&current, &sources, found);
-        add_variant_neighbours(&current, &mut correspondences, &self.layout, &mut times);
+        let correspondences = assemble(&current, &sources, found);
         self.q = Some(current.scores.q);
         self.ring.push_front(current.clone());
         self.ring.truncate(self.k);
@@ -331,6 +388,7 @@ impl CorrespondenceStream {
             current,
             correspondences,
             times,
+            layout: self.layout,
         })
     }
 }
@@ -485,6 +543,7 @@ pub fn step_for_frame(
         current,
         correspondences,
         times,
+        layout: *layout,
     })
 }
 

@@ -7,7 +7,8 @@ use glam::DMat4;
 use glam::DVec3;
 use p2net_kitti::{Scan, Scores};
 use p2net_temporal::{
-    FeatureLayout, FeatureStream, Features, TemporalError, feature_column_names, feature_columns,
+    CorrespondenceStream, FeatureLayout, FeatureStream, Features, TemporalError,
+    feature_column_names, feature_columns, paper_row,
 };
 use rand::Rng;
 
@@ -238,6 +239,7 @@ fn run_variant(frames: &[TestFrame], layout: FeatureLayout, what: &str) {
             k: layout.prev,
             q,
             layout: FeatureLayout::paper(layout.prev),
+            rows: None,
             data: (0..got.n)
                 .flat_map(|i| got.row(i)[..cols].to_vec())
                 .collect(),
@@ -379,6 +381,51 @@ fn variant_with_fewer_points_than_neighbours() {
         },
         "tiny frames",
     );
+}
+
+/// Features of some rows only (the points a skip rule leaves to the
+/// network): the variant neighbours searched for those rows give exactly
+/// those rows of the whole matrix, and `paper_row` is the paper's prefix
+/// of every row. Frame 0 included (its own previous frame).
+#[test]
+fn rows_subset_is_those_rows_of_the_whole_matrix() {
+    let seed = 220;
+    println!("seed {seed}");
+    let f = frames(seed, 4, 4, |i| 700 + 17 * i);
+    let layout = FeatureLayout {
+        prev: 2,
+        neighbours: 2,
+        spatial: 3,
+    };
+    let q = 4;
+    let paper_cols = FeatureLayout::paper(2).columns(q);
+    let mut whole = CorrespondenceStream::with_layout(layout).unwrap();
+    let mut part = CorrespondenceStream::with_layout(layout).unwrap();
+    let mut r = rng(seed);
+    for (t, fr) in f.iter().enumerate() {
+        let all = whole
+            .push("t", fr.world_from_velo, fr.scan.clone(), fr.scores.clone())
+            .unwrap()
+            .features();
+        let mut step = part
+            .push_nearest("t", fr.world_from_velo, fr.scan.clone(), fr.scores.clone())
+            .unwrap();
+        let mut row = vec![f32::NAN; paper_cols];
+        for i in 0..fr.scan.len() {
+            paper_row(&step.current, &step.correspondences, i, &mut row);
+            assert_eq!(row[..], all.row(i)[..paper_cols], "frame {t} point {i}");
+        }
+        let rows: Vec<u32> = (0..fr.scan.len() as u32)
+            .filter(|_| r.random_bool(0.4))
+            .collect();
+        step.search_variants(Some(rows.clone().into()));
+        let some = step.features();
+        assert_eq!((some.n, some.cols), (rows.len(), all.cols));
+        assert_eq!(some.rows.as_deref(), Some(&rows[..]));
+        for (k, &i) in rows.iter().enumerate() {
+            assert_eq!(some.row(k), all.row(i as usize), "frame {t} point {i}");
+        }
+    }
 }
 
 #[test]

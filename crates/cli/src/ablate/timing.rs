@@ -148,7 +148,7 @@ pub(super) fn time_row(
                 &mut [stage],
                 |_| {},
             )?;
-            let ms = refine_total(&r, "p2net").context("internal: no p2net stage")?;
+            let ms = refine_total(&r, "p2net", false).context("internal: no p2net stage")?;
             (ms, rc.net.parameters(), Some(rc.net.layout()))
         }
     })

@@ -77,7 +77,8 @@ class Refiner:
     def timing(self) -> Optional[Dict[str, float]]:
         """Milliseconds the last ``push`` spent per stage, as ``p2net bench``
         names them: ``align``, ``nn`` (of it ``nn_build`` and ``nn_query``,
-        which overlap), ``features``, ``network``. ``None`` before the first
+        which overlap), ``skip`` (deciding which points the skip rule leaves
+        to their own scores), ``features``, ``network``. ``None`` before the first
         push and for the methods without a history stage (none, knn-vote,
         rangenet-knn and its temporal version)."""
     def reset(self) -> None:
