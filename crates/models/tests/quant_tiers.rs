@@ -63,13 +63,17 @@ fn bits(v: &[f32]) -> Vec<u32> {
 
 /// int8 logits (without the recheck), and probabilities with it, bit for
 /// bit the portable kernel's on every x86 tier this CPU has; the paper's
-/// layer shapes and a small network, a row count that is no multiple of a
-/// block.
+/// layer shapes, a deep network, the default network (171 -> 32 -> 20:
+/// the x86 kernels stop at a width-32 layer's 32 columns, the portable one
+/// runs its padding to 64) and odd widths; row counts that are no
+/// multiple of a block.
 #[test]
 fn int8_every_tier_equals_scalar_bit_for_bit() {
     for (widths, n) in [
         (vec![71, 128, 256, 128, 20], 700usize),
         (vec![71, 128, 1024, 512, 256, 128, 20], 300),
+        (vec![171, 32, 20], 500),
+        (vec![66, 32, 36, 20], 400),
     ] {
         let fp32 = net(&widths, 3);
         let x = features(n, widths[0], 4);
@@ -123,43 +127,53 @@ fn int8_every_tier_equals_scalar_bit_for_bit() {
 }
 
 /// The float32 recheck twin (and the bf16 network) on AVX2: the portable
-/// kernel's bits.
+/// kernel's bits; the paper's shapes and the default network's (a width-32
+/// hidden layer, which the AVX2 kernel runs without its padding).
 #[test]
 fn float_layers_every_tier_equal_scalar_bit_for_bit() {
-    let widths = [71, 128, 256, 128, 20];
-    let fp32 = net(&widths, 5);
-    let n = 333;
-    let x = features(n, 71, 6);
     let Some(_) = tier_or_skip(
         CpuTier::Avx2,
         "quant_tiers::float_layers_every_tier_equal_scalar",
     ) else {
         return;
     };
-    let slow = QuantNet::bf16(&fp32, Kernel::Portable);
-    let fast = slow.clone().with_kernel(Kernel::Avx2).unwrap();
-    assert_eq!(
-        bits(&fast.predict_logits(&x, n, 71).unwrap()),
-        bits(&slow.predict_logits(&x, n, 71).unwrap()),
-        "bf16 network"
-    );
-    // The int8 nets with their float32 recheck twins: the same rows
-    // rechecked, the same labels.
-    let mut ranges = ActivationRanges::zeros(&fp32);
-    ranges.observe(&fp32, &x, n).unwrap();
-    let s8 = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
-    let f8 = s8.clone().with_kernel(Kernel::Avx2).unwrap();
-    let (a, ra) = s8.predict_proba_counted(&x, n, 71, None).unwrap();
-    let (b, rb) = f8.predict_proba_counted(&x, n, 71, None).unwrap();
-    assert_eq!(ra, rb);
-    let la: Vec<usize> = a.chunks(20).map(argmax).collect();
-    let lb: Vec<usize> = b.chunks(20).map(argmax).collect();
-    assert_eq!(la, lb);
-    // With the float32 recheck, int8's labels are nearly float32's.
-    let want = fp32.predict_logits(&x, n, 71).unwrap();
-    let lw: Vec<usize> = want.chunks(20).map(argmax).collect();
-    let agree = la.iter().zip(&lw).filter(|(p, q)| p == q).count();
-    assert!(agree * 100 >= n * 98, "{agree} of {n}");
+    for widths in [vec![71, 128, 256, 128, 20], vec![171, 32, 20]] {
+        let cols = widths[0];
+        let fp32 = net(&widths, 5);
+        let n = 333;
+        let x = features(n, cols, 6);
+        let slow = QuantNet::bf16(&fp32, Kernel::Portable);
+        let fast = slow.clone().with_kernel(Kernel::Avx2).unwrap();
+        assert_eq!(
+            bits(&fast.predict_logits(&x, n, cols).unwrap()),
+            bits(&slow.predict_logits(&x, n, cols).unwrap()),
+            "{widths:?}: bf16 network"
+        );
+        // The int8 nets with their float32 recheck twins: the same rows
+        // rechecked, the same labels.
+        let mut ranges = ActivationRanges::zeros(&fp32);
+        ranges.observe(&fp32, &x, n).unwrap();
+        let s8 = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
+        let f8 = s8.clone().with_kernel(Kernel::Avx2).unwrap();
+        let (a, ra) = s8.predict_proba_counted(&x, n, cols, None).unwrap();
+        let (b, rb) = f8.predict_proba_counted(&x, n, cols, None).unwrap();
+        assert_eq!(ra, rb, "{widths:?}");
+        let la: Vec<usize> = a.chunks(20).map(argmax).collect();
+        let lb: Vec<usize> = b.chunks(20).map(argmax).collect();
+        assert_eq!(la, lb, "{widths:?}");
+        // The recheck twins themselves, bit for bit.
+        let (ts, tf) = (s8.recheck_net().unwrap(), f8.recheck_net().unwrap());
+        assert_eq!(
+            bits(&tf.predict_logits(&x, n, cols).unwrap()),
+            bits(&ts.predict_logits(&x, n, cols).unwrap()),
+            "{widths:?}: float32 recheck twin"
+        );
+        // With the float32 recheck, int8's labels are nearly float32's.
+        let want = fp32.predict_logits(&x, n, cols).unwrap();
+        let lw: Vec<usize> = want.chunks(20).map(argmax).collect();
+        let agree = la.iter().zip(&lw).filter(|(p, q)| p == q).count();
+        assert!(agree * 100 >= n * 98, "{widths:?}: {agree} of {n}");
+    }
 }
 
 /// `P2NET_CPU=scalar` and `P2NET_CPU=avx2` give the native tier's int8

@@ -129,7 +129,10 @@ fn layer_x86_with(
                         .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16)),
                 );
             }
-            for n0 in (0..layer.n_pad).step_by(32) {
+            // Columns past n_used stay unwritten: the next layer's x86
+            // kernel reads only its k_used (<= this n_used) columns.
+            let k = layer.k_used;
+            for n0 in (0..layer.n_used).step_by(32) {
                 // SAFETY: `a` is 32 rows of lda bytes; the packed weights
                 // hold n_pad / 16 groups of k_pad bytes x 16 (int8) and
                 // plain_f32 k_pad x n_pad floats (n0 + 32 <= n_pad); c is
@@ -141,7 +144,7 @@ fn layer_x86_with(
                         Kind::Int8 if kernel == Kernel::Avx512Vnni => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, lda / 4, cp as *mut i32)
+                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
                         }
                         Kind::Int8 if widen => {
                             let b0 = layer.packed_i16[(n0 / 16) * layer.k_pad * 16..].as_ptr();
@@ -151,21 +154,21 @@ fn layer_x86_with(
                                 layer.k_pad,
                                 b0,
                                 b1,
-                                layer.k_pad / 2,
+                                k / 2,
                                 cp as *mut i32,
                             )
                         }
                         Kind::Int8 => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_split_avx2(a.as_ptr(), lda, b0, b1, lda / 4, cp as *mut i32)
+                            g::u8i8_split_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
                         }
                         Kind::Bf16 => g::float_block_avx2::<false>(
                             wide_f32.as_ptr() as *const u8,
                             layer.k_pad,
                             layer.plain_f32[n0..].as_ptr(),
                             layer.n_pad,
-                            layer.k_pad,
+                            k,
                             cp as *mut f32,
                         ),
                         Kind::F32 => g::float_block_avx2::<false>(
@@ -173,7 +176,7 @@ fn layer_x86_with(
                             layer.k_pad,
                             layer.plain_f32[n0..].as_ptr(),
                             layer.n_pad,
-                            layer.k_pad,
+                            k,
                             cp as *mut f32,
                         ),
                     }
@@ -604,6 +607,8 @@ mod tests {
             kind,
             k_pad: 64,
             n_pad,
+            k_used: 64,
+            n_used: n_pad,
             packed: AlignedBytes::zeroed(0),
             packed_i16: Vec::new(),
             plain_i8: Vec::new(),
@@ -714,6 +719,8 @@ mod tests {
                 kind: Kind::Int8,
                 k_pad,
                 n_pad,
+                k_used: k_pad,
+                n_used: n_pad,
                 packed: super::super::pack_tiles(&bytes, k_pad, n_pad, 1),
                 packed_i16: packed_i16.clone(),
                 plain_i8: plain.clone(),

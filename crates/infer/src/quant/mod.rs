@@ -289,6 +289,15 @@ struct TileLayer {
     /// Output width padded to 32 (a pair of 16-column tiles) or to 64 for
     /// hidden layers (the next layer's `k_pad`).
     n_pad: usize,
+    /// The input columns and output columns that can be non-zero: `d_in`
+    /// rounded up to 4 (a VNNI group), `d_out` to 32 (a block). The AVX2
+    /// and AVX-512 kernels stop there: the rest are zero weights, whose
+    /// products add nothing (a float sum from +0 is never -0, so even the
+    /// bits are the same), and a width-32 hidden layer padded to 64 would
+    /// be half padding. AMX runs whole tiles, the portable kernel all of
+    /// `k_pad` x `n_pad`.
+    k_used: usize,
+    n_used: usize,
     /// `[n_pad / 16][k_tiles][16 rows][64 bytes]` (int8 and bf16).
     packed: AlignedBytes,
     /// int8: the weights as i16, `[n_pad / 16][k_pad / 2][16][2]`, for the
@@ -394,6 +403,8 @@ fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: O
         kind: Kind::Bf16,
         k_pad,
         n_pad,
+        k_used: round_up(layer.d_in, 4),
+        n_used: round_up(layer.d_out, 32),
         packed: pack_tiles(&bytes, k_pad, n_pad, 2),
         packed_i16: Vec::new(),
         plain_i8: Vec::new(),
@@ -421,6 +432,8 @@ fn f32_layer(layer: &FoldedLayer, first: bool, hidden: bool) -> TileLayer {
         kind: Kind::F32,
         k_pad,
         n_pad,
+        k_used: round_up(layer.d_in, 4),
+        n_used: round_up(layer.d_out, 32),
         packed: AlignedBytes::zeroed(0),
         packed_i16: Vec::new(),
         plain_i8: Vec::new(),
@@ -528,6 +541,8 @@ impl QuantNet {
                 kind: Kind::Int8,
                 k_pad,
                 n_pad,
+                k_used: round_up(layer.d_in, 4),
+                n_used: round_up(layer.d_out, 32),
                 packed: pack_tiles(&bytes, k_pad, n_pad, 1),
                 packed_i16,
                 plain_i8: plain,
