@@ -455,6 +455,18 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
         assert!(stages[key].as_f64().unwrap() > 0.0, "{key}: {b}");
     }
     assert!(stages["refine_total"].as_f64() >= stages["p2net_fast"].as_f64());
+    // With a skip rule the fast stage decides the skipped points first and
+    // builds the other rows itself: its parts are reported, within it.
+    let parts = &b["fast"]["parts_ms"];
+    if b["fast"]["skip_rule"].is_null() {
+        assert!(parts.is_null(), "{b}");
+    } else {
+        let sum: f64 = ["skip_rule", "neighbours", "features", "network"]
+            .iter()
+            .map(|k| parts[k].as_f64().unwrap())
+            .sum();
+        assert!(sum <= stages["p2net_fast"].as_f64().unwrap() + 1e-6, "{b}");
+    }
     let a = b["fast"]["agreement"].as_f64().unwrap();
     assert!((0.97..=1.0).contains(&a), "{b}");
     assert!(b["fast"]["precision"].as_str().unwrap().starts_with("int8"));

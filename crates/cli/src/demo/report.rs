@@ -247,12 +247,27 @@ impl Report<'_> {
         if fast.is_object() {
             md.push_str(&format!(
                 "\n`p2net_fast` is {} with skip rule {}; its labels equal the fp32 network's on {:.2} % of the \
-                 benched points, {:.1} % of points skipped. `refine_total` is align + nn + features + network + \
-                 argmax with the fast setting (`refine_total_fp32`: with fp32), the median over frames.\n",
+                 benched points, {:.1} % of points skipped. `refine_total_fp32` is align + nn + features + \
+                 network + argmax with fp32, the median over frames; `refine_total` the same with the fast \
+                 setting{}.\n",
                 fast["precision"].as_str().unwrap_or("?"),
                 fast["skip_rule"],
                 100.0 * fast["agreement"].as_f64().unwrap_or(f64::NAN),
                 100.0 * fast["skipped_fraction"].as_f64().unwrap_or(f64::NAN),
+                match fast["parts_ms"].as_object() {
+                    Some(p) => format!(
+                        ", which decides the skipped points first and searches the spatial neighbours \
+                         and builds the features of the others only: `p2net_fast` ({:.1} ms) is the skip \
+                         rule {:.1} + spatial neighbours {:.1} + features {:.1} + network {:.1} ms, and \
+                         `refine_total` counts nn without its spatial part",
+                        self.bench["stages_ms"]["p2net_fast"].as_f64().unwrap_or(f64::NAN),
+                        p["skip_rule"].as_f64().unwrap_or(f64::NAN),
+                        p["neighbours"].as_f64().unwrap_or(f64::NAN),
+                        p["features"].as_f64().unwrap_or(f64::NAN),
+                        p["network"].as_f64().unwrap_or(f64::NAN),
+                    ),
+                    None => String::new(),
+                },
             ));
         }
         md.push_str("\n## Figures\n\nPredictions at t-2, t-1 (moved into frame t with the poses) and t, the P²Net \
