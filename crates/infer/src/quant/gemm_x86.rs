@@ -219,34 +219,63 @@ pub unsafe fn float_block_avx2<const BF16: bool>(
     k: usize,
     c: *mut f32,
 ) {
+    // Tiles of 6 rows x 16 columns: 12 accumulators keep both FMA pipes
+    // busy through the FMA latency (4 x 16 had 8, and ran at about half
+    // the gemm crate's rate); 32 rows are five such tiles and one of 2.
+    // Each sum is still one FMA per k in increasing order: the same bits.
+    // SAFETY: (whole body) every access is within the sizes documented.
+    unsafe {
+        for cs in 0..2 {
+            for r0 in (0..30).step_by(6) {
+                float_tile_avx2::<BF16, 6>(a, lda, w, ldw, k, c, r0, cs);
+            }
+            float_tile_avx2::<BF16, 2>(a, lda, w, ldw, k, c, 30, cs);
+        }
+    }
+}
+
+/// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of
+/// [`float_block_avx2`].
+///
+/// # Safety
+/// As [`float_block_avx2`], `r0 + R <= 32`, `cs < 2`.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+unsafe fn float_tile_avx2<const BF16: bool, const R: usize>(
+    a: *const u8,
+    lda: usize,
+    w: *const f32,
+    ldw: usize,
+    k: usize,
+    c: *mut f32,
+    r0: usize,
+    cs: usize,
+) {
     // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
         let elem = if BF16 { 2 } else { 4 };
-        for cs in 0..2 {
-            for r0 in (0..32).step_by(MR) {
-                let mut acc = [[_mm256_setzero_ps(); 2]; MR];
-                for kk in 0..k {
-                    let wr = w.add(kk * ldw + cs * 16);
-                    let w0 = _mm256_loadu_ps(wr);
-                    let w1 = _mm256_loadu_ps(wr.add(8));
-                    for (r, acc) in acc.iter_mut().enumerate() {
-                        let p = a.add(((r0 + r) * lda + kk) * elem);
-                        let v = if BF16 {
-                            f32::from_bits(((p as *const u16).read_unaligned() as u32) << 16)
-                        } else {
-                            (p as *const f32).read_unaligned()
-                        };
-                        let av = _mm256_set1_ps(v);
-                        acc[0] = _mm256_fmadd_ps(av, w0, acc[0]);
-                        acc[1] = _mm256_fmadd_ps(av, w1, acc[1]);
-                    }
-                }
-                for (r, acc) in acc.iter().enumerate() {
-                    let dst = c.add((r0 + r) * 32 + cs * 16);
-                    _mm256_storeu_ps(dst, acc[0]);
-                    _mm256_storeu_ps(dst.add(8), acc[1]);
-                }
+        let mut acc = [[_mm256_setzero_ps(); 2]; R];
+        for kk in 0..k {
+            let wr = w.add(kk * ldw + cs * 16);
+            let w0 = _mm256_loadu_ps(wr);
+            let w1 = _mm256_loadu_ps(wr.add(8));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let p = a.add(((r0 + r) * lda + kk) * elem);
+                let v = if BF16 {
+                    f32::from_bits(((p as *const u16).read_unaligned() as u32) << 16)
+                } else {
+                    (p as *const f32).read_unaligned()
+                };
+                let av = _mm256_set1_ps(v);
+                acc[0] = _mm256_fmadd_ps(av, w0, acc[0]);
+                acc[1] = _mm256_fmadd_ps(av, w1, acc[1]);
             }
+        }
+        for (r, acc) in acc.iter().enumerate() {
+            let dst = c.add((r0 + r) * 32 + cs * 16);
+            _mm256_storeu_ps(dst, acc[0]);
+            _mm256_storeu_ps(dst.add(8), acc[1]);
         }
     }
 }
