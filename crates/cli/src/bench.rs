@@ -52,7 +52,7 @@ pub struct Args {
     /// directory); may be given more than once
     #[arg(long, value_name = "RUN")]
     pub segmenter: Vec<PathBuf>,
-    /// The base segmenters' device: cpu (burn flex) or cuda (a build with --features cuda); P²Net runs on the CPU
+    /// The base segmenters' device: cpu (burn flex), cuda (a build with --features cuda) or gpu (burn wgpu: a build with --features gpu); P²Net runs on the CPU
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// With --model: the fast setting timed beside the fp32 reference

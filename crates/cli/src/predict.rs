@@ -46,7 +46,7 @@ pub struct Args {
     /// Points the network takes per frame [default: the training --points]
     #[arg(long, value_name = "N", value_parser = args::count)]
     pub points: Option<usize>,
-    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    /// cpu (burn flex), cuda (needs a build with --features cuda) or gpu (burn wgpu: --features gpu)
     #[arg(long, default_value = "cpu")]
     pub device: String,
     #[command(flatten)]

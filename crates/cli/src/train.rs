@@ -63,7 +63,7 @@ pub struct Args {
     /// refiner: the pool head, one hidden layer of 32, 4 spatial neighbours)
     #[arg(long, conflicts_with_all = ["head", "hidden", "spatial", "neighbours"])]
     pub paper: bool,
-    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    /// cpu (burn flex), cuda (needs a build with --features cuda) or gpu (burn wgpu: --features gpu)
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Continue the interrupted run in --out from its last finished epoch

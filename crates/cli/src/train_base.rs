@@ -63,7 +63,7 @@ pub struct Args {
     /// Validate on every N-th frame of the validation sequences
     #[arg(long, value_name = "N", default_value_t = 1, value_parser = args::count)]
     pub val_stride: usize,
-    /// cpu (burn flex) or cuda (needs a build with --features cuda)
+    /// cpu (burn flex), cuda (needs a build with --features cuda) or gpu (burn wgpu: --features gpu)
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Continue the interrupted run in --out from its last finished epoch

@@ -8,13 +8,18 @@ use burn::tensor::{Device, Distribution, Tensor};
 use crate::{ModelError, Result};
 
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
-/// kernels) or `cuda` (GPU 0; only when built with the `cuda` feature).
+/// kernels), `cuda` (GPU 0; only when built with the `cuda` feature) or
+/// `wgpu` (burn's wgpu backend; only with the `gpu` feature). `gpu` is CUDA
+/// where built with it, else wgpu.
 pub fn device_from_name(name: &str) -> Result<Device> {
     match name {
         "cpu" | "flex" => Ok(Device::flex()),
-        "cuda" | "gpu" => cuda_device(),
+        "cuda" => cuda_device(),
+        "wgpu" => wgpu_device(),
+        "gpu" if cfg!(feature = "cuda") => cuda_device(),
+        "gpu" => wgpu_device(),
         other => Err(ModelError::Device(format!(
-            "unknown device {other:?} (expected cpu or cuda)"
+            "unknown device {other:?} (expected cpu, cuda, wgpu or gpu)"
         ))),
     }
 }
@@ -28,6 +33,21 @@ fn cuda_device() -> Result<Device> {
 fn cuda_device() -> Result<Device> {
     Err(ModelError::Device(
         "this p2net was built without CUDA; rebuild with `--features cuda`".into(),
+    ))
+}
+
+/// burn's wgpu device: the best adapter (a real GPU before lavapipe);
+/// `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` picks the software one. Lazy: the adapter
+/// is opened on first use.
+#[cfg(feature = "gpu")]
+fn wgpu_device() -> Result<Device> {
+    Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
+}
+
+#[cfg(not(feature = "gpu"))]
+fn wgpu_device() -> Result<Device> {
+    Err(ModelError::Device(
+        "this p2net was built without wgpu; rebuild with `--features p2net-models/gpu`".into(),
     ))
 }
 
@@ -49,4 +69,31 @@ pub fn measure_matmul_gflops(device: &Device, m: usize, k: usize, n: usize, reps
         }
     }
     flops / best / 1e9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A device this build lacks is a clear error naming the feature that
+    /// brings it; an unknown name lists the known ones.
+    #[test]
+    fn devices_by_name() {
+        assert!(device_from_name("cpu").is_ok());
+        let err = |name: &str| device_from_name(name).unwrap_err().to_string();
+        if !cfg!(feature = "gpu") {
+            for name in ["wgpu", "gpu"] {
+                if name == "gpu" && cfg!(feature = "cuda") {
+                    continue;
+                }
+                let e = err(name);
+                assert!(e.contains("--features p2net-models/gpu"), "{name}: {e}");
+            }
+        }
+        if !cfg!(feature = "cuda") {
+            assert!(err("cuda").contains("--features cuda"));
+        }
+        let e = err("tpu");
+        assert!(e.contains("\"tpu\"") && e.contains("wgpu"), "{e}");
+    }
 }

@@ -91,7 +91,7 @@ pub struct Args {
     /// Frames of the 64-beam timing sequence [default: 6, quick 4]
     #[arg(long, value_name = "N", value_parser = args::int_in(1, p2net_sim::MAX_FRAMES))]
     bench_frames: Option<usize>,
-    /// cpu or cuda (a build with --features cuda)
+    /// cpu, cuda (a build with --features cuda) or gpu (burn wgpu: a build with --features gpu)
     #[arg(long, default_value = "cpu")]
     device: String,
 }
