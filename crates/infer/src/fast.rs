@@ -487,8 +487,8 @@ impl InferenceNet {
             // The reduced-precision net reads the listed rows in place.
             (Some(quant), _) => quant.predict_proba_counted(features, n, cols, rows),
             (None, None) => Ok((self.fp32.predict_proba(features, n, cols)?, 0)),
+            // Only `refine` lists rows here, after its own check_matrix.
             (None, Some(keep)) => {
-                self.check_matrix(features, n, cols)?;
                 let mut packed = Vec::with_capacity(keep.len() * cols);
                 for &i in keep {
                     let i = i as usize;
