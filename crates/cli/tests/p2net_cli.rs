@@ -509,6 +509,11 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
         (refined - recorded).abs() < 1e-12,
         "int8 on 03: {refined} of labels as fp32, calibration says {recorded}"
     );
+    assert_eq!(
+        cal["int8_activation_max"].as_u64(),
+        Some(p2net_models::ACTIVATION_MAX as u64),
+        "the agreement's int8 activations are recorded"
+    );
     if let Some(rule) = cal["skip"]["rule"].as_object() {
         let chosen = cal["skip"]["trials"]
             .as_array()

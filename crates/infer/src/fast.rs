@@ -166,6 +166,12 @@ pub struct Calibration {
     /// it was measured.
     #[serde(default)]
     pub int8_agreement: Option<f64>,
+    /// The largest int8 activation that agreement (and the skip trials'
+    /// agreements) were measured with: [`crate::ACTIVATION_MAX`] (127)
+    /// since int8 activations became 7-bit; absent in older files, which
+    /// measured them with 8-bit activations (their ranges still apply).
+    #[serde(default)]
+    pub int8_activation_max: Option<u8>,
     pub skip: SkipChoice,
 }
 
@@ -302,6 +308,14 @@ impl InferenceNet {
                             .into(),
                     )
                 })?;
+                if cal.int8_activation_max != Some(crate::ACTIVATION_MAX) {
+                    notes.push(
+                        "int8: calibration.json's agreements were measured with 8-bit \
+                         activations (int8 is 7-bit now; its ranges still apply): run \
+                         `p2net calibrate` again to measure them anew"
+                            .into(),
+                    );
+                }
                 Some(QuantNet::int8(&fp32, &cal.ranges, kernel8)?)
             }
         };

@@ -51,7 +51,9 @@ pub use folded::{
 };
 pub use head::{PRIOR_FLOOR, ScoreHead};
 pub use p2net_kitti::{softmax_rows, softmax_rows_fast};
-pub use quant::{ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16};
+pub use quant::{
+    ACTIVATION_MAX, ActivationRanges, Kernel, QuantNet, Reduced, bf16_to_f32, f32_to_bf16,
+};
 pub use run::{load_folded, load_model, load_run_config};
 pub use rundir::{
     BEST_WEIGHTS, CONFIG_FILE, LAST_WEIGHTS, METRICS_FILE, NetShape, RunConfig, TrainSettings,

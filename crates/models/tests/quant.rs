@@ -377,6 +377,7 @@ fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
         points: 0,
         ranges,
         int8_agreement: None,
+        int8_activation_max: Some(p2net_models::ACTIVATION_MAX),
         skip: SkipChoice {
             rule: Some(rule),
             full_miou: 0.5,
@@ -385,6 +386,21 @@ fn skipped_rows_keep_their_scores_and_the_rest_equal_the_network() {
             trials: vec![],
         },
     };
+    // A calibration from before 7-bit activations still runs, and says
+    // that its agreements are stale; a current one does not.
+    let stale = |cal: &Calibration| {
+        let opts = InferenceOptions {
+            precision: Precision::Int8,
+            skip: SkipMode::Off,
+        };
+        let inet = InferenceNet::new(fp32.clone(), k, Some(cal), &opts).unwrap();
+        inet.notes().iter().any(|n| n.contains("8-bit activations"))
+    };
+    let old = Calibration {
+        int8_activation_max: None,
+        ..cal.clone()
+    };
+    assert!(stale(&old) && !stale(&cal));
     for precision in [Precision::Fp32, Precision::Bf16, Precision::Int8] {
         let opts = InferenceOptions {
             precision,

@@ -279,6 +279,7 @@ pub fn calibrate(
         points,
         ranges,
         int8_agreement: Some(1.0 - int8_changed as f64 / points as f64),
+        int8_activation_max: Some(p2net_infer::ACTIVATION_MAX),
         skip: choice,
     };
     calibration.save(run_dir)?;

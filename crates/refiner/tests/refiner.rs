@@ -430,6 +430,7 @@ fn skip_rule_decided_first_gives_what_the_whole_matrix_gives() {
         points: (n * whole.len()) as u64,
         ranges,
         int8_agreement: None,
+        int8_activation_max: Some(p2net_infer::ACTIVATION_MAX),
         skip: SkipChoice {
             rule: Some(SkipRule {
                 min_confidence: 0.6,

@@ -13,33 +13,31 @@
 //!   the same as the fused one).
 //!
 //! The int8 weights of a 16-column group are packed as AMX's B tiles:
-//! `[k / 4][16 columns][4 k]` bytes (64 bytes per 4 k). `vpmaddubsw`
-//! (u8 x i8, pairs summed into saturating i16) cannot take the pair sums of
-//! u8 up to 255 and i8 up to 127 (2 x 255 x 127 = 64,770 > 32,767), so
-//! [`u8i8_split_avx2`] splits every activation into its low 7 bits and its
-//! top bit (`a = (a & 127) + (a & 128)`: pair sums at most 32,258 and
-//! 32,512), each product exact; [`u8i8_widen_avx2`] widens both sides to
-//! i16 and multiplies with `vpmaddwd` (exact i32 pair sums) on weights
-//! packed `[k / 2][16][2]` i16. [`u8i8_vnni_avx512`] uses AVX-512 VNNI's
-//! `vpdpbusd` (four u8 x i8 products summed into i32, exact).
+//! `[k / 4][16 columns][4 k]` bytes (64 bytes per 4 k). Activations are u7
+//! (`0..=127`, [`super::ACTIVATION_MAX`]) on every tier, so that AVX2's
+//! `vpmaddubsw` (u8 x i8, pairs summed into saturating i16) is exact:
+//! pair sums are at most 2 x 127 x 127 = 32,258 < 32,767 (with u8 up to
+//! 255 they reach 64,770, and the kernel had to split each activation or
+//! widen both sides to i16 and use `vpmaddwd`: 1.2-1.4x slower, measured).
+//! [`u7i8_avx2`] is that kernel; [`u8i8_vnni_avx512`] uses AVX-512 VNNI's
+//! `vpdpbusd` (four u8 x i8 products summed into i32, exact for any u8).
 
 #![cfg(target_arch = "x86_64")]
 #![allow(dead_code)]
 
 use std::arch::x86_64::*;
 
-/// Rows per register tile.
-const MR: usize = 4;
-
-/// `c = A B` for a 32 x 32 block, int8, with `vpmaddubsw` on the split
-/// activations. `a`: 32 rows of `4 * k_groups` bytes, `lda` bytes apart;
-/// `b0`, `b1`: the two 16-column groups, `64 * k_groups` bytes each.
+/// `c = A B` for a 32 x 32 block, int8, with `vpmaddubsw`: `a` holds 32
+/// rows of `4 * k_groups` activations in `0..=ACTIVATION_MAX` (127), `lda`
+/// bytes apart; `b0`, `b1` the two 16-column groups, `64 * k_groups` bytes
+/// each (AMX's B tile packing).
 ///
 /// # Safety
 /// AVX2 present; the pointers readable (`a`, `b0`, `b1`) and writable
-/// (`c`: 1024 i32) for the sizes above.
+/// (`c`: 1024 i32) for the sizes above. An activation above 127 gives a
+/// wrong (saturated) sum, not undefined behaviour.
 #[target_feature(enable = "avx2")]
-pub unsafe fn u8i8_split_avx2(
+pub unsafe fn u7i8_avx2(
     a: *const u8,
     lda: usize,
     b0: *const u8,
@@ -47,128 +45,69 @@ pub unsafe fn u8i8_split_avx2(
     k_groups: usize,
     c: *mut i32,
 ) {
+    // Tiles of 6 rows x 16 columns: 12 accumulators, two weight registers
+    // and one broadcast fill the 16 registers (4-row tiles ran 1.3-1.4x
+    // slower on the AMD EPYC, Zen 3); 32 rows are five such tiles and one
+    // of 2.
     // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
-        let lo7 = _mm256_set1_epi8(0x7f);
-        let hi1 = _mm256_set1_epi8(0x80u8 as i8);
-        let ones = _mm256_set1_epi16(1);
         for (cs, b) in [b0, b1].into_iter().enumerate() {
-            for r0 in (0..32).step_by(MR) {
-                let mut acc = [[_mm256_setzero_si256(); 2]; MR];
-                for g in 0..k_groups {
-                    let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
-                    let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
-                    for (r, acc) in acc.iter_mut().enumerate() {
-                        let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
-                        let av = _mm256_set1_epi32(p.read_unaligned());
-                        let lo = _mm256_and_si256(av, lo7);
-                        let hi = _mm256_and_si256(av, hi1);
-                        for (acc, w) in acc.iter_mut().zip([w0, w1]) {
-                            let pl = _mm256_madd_epi16(_mm256_maddubs_epi16(lo, w), ones);
-                            let ph = _mm256_madd_epi16(_mm256_maddubs_epi16(hi, w), ones);
-                            *acc = _mm256_add_epi32(*acc, _mm256_add_epi32(pl, ph));
-                        }
-                    }
-                }
-                for (r, acc) in acc.iter().enumerate() {
-                    let dst = c.add((r0 + r) * 32 + cs * 16);
-                    _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
-                    _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
-                }
+            for r0 in (0..30).step_by(6) {
+                u7i8_tile_avx2::<6>(a, lda, b, k_groups, c, r0, cs);
             }
+            u7i8_tile_avx2::<2>(a, lda, b, k_groups, c, 30, cs);
         }
     }
 }
 
-/// `c = A B` for a 32 x 32 block, int8, widened to i16 and multiplied with
-/// `vpmaddwd`. `a16`: 32 rows of `2 * k_pairs` i16 (the u8 activations
-/// zero-extended), `lda16` i16 apart; `b0`, `b1`: the two 16-column groups
-/// packed `[k_pairs][16][2]` i16 (see [`pack_i16`]).
+/// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of [`u7i8_avx2`],
+/// `b` being that column group.
 ///
 /// # Safety
-/// AVX2 present; the pointers readable / writable for those sizes (`c`:
-/// 1024 i32).
+/// As [`u7i8_avx2`], `r0 + R <= 32`, `cs < 2`.
 #[target_feature(enable = "avx2")]
-pub unsafe fn u8i8_widen_avx2(
-    a16: *const i16,
-    lda16: usize,
-    b0: *const i16,
-    b1: *const i16,
-    k_pairs: usize,
+#[inline]
+unsafe fn u7i8_tile_avx2<const R: usize>(
+    a: *const u8,
+    lda: usize,
+    b: *const u8,
+    k_groups: usize,
     c: *mut i32,
+    r0: usize,
+    cs: usize,
 ) {
     // SAFETY: (whole body) every access is within the sizes documented.
     unsafe {
-        for (cs, b) in [b0, b1].into_iter().enumerate() {
-            for r0 in (0..32).step_by(MR) {
-                let mut acc = [[_mm256_setzero_si256(); 2]; MR];
-                for p in 0..k_pairs {
-                    let w0 = _mm256_loadu_si256(b.add(p * 32) as *const __m256i);
-                    let w1 = _mm256_loadu_si256(b.add(p * 32 + 16) as *const __m256i);
-                    for (r, acc) in acc.iter_mut().enumerate() {
-                        let at = a16.add((r0 + r) * lda16 + 2 * p) as *const i32;
-                        let av = _mm256_set1_epi32(at.read_unaligned());
-                        acc[0] = _mm256_add_epi32(acc[0], _mm256_madd_epi16(av, w0));
-                        acc[1] = _mm256_add_epi32(acc[1], _mm256_madd_epi16(av, w1));
-                    }
-                }
-                for (r, acc) in acc.iter().enumerate() {
-                    let dst = c.add((r0 + r) * 32 + cs * 16);
-                    _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
-                    _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
+        let ones = _mm256_set1_epi16(1);
+        let mut acc = [[_mm256_setzero_si256(); 2]; R];
+        for g in 0..k_groups {
+            let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
+            let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
+                let av = _mm256_set1_epi32(p.read_unaligned());
+                // Pair sums of u7 x i8 are within i16 (|2 x 127 x 127|
+                // = 32,258), so vpmaddubsw does not saturate: exact.
+                for (acc, w) in acc.iter_mut().zip([w0, w1]) {
+                    let pairs = _mm256_maddubs_epi16(av, w);
+                    *acc = _mm256_add_epi32(*acc, _mm256_madd_epi16(pairs, ones));
                 }
             }
         }
-    }
-}
-
-/// Row-major `[k_pad][n_pad]` i8 weights packed for [`u8i8_widen_avx2`]:
-/// `[n_pad / 16][k_pad / 2][16][2]` i16.
-pub fn pack_i16(plain: &[i8], k_pad: usize, n_pad: usize) -> Vec<i16> {
-    let mut out = vec![0i16; k_pad * n_pad];
-    for nt in 0..n_pad / 16 {
-        for p in 0..k_pad / 2 {
-            for n in 0..16 {
-                for i in 0..2 {
-                    let k = 2 * p + i;
-                    out[((nt * (k_pad / 2) + p) * 16 + n) * 2 + i] =
-                        plain[k * n_pad + nt * 16 + n] as i16;
-                }
-            }
+        for (r, acc) in acc.iter().enumerate() {
+            let dst = c.add((r0 + r) * 32 + cs * 16);
+            _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
+            _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
         }
-    }
-    out
-}
-
-/// Zero-extends `src` (u8) into `dst` (i16), 32 at a time.
-///
-/// # Safety
-/// AVX2 present; `dst.len() >= src.len()`.
-#[target_feature(enable = "avx2")]
-pub unsafe fn widen_u8(src: &[u8], dst: &mut [i16]) {
-    assert!(dst.len() >= src.len());
-    let n = src.len() / 16 * 16;
-    // SAFETY: every access is below n bytes of src and n i16 of dst.
-    unsafe {
-        for i in (0..n).step_by(16) {
-            let v = _mm_loadu_si128(src.as_ptr().add(i) as *const __m128i);
-            _mm256_storeu_si256(
-                dst.as_mut_ptr().add(i) as *mut __m256i,
-                _mm256_cvtepu8_epi16(v),
-            );
-        }
-    }
-    for (d, &s) in dst[n..src.len()].iter_mut().zip(&src[n..]) {
-        *d = s as i16;
     }
 }
 
 /// `c = A B` for a 32 x 32 block, int8, with AVX-512 VNNI's `vpdpbusd`;
-/// same arguments as [`u8i8_split_avx2`]. Not measured (written for
+/// same arguments as [`u7i8_avx2`] (any u8 activations). Not measured (written for
 /// CPUs with AVX-512 VNNI; the test of every tier runs it where one is).
 ///
 /// # Safety
-/// AVX-512 F and VNNI present; the pointers as in [`u8i8_split_avx2`].
+/// AVX-512 F and VNNI present; the pointers as in [`u7i8_avx2`].
 #[target_feature(enable = "avx512f,avx512vnni")]
 pub unsafe fn u8i8_vnni_avx512(
     a: *const u8,

@@ -6,7 +6,7 @@
 
 #[cfg(test)]
 use super::AlignedBytes;
-use super::{Kernel, Kind, Out, TileLayer, bf16_to_f32, f32_to_bf16};
+use super::{ACTIVATION_MAX, Kernel, Kind, Out, TileLayer, bf16_to_f32, f32_to_bf16};
 use crate::amx;
 
 /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
@@ -65,7 +65,7 @@ pub(super) fn layer_amx(
 
 /// One layer on AVX2 (`Kernel::Avx2`) or AVX-512 VNNI (`Kernel::Avx512Vnni`,
 /// int8 layers; its float layers run on AVX2): 32 x 32 blocks of
-/// accumulators, then the AVX2 epilogue.
+/// accumulators, then the AVX2 epilogue. `wide_f32` is scratch.
 pub(super) fn layer_x86(
     layer: &TileLayer,
     input: &[u8],
@@ -73,32 +73,7 @@ pub(super) fn layer_x86(
     output: &mut [u8],
     kernel: Kernel,
     c: &mut [u8; 4096],
-    wide: (&mut Vec<i16>, &mut Vec<f32>),
-) {
-    layer_x86_with(
-        layer,
-        input,
-        rows_pad,
-        output,
-        kernel,
-        c,
-        wide,
-        super::WIDEN_I16,
-    )
-}
-
-/// [`layer_x86`] with the AVX2 int8 variant chosen: `widen_i16` (else the
-/// split `vpmaddubsw` one).
-#[allow(clippy::too_many_arguments)]
-fn layer_x86_with(
-    layer: &TileLayer,
-    input: &[u8],
-    rows_pad: usize,
-    output: &mut [u8],
-    kernel: Kernel,
-    c: &mut [u8; 4096],
-    (wide, wide_f32): (&mut Vec<i16>, &mut Vec<f32>),
-    widen_i16: bool,
+    wide_f32: &mut Vec<f32>,
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -111,13 +86,6 @@ fn layer_x86_with(
         let cp = c.as_mut_ptr();
         for m0 in (0..rows_pad).step_by(32) {
             let a = &input[m0 * lda..(m0 + 32) * lda];
-            let widen = layer.kind == Kind::Int8 && kernel == Kernel::Avx2 && widen_i16;
-            if widen {
-                wide.resize(32 * layer.k_pad, 0);
-                // SAFETY: the Avx2 kernel is only chosen on a CPU with AVX2
-                // (Kernel::available); wide holds 32 * k_pad >= a.len().
-                unsafe { g::widen_u8(a, wide) };
-            }
             // bf16 activations widened to float32 once per block: the
             // float kernel then broadcasts each from memory (one load)
             // instead of shifting it into place (four instructions), for
@@ -146,22 +114,12 @@ fn layer_x86_with(
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
                             g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
                         }
-                        Kind::Int8 if widen => {
-                            let b0 = layer.packed_i16[(n0 / 16) * layer.k_pad * 16..].as_ptr();
-                            let b1 = layer.packed_i16[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_widen_avx2(
-                                wide.as_ptr(),
-                                layer.k_pad,
-                                b0,
-                                b1,
-                                k / 2,
-                                cp as *mut i32,
-                            )
-                        }
                         Kind::Int8 => {
+                            // Activations are u7 (ACTIVATION_MAX): every
+                            // epilogue writing them clamps there.
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_split_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u7i8_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
                         }
                         Kind::Bf16 => g::float_block_avx2::<false>(
                             wide_f32.as_ptr() as *const u8,
@@ -187,9 +145,7 @@ fn layer_x86_with(
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (
-            layer, input, rows_pad, output, kernel, c, wide, wide_f32, widen_i16,
-        );
+        let _ = (layer, input, rows_pad, output, kernel, c, wide_f32);
         unreachable!("the x86 kernels exist only on x86_64");
     }
 }
@@ -385,7 +341,7 @@ unsafe fn epilogue_avx2(
     // layer.mul/add (n_pad >= n0 + 32) and output (asserted by the caller).
     unsafe {
         let zero = _mm256_setzero_ps();
-        let top = _mm256_set1_ps(255.0);
+        let top = _mm256_set1_ps(ACTIVATION_MAX as f32);
         let mul: [__m256; 4] =
             std::array::from_fn(|q| _mm256_loadu_ps(layer.mul.as_ptr().add(n0 + 8 * q)));
         let add: [__m256; 4] =
@@ -406,7 +362,7 @@ unsafe fn epilogue_avx2(
                     // cast do; clamped first, so no conversion overflows.
                     let i =
                         v.map(|v| _mm256_cvtps_epi32(_mm256_min_ps(_mm256_max_ps(v, zero), top)));
-                    // 32 values in 0..=255: packs within 128-bit lanes, then
+                    // 32 values in 0..=127: packs within 128-bit lanes, then
                     // the lanes put back in order.
                     let w01 = _mm256_packus_epi32(i[0], i[1]);
                     let w23 = _mm256_packus_epi32(i[2], i[3]);
@@ -468,6 +424,7 @@ unsafe fn epilogue_avx512(
     // elements, asserted by the caller).
     unsafe {
         let zero = _mm512_setzero_ps();
+        let top = _mm512_set1_ps(ACTIVATION_MAX as f32);
         for half in 0..2 {
             let j = n0 + 16 * half;
             let mul = _mm512_loadu_ps(layer.mul.as_ptr().add(j));
@@ -482,9 +439,10 @@ unsafe fn epilogue_avx512(
                 let at = (m0 + r) * n_pad + j;
                 match layer.out {
                     Out::U8 => {
-                        // Rounded, then narrowed with unsigned saturation:
-                        // the same as clamping to [0, 255] first.
-                        let i = _mm512_cvtps_epi32(_mm512_max_ps(v, zero));
+                        // Clamped (max first: NaN becomes 0, as the scalar
+                        // clamp and cast do), rounded, narrowed.
+                        let v = _mm512_min_ps(_mm512_max_ps(v, zero), top);
+                        let i = _mm512_cvtps_epi32(v);
                         let b = _mm512_cvtusepi32_epi8(i);
                         _mm_storeu_si128(output.as_mut_ptr().add(at) as *mut __m128i, b);
                     }
@@ -523,7 +481,7 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
             let v = acc.mul_add(layer.mul[j], layer.add[j]);
             let at = (m0 + r) * n_pad + j;
             match layer.out {
-                Out::U8 => output[at] = v.clamp(0.0, 255.0).round_ties_even() as u8,
+                Out::U8 => output[at] = v.clamp(0.0, ACTIVATION_MAX as f32).round_ties_even() as u8,
                 Out::Bf16 => {
                     let b = f32_to_bf16(v.max(0.0)).to_le_bytes();
                     output[at * 2..at * 2 + 2].copy_from_slice(&b);
@@ -610,7 +568,6 @@ mod tests {
             k_used: 64,
             n_used: n_pad,
             packed: AlignedBytes::zeroed(0),
-            packed_i16: Vec::new(),
             plain_i8: Vec::new(),
             plain_f32: Vec::new(),
             mul,
@@ -622,7 +579,7 @@ mod tests {
             let x = (i as i32 - 512) * 7;
             let bytes = match kind {
                 // A few accumulators whose result overflows i32 when
-                // converted: they must saturate to 255.
+                // converted: they must saturate to ACTIVATION_MAX.
                 Kind::Int8 if i % 61 == 0 => (i32::MAX - i as i32).to_le_bytes(),
                 Kind::Int8 => x.to_le_bytes(),
                 // Halves give rounding ties; every 97th is NaN.
@@ -671,18 +628,23 @@ mod tests {
                 );
                 if out == Out::U8 {
                     let row = &slow[..32 * n_pad];
-                    assert!(row.contains(&0) && row.contains(&255), "clamping exercised");
+                    assert!(
+                        row.contains(&0) && row.contains(&ACTIVATION_MAX),
+                        "clamping exercised"
+                    );
+                    assert!(row.iter().all(|&v| v <= ACTIVATION_MAX), "u7 activations");
                 }
             }
         }
     }
 
-    /// An int8 layer whose every `vpmaddubsw` pair would saturate (u8
-    /// activations of 255 against weights of +127 and -127, and mixtures):
-    /// every x86 kernel gives the portable kernel's accumulators and outputs
-    /// bit for bit.
+    /// An int8 layer at the edge of `vpmaddubsw`'s i16 pair sums: u7
+    /// activations of 127 against weights of +127 and -127 in whole
+    /// columns (pair sums of +-32,258, the largest u7 x i8 has; column sums
+    /// far beyond i16), and mixtures: every x86 kernel gives the portable
+    /// kernel's accumulators and outputs bit for bit.
     #[test]
-    fn int8_layer_saturating_pairs_equal_scalar() {
+    fn int8_layer_largest_pair_sums_equal_scalar() {
         let (k_pad, n_pad, rows) = (192usize, 64usize, 64usize);
         let mut plain = vec![0i8; k_pad * n_pad];
         for k in 0..k_pad {
@@ -701,17 +663,14 @@ mod tests {
             }
         }
         let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
-        #[cfg(target_arch = "x86_64")]
-        let packed_i16 = super::super::gemm_x86::pack_i16(&plain, k_pad, n_pad);
-        #[cfg(not(target_arch = "x86_64"))]
-        let packed_i16 = Vec::new();
-        let mut input = vec![255u8; rows * k_pad];
+        let top = ACTIVATION_MAX;
+        let mut input = vec![top; rows * k_pad];
         for (i, v) in input.iter_mut().enumerate().skip(32 * k_pad) {
             *v = match i % 7 {
                 0 => 0,
-                1 => 128,
-                2 => 127,
-                _ => 255 - (i % 3) as u8,
+                1 => 64,
+                2 => 1,
+                _ => top - (i % 3) as u8,
             };
         }
         for out in [Out::F32, Out::U8] {
@@ -722,7 +681,6 @@ mod tests {
                 k_used: k_pad,
                 n_used: n_pad,
                 packed: super::super::pack_tiles(&bytes, k_pad, n_pad, 1),
-                packed_i16: packed_i16.clone(),
                 plain_i8: plain.clone(),
                 plain_f32: Vec::new(),
                 // Logits: the accumulators themselves (exact in f32 here).
@@ -737,16 +695,16 @@ mod tests {
                 let acc = |r: usize, j: usize| {
                     f32::from_le_bytes(slow[(r * n_pad + j) * 4..][..4].try_into().unwrap())
                 };
-                assert_eq!(acc(0, 0), (255 * 127 * k_pad) as f32, "exact sums");
-                assert_eq!(acc(0, 8), -((255 * 127 * k_pad) as f32));
+                let edge = (top as usize * 127 * k_pad) as f32;
+                assert_eq!(acc(0, 0), edge, "exact sums");
+                assert_eq!(acc(0, 8), -edge);
             }
             let variants = [
-                (CpuTier::Avx2, Kernel::Avx2, true, "avx2 widen"),
-                (CpuTier::Avx2, Kernel::Avx2, false, "avx2 split"),
-                (CpuTier::Avx512, Kernel::Avx512Vnni, false, "avx512 vnni"),
+                (CpuTier::Avx2, Kernel::Avx2, "avx2"),
+                (CpuTier::Avx512, Kernel::Avx512Vnni, "avx512 vnni"),
             ];
-            for (tier, kernel, widen, what) in variants {
-                let name = format!("quant::kernels::int8_layer_saturating_pairs[{what}]");
+            for (tier, kernel, what) in variants {
+                let name = format!("quant::kernels::int8_layer_largest_pair_sums[{what}]");
                 if tier_or_skip(tier, &name).is_none() {
                     continue;
                 }
@@ -759,16 +717,15 @@ mod tests {
                     continue;
                 }
                 let mut fast = vec![0xaau8; size];
-                let (mut c, mut wide, mut wide_f32) = ([0u8; 4096], Vec::new(), Vec::new());
-                layer_x86_with(
+                let (mut c, mut wide_f32) = ([0u8; 4096], Vec::new());
+                layer_x86(
                     &layer,
                     &input,
                     rows,
                     &mut fast,
                     kernel,
                     &mut c,
-                    (&mut wide, &mut wide_f32),
-                    widen,
+                    &mut wide_f32,
                 );
                 assert_eq!(fast, slow, "{what}, {out:?}");
             }

@@ -6,10 +6,11 @@
 //! **int8.** The first layer runs in bf16 with float32 sums (1 % of the
 //! multiply-adds; its inputs are signed offsets and distances of very
 //! different ranges, which bf16's relative precision keeps and a single
-//! int8 scale would not); its epilogue writes u8 activations. Every later
+//! int8 scale would not); its epilogue writes u8 activations of 7 bits
+//! ([`ACTIVATION_MAX`]: exact `vpmaddubsw` on AVX2). Every later
 //! layer multiplies u8 activations by i8 weights into i32 (exact), then
 //! requantises in one fused step: `u8 = clamp(round(acc * mul[j] +
-//! add[j]), 0, 255)`, which is bias, ReLU and the next layer's scale
+//! add[j]), 0, 127)`, which is bias, ReLU and the next layer's scale
 //! together. Activations get one scale per channel, from the channel's
 //! largest value on calibration features ([`ActivationRanges`], made by
 //! `p2net calibrate`); the input scales are folded into the next layer's
@@ -21,8 +22,8 @@
 //! float32 sums (added in another order) round to another u8 (tested).
 //! The AVX2 and AVX-512 VNNI kernels add the first layer's sums in the
 //! portable kernel's order, so their int8 logits are the portable ones bit
-//! for bit (tested, activations of 255 against weights of ±127 included:
-//! `vpmaddubsw`'s saturation is avoided, see `gemm_x86`).
+//! for bit (tested, activations of 127 against weights of ±127 included:
+//! `vpmaddubsw`'s largest pair sums, see `gemm_x86`).
 //!
 //! **The near-tie recheck** runs in bf16 on AMX and in float32 elsewhere
 //! (no bf16 hardware): a float32 twin of the network with fused
@@ -56,11 +57,13 @@ use kernels::{layer_amx, layer_portable, layer_x86, to_bf16_row};
 
 pub use p2net_cpu::CpuTier;
 
-/// int8 on AVX2: widen to i16 and `vpmaddwd` (true) or split the
-/// activations' top bit and `vpmaddubsw` twice (false); see `gemm_x86`.
-/// Both give the same bits; the faster one on the AMD EPYC (Zen 3) it was
-/// measured on is kept.
-const WIDEN_I16: bool = true;
+/// The largest int8 activation: u7, not u8, on every tier. With 7 bits,
+/// AVX2's `vpmaddubsw` pair sums cannot saturate (see `gemm_x86`), so
+/// that kernel is exact and 1.2-1.4x faster than the exact u8 forms
+/// (AMD EPYC, Zen 3); every tier quantises alike, so they agree bit for
+/// bit. Calibrations from before record it as absent
+/// ([`crate::Calibration::int8_activation_max`]).
+pub const ACTIVATION_MAX: u8 = 127;
 
 /// A reduced precision.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -217,15 +220,16 @@ impl ActivationRanges {
     }
 }
 
-/// Per-channel u8 scales of one hidden layer's output: `max / 255`; a
+/// Per-channel u7 scales of one hidden layer's output: `max / 127`; a
 /// channel never seen above zero borrows the layer's median scale, so that a
 /// value it does take at run time is not saturated at a tiny scale.
 fn channel_scales(max: &[f32]) -> Vec<f32> {
     let mut live: Vec<f32> = max.iter().copied().filter(|&m| m > 0.0).collect();
     live.sort_by(f32::total_cmp);
-    let fallback = live.get(live.len() / 2).copied().unwrap_or(1.0) / 255.0;
+    let top = ACTIVATION_MAX as f32;
+    let fallback = live.get(live.len() / 2).copied().unwrap_or(1.0) / top;
     max.iter()
-        .map(|&m| if m > 0.0 { m / 255.0 } else { fallback })
+        .map(|&m| if m > 0.0 { m / top } else { fallback })
         .collect()
 }
 
@@ -300,9 +304,6 @@ struct TileLayer {
     n_used: usize,
     /// `[n_pad / 16][k_tiles][16 rows][64 bytes]` (int8 and bf16).
     packed: AlignedBytes,
-    /// int8: the weights as i16, `[n_pad / 16][k_pad / 2][16][2]`, for the
-    /// AVX2 kernel.
-    packed_i16: Vec<i16>,
     /// The same weights row-major `[k_pad][n_pad]`: i8 (int8), or float32
     /// (bf16: the bf16 values), for the portable and AVX2 kernels.
     plain_i8: Vec<i8>,
@@ -406,7 +407,6 @@ fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: O
         k_used: round_up(layer.d_in, 4),
         n_used: round_up(layer.d_out, 32),
         packed: pack_tiles(&bytes, k_pad, n_pad, 2),
-        packed_i16: Vec::new(),
         plain_i8: Vec::new(),
         plain_f32,
         mul: mul_pad,
@@ -435,7 +435,6 @@ fn f32_layer(layer: &FoldedLayer, first: bool, hidden: bool) -> TileLayer {
         k_used: round_up(layer.d_in, 4),
         n_used: round_up(layer.d_out, 32),
         packed: AlignedBytes::zeroed(0),
-        packed_i16: Vec::new(),
         plain_i8: Vec::new(),
         plain_f32: plain,
         mul: vec![1.0; n_pad],
@@ -533,10 +532,6 @@ impl QuantNet {
                 add[j] = (layer.bias[j] as f64 / s_out(j)) as f32;
             }
             let bytes: Vec<u8> = plain.iter().map(|&v| v as u8).collect();
-            #[cfg(target_arch = "x86_64")]
-            let packed_i16 = gemm_x86::pack_i16(&plain, k_pad, n_pad);
-            #[cfg(not(target_arch = "x86_64"))]
-            let packed_i16 = Vec::new();
             tiles.push(TileLayer {
                 kind: Kind::Int8,
                 k_pad,
@@ -544,7 +539,6 @@ impl QuantNet {
                 k_used: round_up(layer.d_in, 4),
                 n_used: round_up(layer.d_out, 32),
                 packed: pack_tiles(&bytes, k_pad, n_pad, 1),
-                packed_i16,
                 plain_i8: plain,
                 plain_f32: Vec::new(),
                 mul,
@@ -848,7 +842,7 @@ impl QuantNet {
                     target,
                     self.kernel,
                     &mut s.c.0,
-                    (&mut s.wide, &mut s.wide_f32),
+                    &mut s.wide_f32,
                 ),
                 Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
@@ -899,8 +893,6 @@ struct Scratch {
     b: AlignedBytes,
     logits: AlignedBytes,
     c: Box<CBlock>,
-    /// 32 rows of u8 activations widened to i16 (the AVX2 int8 kernel).
-    wide: Vec<i16>,
     /// 32 rows of bf16 activations widened to float32 (the AVX2 bf16
     /// layers).
     wide_f32: Vec<f32>,
@@ -920,7 +912,6 @@ impl Scratch {
             b: AlignedBytes::zeroed(activation_bytes),
             logits: AlignedBytes::zeroed(logits_bytes),
             c: Box::new(CBlock([0; 4096])),
-            wide: Vec::new(),
             wide_f32: Vec::new(),
         }
     }
