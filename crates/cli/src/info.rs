@@ -17,7 +17,7 @@ pub struct Args {
     /// Dataset root (DATASET/sequences/XX/...)
     #[arg(long, value_name = "DIR", required_unless_present = "cpu")]
     dataset: Option<PathBuf>,
-    /// Print the CPU tier the kernels run (scalar, avx2, avx512, amx;
+    /// Print the CPU tier the kernels run (scalar, neon, avx2, avx512, amx;
     /// `P2NET_CPU` to pick a lower one) and the CPU's features
     #[arg(long)]
     cpu: bool,

@@ -2,16 +2,18 @@
 //! of every hand-written kernel in p2net (the int8/bf16 layers and the
 //! softmax in `p2net-kitti`, the kd-tree leaf scan in `p2net-temporal`).
 //!
-//! Tiers are ordered, each implying the ones below it:
+//! The x86 tiers are ordered, each implying the ones below it; `neon`
+//! (aarch64) implies `scalar` only:
 //!
 //! | tier | needs | used for |
 //! |---|---|---|
 //! | `scalar` | nothing | the reference kernels (plain Rust, any CPU) |
+//! | `neon` | aarch64 (Advanced SIMD is part of it) | int8 layers through rten-gemm's kernels (NEON / dot product / i8mm, its own dispatch); the rest scalar |
 //! | `avx2` | AVX2, FMA | int8 `vpmaddubsw`/`vpmaddwd`-class kernels, fp32 FMA, leaf scan, softmax |
 //! | `avx512` | AVX-512 F, BW, VL | 16-lane leaf scan and softmax; int8 with `vpdpbusd` where AVX-512 VNNI is there |
 //! | `amx` | AMX tile, int8, bf16; AVX-512 BF16; the kernel's leave to use tiles | AMX tiles (`tdpbusd`, `tdpbf16ps`) |
 //!
-//! The environment variable `P2NET_CPU=scalar|avx2|avx512|amx` picks a
+//! The environment variable `P2NET_CPU=scalar|neon|avx2|avx512|amx` picks a
 //! lower tier than the CPU's (to test or compare); naming a tier the CPU
 //! lacks, or a word that is no tier, is an error ([`selected`]) that the
 //! programs report before doing any work. `P2NET_NO_AMX` (any value, the
@@ -25,10 +27,13 @@
 use std::fmt;
 use std::sync::OnceLock;
 
-/// A SIMD tier; `Scalar < Avx2 < Avx512 < Amx`.
+/// A SIMD tier; `Scalar < Avx2 < Avx512 < Amx` on x86, `Scalar < Neon` on
+/// aarch64 (`Neon` sorts below `Avx2`, so that `tier >= Avx2` means an x86
+/// tier; which tiers a CPU runs is [`CpuTier::supported`], not the order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum CpuTier {
     Scalar,
+    Neon,
     Avx2,
     Avx512,
     Amx,
@@ -36,8 +41,9 @@ pub enum CpuTier {
 
 impl CpuTier {
     /// Every tier, lowest first.
-    pub const ALL: [CpuTier; 4] = [
+    pub const ALL: [CpuTier; 5] = [
         CpuTier::Scalar,
+        CpuTier::Neon,
         CpuTier::Avx2,
         CpuTier::Avx512,
         CpuTier::Amx,
@@ -47,6 +53,7 @@ impl CpuTier {
     pub fn name(self) -> &'static str {
         match self {
             CpuTier::Scalar => "scalar",
+            CpuTier::Neon => "neon",
             CpuTier::Avx2 => "avx2",
             CpuTier::Avx512 => "avx512",
             CpuTier::Amx => "amx",
@@ -57,6 +64,7 @@ impl CpuTier {
     pub fn needs(self) -> &'static str {
         match self {
             CpuTier::Scalar => "nothing",
+            CpuTier::Neon => "an aarch64 CPU (NEON)",
             CpuTier::Avx2 => "AVX2 and FMA",
             CpuTier::Avx512 => "AVX-512 F, BW and VL",
             CpuTier::Amx => {
@@ -76,7 +84,18 @@ impl CpuTier {
 
     /// Whether this CPU (and OS) can run the tier.
     pub fn supported(self) -> bool {
-        self <= native()
+        self.runs_on(native())
+    }
+
+    /// Whether a CPU of native tier `native` runs this tier: `scalar`
+    /// anywhere, `neon` on aarch64 only, an x86 tier on x86 CPUs of that
+    /// tier or above.
+    pub fn runs_on(self, native: CpuTier) -> bool {
+        match self {
+            CpuTier::Scalar => true,
+            CpuTier::Neon => native == CpuTier::Neon,
+            x86 => native != CpuTier::Neon && x86 <= native,
+        }
     }
 
     /// The tiers this CPU runs, lowest first.
@@ -105,12 +124,12 @@ impl fmt::Display for CpuError {
         match self {
             CpuError::Unknown(s) => write!(
                 f,
-                "P2NET_CPU={s:?} is no CPU tier: use one of scalar, avx2, avx512, amx"
+                "P2NET_CPU={s:?} is no CPU tier: use one of scalar, neon, avx2, avx512, amx"
             ),
             CpuError::Unsupported { asked, native } => {
                 let lower: Vec<&str> = CpuTier::ALL
                     .iter()
-                    .filter(|t| *t <= native)
+                    .filter(|t| t.runs_on(*native))
                     .map(|t| t.name())
                     .collect();
                 write!(
@@ -144,6 +163,8 @@ pub struct Features {
     pub amx_bf16: bool,
     /// Linux granted this process the AMX tile state.
     pub amx_permitted: bool,
+    /// aarch64 (Advanced SIMD is mandatory there).
+    pub neon: bool,
 }
 
 impl Features {
@@ -161,6 +182,7 @@ impl Features {
             (self.amx_tile, "amx_tile"),
             (self.amx_int8, "amx_int8"),
             (self.amx_bf16, "amx_bf16"),
+            (self.neon, "neon"),
         ];
         let mut v: Vec<&'static str> = all.iter().filter(|(on, _)| *on).map(|(_, n)| *n).collect();
         if v.is_empty() {
@@ -185,6 +207,8 @@ impl Features {
             CpuTier::Avx512
         } else if avx2 {
             CpuTier::Avx2
+        } else if self.neon {
+            CpuTier::Neon
         } else {
             CpuTier::Scalar
         }
@@ -219,7 +243,17 @@ fn detect() -> Features {
     f
 }
 
-#[cfg(not(target_arch = "x86_64"))]
+/// Every aarch64 CPU has Advanced SIMD (NEON); rten-gemm detects its dot
+/// product and i8mm extensions itself.
+#[cfg(target_arch = "aarch64")]
+fn detect() -> Features {
+    Features {
+        neon: true,
+        ..Features::default()
+    }
+}
+
+#[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
 fn detect() -> Features {
     Features::default()
 }
@@ -283,7 +317,7 @@ pub fn resolve_on(value: Option<&str>, no_amx: bool, native: CpuTier) -> Result<
         Some(v) if v.eq_ignore_ascii_case("native") => Ok(native),
         Some(v) => {
             let asked = CpuTier::parse(v)?;
-            if asked > native {
+            if !asked.runs_on(native) {
                 Err(CpuError::Unsupported { asked, native })
             } else {
                 Ok(asked)
@@ -351,7 +385,7 @@ mod tests {
 
     #[test]
     fn tiers_are_ordered_and_parse_by_name() {
-        assert!(CpuTier::Scalar < CpuTier::Avx2);
+        assert!(CpuTier::Scalar < CpuTier::Neon && CpuTier::Neon < CpuTier::Avx2);
         assert!(CpuTier::Avx2 < CpuTier::Avx512);
         assert!(CpuTier::Avx512 < CpuTier::Amx);
         for t in CpuTier::ALL {
@@ -388,11 +422,24 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(msg.contains("no CPU tier"), "{msg}");
+        // neon only on aarch64, x86 tiers only on x86.
+        assert_eq!(resolve_on(Some("scalar"), false, Neon), Ok(Scalar));
+        assert_eq!(resolve_on(Some("neon"), false, Neon), Ok(Neon));
+        for x86 in [Avx2, Avx512, Amx] {
+            assert!(resolve_on(Some(x86.name()), false, Neon).is_err(), "{x86}");
+            assert!(resolve_on(Some("neon"), false, x86).is_err(), "{x86}");
+        }
+        assert!(!Neon.runs_on(Scalar) && !Avx2.runs_on(Scalar));
+        let msg = resolve_on(Some("neon"), false, Amx)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("scalar, avx2, avx512, amx"), "{msg}");
         // This CPU: every tier up to the native one, and none above.
         let native = native();
         for t in CpuTier::ALL {
-            assert_eq!(resolve(Some(t.name()), false).is_ok(), t <= native, "{t}");
-            assert_eq!(t.supported(), t <= native);
+            let runs = t == Scalar || t == native || (native > Neon && t > Neon && t <= native);
+            assert_eq!(resolve(Some(t.name()), false).is_ok(), runs, "{t}");
+            assert_eq!(t.supported(), runs);
         }
         eprintln!("{}", describe());
     }
@@ -417,5 +464,10 @@ mod tests {
         assert_eq!(f.tier(), CpuTier::Avx512, "tiles not granted");
         f.amx_permitted = true;
         assert_eq!(f.tier(), CpuTier::Amx);
+        let arm = Features {
+            neon: true,
+            ..Features::default()
+        };
+        assert_eq!(arm.tier(), CpuTier::Neon);
     }
 }

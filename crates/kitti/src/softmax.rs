@@ -62,7 +62,7 @@ fn exp_flushed_on(data: &mut [f32], tier: p2net_cpu::CpuTier) {
         CpuTier::Avx512 | CpuTier::Amx => unsafe { exp_flushed_avx512(data) },
         // SAFETY: likewise AVX2 and FMA.
         CpuTier::Avx2 => unsafe { exp_flushed_avx2(data) },
-        CpuTier::Scalar => exp_flushed_scalar(data),
+        CpuTier::Scalar | CpuTier::Neon => exp_flushed_scalar(data),
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -49,11 +49,14 @@ fn argmax(row: &[f32]) -> usize {
 }
 
 /// The kernels of every tier up to `amx` except AMX itself (its bf16 first
-/// layer rounds differently): (tier, kernel) for int8.
+/// layer rounds differently): (tier, kernel) for int8. The `neon` tier's
+/// kernel, rten-gemm, runs on every CPU (its own dispatch; on x86 its x86
+/// kernels), so it is tested here under the tier every CPU has.
 fn int8_kernels() -> Vec<(CpuTier, Kernel)> {
     vec![
         (CpuTier::Avx2, Kernel::Avx2),
         (CpuTier::Avx512, Kernel::Avx512Vnni),
+        (CpuTier::Scalar, Kernel::RtenGemm),
     ]
 }
 
@@ -62,7 +65,8 @@ fn bits(v: &[f32]) -> Vec<u32> {
 }
 
 /// int8 logits (without the recheck), and probabilities with it, bit for
-/// bit the portable kernel's on every x86 tier this CPU has; the paper's
+/// bit the portable kernel's on every x86 tier this CPU has and through
+/// rten-gemm; the paper's
 /// layer shapes, a deep network, the default network (171 -> 32 -> 20:
 /// the x86 kernels stop at a width-32 layer's 32 columns, the portable one
 /// runs its padding to 64) and odd widths; row counts that are no
@@ -200,6 +204,16 @@ fn scalar_and_avx2_overrides_give_the_native_labels() {
         Kernel::for_tier(CpuTier::Scalar, Reduced::Int8),
         Kernel::Portable
     );
+    // aarch64: int8 through rten-gemm, bf16 (no kernel there) portable.
+    assert_eq!(
+        Kernel::for_tier(CpuTier::Neon, Reduced::Int8),
+        Kernel::RtenGemm
+    );
+    assert_eq!(
+        Kernel::for_tier(CpuTier::Neon, Reduced::Bf16),
+        Kernel::Portable
+    );
+
     let native = labels(p2net_cpu::native());
     eprintln!(
         "native tier {}: {}",
@@ -207,6 +221,9 @@ fn scalar_and_avx2_overrides_give_the_native_labels() {
         p2net_cpu::describe()
     );
     assert_eq!(labels(CpuTier::Scalar), native, "P2NET_CPU=scalar");
+    // The neon tier's kernel (rten-gemm) runs on any CPU: here through its
+    // x86 kernels, on aarch64 through its NEON ones.
+    assert_eq!(labels(CpuTier::Neon), native, "the neon tier's int8 kernel");
     if tier_or_skip(
         CpuTier::Avx2,
         "quant_tiers::scalar_and_avx2_overrides[avx2]",
@@ -217,7 +234,12 @@ fn scalar_and_avx2_overrides_give_the_native_labels() {
         assert_eq!(labels(CpuTier::Avx2), native, "P2NET_CPU=avx2");
     }
     // A kernel the CPU lacks is refused, not run.
-    for k in [Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2] {
+    for k in [
+        Kernel::Amx,
+        Kernel::Avx512Vnni,
+        Kernel::Avx2,
+        Kernel::RtenGemm,
+    ] {
         let q = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
         assert_eq!(
             q.with_kernel(k).is_ok(),

@@ -65,7 +65,7 @@ impl Scan {
     pub(crate) fn of(tier: p2net_cpu::CpuTier) -> Scan {
         use p2net_cpu::CpuTier;
         match tier {
-            CpuTier::Scalar => Scan::Scalar,
+            CpuTier::Scalar | CpuTier::Neon => Scan::Scalar,
             CpuTier::Avx2 => Scan::Avx2,
             CpuTier::Avx512 | CpuTier::Amx => Scan::Avx512,
         }

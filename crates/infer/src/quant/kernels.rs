@@ -150,6 +150,74 @@ pub(super) fn layer_x86(
     }
 }
 
+/// A layer's i8 weights packed for rten-gemm's kernel.
+#[derive(Clone)]
+pub(super) struct RtenB(rten_gemm::PackedBMatrix<i8>);
+
+impl std::fmt::Debug for RtenB {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RtenB(packed)")
+    }
+}
+
+/// The one rten-gemm executor (its kernel chosen once, at first use, by
+/// rten-gemm's own CPU detection). Leaked: it is `Sync` but not `Send`,
+/// which a `OnceLock` of it would need; a reference to it is both.
+fn rten_executor() -> &'static rten_gemm::GemmExecutor<u8, i8, i32> {
+    type Executor = rten_gemm::GemmExecutor<u8, i8, i32>;
+    static EXECUTOR: std::sync::OnceLock<&'static Executor> = std::sync::OnceLock::new();
+    EXECUTOR.get_or_init(|| Box::leak(Box::new(Executor::default())))
+}
+
+/// One int8 layer through rten-gemm (`Kernel::RtenGemm`): the exact i32
+/// sums of all `rows_pad` rows into `acc` (row-major), then the portable
+/// epilogue per 32 x 32 block, so the portable kernel's bits. rten-gemm's
+/// sums are exact: its aarch64 kernels widen or use `udot` (no saturation,
+/// `may_saturate()` false), and its AVX2 kernel's `vpmaddubsw` pair sums
+/// cannot saturate on u7 activations (`ACTIVATION_MAX`).
+pub(super) fn layer_rten(
+    layer: &TileLayer,
+    input: &[u8],
+    rows_pad: usize,
+    output: &mut [u8],
+    acc: &mut Vec<i32>,
+) {
+    use rten_gemm::{GemmInputA, GemmInputB, GemmOptions};
+    use rten_tensor::NdTensorView;
+    assert_eq!(
+        layer.kind,
+        Kind::Int8,
+        "rten-gemm runs the int8 layers only"
+    );
+    let (k, n) = (layer.k_pad, layer.n_pad);
+    let exec = rten_executor();
+    let b = layer.rten_b.get_or_init(|| {
+        RtenB(exec.prepack_b(NdTensorView::from_data([k, n], &layer.plain_i8[..])))
+    });
+    acc.clear();
+    acc.resize(rows_pad * n, 0);
+    let a = NdTensorView::from_data([rows_pad, k], &input[..rows_pad * k]);
+    exec.gemm(
+        acc,
+        GemmInputA::Unpacked(a),
+        GemmInputB::Packed(&b.0),
+        GemmOptions::default(),
+    )
+    .expect("rten-gemm: the shapes of a layer agree by construction");
+    let mut c = [0u8; 4096];
+    for m0 in (0..rows_pad).step_by(32) {
+        for n0 in (0..n).step_by(32) {
+            for r in 0..32 {
+                let sums = &acc[(m0 + r) * n + n0..][..32];
+                for (j, v) in sums.iter().enumerate() {
+                    c[(r * 32 + j) * 4..][..4].copy_from_slice(&v.to_le_bytes());
+                }
+            }
+            epilogue_scalar(layer, &c, m0, n0, output);
+        }
+    }
+}
+
 /// One layer in plain Rust, the reference of every other kernel: the
 /// accumulators of each 32 x 32 block are computed exactly (i32) for int8,
 /// in float32 in increasing `k` for bf16 (products exact, so as a fused
@@ -233,7 +301,7 @@ pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
         // SAFETY: both kernels are only chosen on CPUs with AVX2
         // (Kernel::available).
         Kernel::Avx2 | Kernel::Avx512Vnni => done = unsafe { to_bf16_avx2(src, out) },
-        Kernel::Portable => {}
+        Kernel::RtenGemm | Kernel::Portable => {}
     }
     let _ = kernel;
     for (c, &v) in src.iter().enumerate().skip(done) {
@@ -573,6 +641,7 @@ mod tests {
             mul,
             add,
             out,
+            rten_b: Default::default(),
         };
         let mut c = [0u8; 4096];
         for (i, v) in c.chunks_exact_mut(4).enumerate() {
@@ -641,8 +710,8 @@ mod tests {
     /// An int8 layer at the edge of `vpmaddubsw`'s i16 pair sums: u7
     /// activations of 127 against weights of +127 and -127 in whole
     /// columns (pair sums of +-32,258, the largest u7 x i8 has; column sums
-    /// far beyond i16), and mixtures: every x86 kernel gives the portable
-    /// kernel's accumulators and outputs bit for bit.
+    /// far beyond i16), and mixtures: every x86 kernel and rten-gemm's
+    /// give the portable kernel's accumulators and outputs bit for bit.
     #[test]
     fn int8_layer_largest_pair_sums_equal_scalar() {
         let (k_pad, n_pad, rows) = (192usize, 64usize, 64usize);
@@ -687,6 +756,7 @@ mod tests {
                 mul: vec![if out == Out::F32 { 1.0 } else { 1e-4 }; n_pad],
                 add: vec![0.0; n_pad],
                 out,
+                rten_b: Default::default(),
             };
             let size = rows * n_pad * out.bytes();
             let mut slow = vec![0x55u8; size];
@@ -699,6 +769,11 @@ mod tests {
                 assert_eq!(acc(0, 0), edge, "exact sums");
                 assert_eq!(acc(0, 8), -edge);
             }
+            // rten-gemm (the neon tier's int8) runs anywhere: here through
+            // its x86 kernels, whose AVX2 one is `vpmaddubsw` too.
+            let mut rten = vec![0xaau8; size];
+            layer_rten(&layer, &input, rows, &mut rten, &mut Vec::new());
+            assert_eq!(rten, slow, "rten-gemm, {out:?}");
             let variants = [
                 (CpuTier::Avx2, Kernel::Avx2, "avx2"),
                 (CpuTier::Avx512, Kernel::Avx512Vnni, "avx512 vnni"),

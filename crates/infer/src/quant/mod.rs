@@ -53,7 +53,7 @@ mod aligned;
 mod gemm_x86;
 mod kernels;
 use aligned::AlignedBytes;
-use kernels::{layer_amx, layer_portable, layer_x86, to_bf16_row};
+use kernels::{layer_amx, layer_portable, layer_rten, layer_x86, to_bf16_row};
 
 pub use p2net_cpu::CpuTier;
 
@@ -90,8 +90,13 @@ pub enum Kernel {
     /// AVX-512 VNNI (`vpdpbusd`) for the int8 layers, AVX2 for the float
     /// ones.
     Avx512Vnni,
-    /// AVX2 and FMA (`vpmaddwd` for int8, `vfmadd` for float).
+    /// AVX2 and FMA (`vpmaddubsw` for int8, `vfmadd` for float).
     Avx2,
+    /// rten-gemm's u8 x i8 kernels (its own dispatch: NEON, dot product or
+    /// i8mm on aarch64) for the int8 layers, the portable kernel for the
+    /// float ones: the `neon` tier's int8. Runs on any CPU (on x86 through
+    /// rten-gemm's x86 kernels, which is how it is tested here).
+    RtenGemm,
     /// Plain Rust, the reference of the others (any CPU; slow).
     Portable,
 }
@@ -102,6 +107,7 @@ impl Kernel {
             Kernel::Amx => "AMX",
             Kernel::Avx512Vnni => "AVX-512 VNNI",
             Kernel::Avx2 => "AVX2",
+            Kernel::RtenGemm => "rten-gemm",
             Kernel::Portable => "portable",
         }
     }
@@ -113,13 +119,15 @@ impl Kernel {
             Kernel::Amx => Self::amx_available(precision),
             Kernel::Avx512Vnni => CpuTier::Avx512.supported() && p2net_cpu::features().avx512vnni,
             Kernel::Avx2 => CpuTier::Avx2.supported(),
+            Kernel::RtenGemm => precision == Reduced::Int8,
             Kernel::Portable => true,
         }
     }
 
     /// The fastest kernel of `tier` for `precision` on this CPU: bf16
     /// only on AMX (elsewhere it runs in float32 arithmetic on AVX2);
-    /// AVX-512 VNNI for int8 where the CPU has it, else AVX2.
+    /// AVX-512 VNNI for int8 where the CPU has it, else AVX2; rten-gemm
+    /// for int8 on `neon`.
     pub fn for_tier(tier: CpuTier, precision: Reduced) -> Kernel {
         let amx = tier >= CpuTier::Amx && Self::amx_available(precision);
         let vnni = tier >= CpuTier::Avx512 && Kernel::Avx512Vnni.available(precision);
@@ -129,6 +137,8 @@ impl Kernel {
             Kernel::Avx512Vnni
         } else if tier >= CpuTier::Avx2 && CpuTier::Avx2.supported() {
             Kernel::Avx2
+        } else if tier == CpuTier::Neon && precision == Reduced::Int8 {
+            Kernel::RtenGemm
         } else {
             Kernel::Portable
         }
@@ -311,6 +321,8 @@ struct TileLayer {
     mul: Vec<f32>,
     add: Vec<f32>,
     out: Out,
+    /// int8: `plain_i8` packed for [`Kernel::RtenGemm`], on first use.
+    rten_b: std::sync::OnceLock<kernels::RtenB>,
 }
 
 /// P²Net in int8 or bf16.
@@ -412,6 +424,7 @@ fn bf16_layer(layer: &FoldedLayer, first: bool, mul: &[f32], add: &[f32], out: O
         mul: mul_pad,
         add: add_pad,
         out,
+        rten_b: Default::default(),
     }
 }
 
@@ -440,6 +453,7 @@ fn f32_layer(layer: &FoldedLayer, first: bool, hidden: bool) -> TileLayer {
         mul: vec![1.0; n_pad],
         add,
         out: if hidden { Out::F32Relu } else { Out::F32 },
+        rten_b: Default::default(),
     }
 }
 
@@ -544,6 +558,7 @@ impl QuantNet {
                 mul,
                 add,
                 out,
+                rten_b: Default::default(),
             });
         }
         Ok(QuantNet {
@@ -844,7 +859,10 @@ impl QuantNet {
                     &mut s.c.0,
                     &mut s.wide_f32,
                 ),
-                Kernel::Portable => layer_portable(layer, src, rows_pad, target),
+                Kernel::RtenGemm if layer.kind == Kind::Int8 => {
+                    layer_rten(layer, src, rows_pad, target, &mut s.acc_i32)
+                }
+                Kernel::RtenGemm | Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }
             std::mem::swap(&mut src, &mut dst);
         }
@@ -896,6 +914,8 @@ struct Scratch {
     /// 32 rows of bf16 activations widened to float32 (the AVX2 bf16
     /// layers).
     wide_f32: Vec<f32>,
+    /// A block's int8 sums (rten-gemm writes them row-major).
+    acc_i32: Vec<i32>,
 }
 
 thread_local! {
@@ -913,6 +933,7 @@ impl Scratch {
             logits: AlignedBytes::zeroed(logits_bytes),
             c: Box::new(CBlock([0; 4096])),
             wide_f32: Vec::new(),
+            acc_i32: Vec::new(),
         }
     }
 
