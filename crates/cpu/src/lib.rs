@@ -369,14 +369,23 @@ pub fn tier_or_skip(tier: CpuTier, test: &str) -> Option<CpuTier> {
     if tier.supported() {
         return Some(tier);
     }
-    use std::io::Write;
-    let _ = writeln!(
-        std::io::stderr(),
-        "skipped: {test}: this CPU has no {tier} tier (needs {}; has: {})",
-        tier.needs(),
-        features().names().join(" ")
+    report_skip(
+        test,
+        &format!(
+            "this CPU has no {tier} tier (needs {}; has: {})",
+            tier.needs(),
+            features().names().join(" ")
+        ),
     );
     None
+}
+
+/// Writes `skipped: <test>: <why>` straight to the process's stderr (not
+/// captured by the test harness), for a test or part of one that cannot
+/// run on this CPU.
+pub fn report_skip(test: &str, why: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "skipped: {test}: {why}");
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! (the size of a simulated 64 x 2048 scan), on the paper-width network
 //! (71-128-1024-512-256-128-20) and on a small one (71-128-256-128-20):
 //! fp32 (the reference, measured in the same run), int8 on every kernel
-//! this CPU runs (AMX, AVX-512 VNNI, AVX2; the portable scalar reference on
+//! this CPU runs (AMX, AVX-512 VNNI, AVX-VNNI, AVX2; the portable scalar reference on
 //! the small network only, with `P2NET_BENCH_SCALAR=1`: it takes ~26 s a
 //! frame), with and without the near-tie recheck, and bf16 on AMX.
 //! `cargo bench -p p2net-models --bench precision`.
@@ -44,7 +44,15 @@ fn nets(name: &str, hidden: Option<Vec<usize>>) -> Vec<(String, Forward, u64)> {
             macs,
         ));
     }
-    let mut kernels = vec![Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2];
+    // Not rten-gemm (the neon tier's kernel): on x86 its float layers and
+    // epilogues would run the portable code, which says nothing of its
+    // speed; its GEMM against these kernels is in docs/realtime.md.
+    let mut kernels = vec![
+        Kernel::Amx,
+        Kernel::Avx512Vnni,
+        Kernel::AvxVnni,
+        Kernel::Avx2,
+    ];
     if name == "small" && std::env::var_os("P2NET_BENCH_SCALAR").is_some() {
         kernels.push(Kernel::Portable);
     }

@@ -55,6 +55,7 @@ fn argmax(row: &[f32]) -> usize {
 fn int8_kernels() -> Vec<(CpuTier, Kernel)> {
     vec![
         (CpuTier::Avx2, Kernel::Avx2),
+        (CpuTier::Avx2, Kernel::AvxVnni),
         (CpuTier::Avx512, Kernel::Avx512Vnni),
         (CpuTier::Scalar, Kernel::RtenGemm),
     ]
@@ -102,7 +103,7 @@ fn int8_every_tier_equals_scalar_bit_for_bit() {
                 continue;
             }
             if !kernel.available(Reduced::Int8) {
-                eprintln!("skipped: {name}: this CPU has no AVX-512 VNNI");
+                p2net_cpu::report_skip(&name, &format!("this CPU has no {}", kernel.name()));
                 continue;
             }
             let fast = scalar.clone().with_kernel(kernel).unwrap();
@@ -230,7 +231,12 @@ fn scalar_and_avx2_overrides_give_the_native_labels() {
     )
     .is_some()
     {
-        assert_eq!(Kernel::for_tier(CpuTier::Avx2, Reduced::Int8), Kernel::Avx2);
+        let avx2 = if Kernel::AvxVnni.available(Reduced::Int8) {
+            Kernel::AvxVnni
+        } else {
+            Kernel::Avx2
+        };
+        assert_eq!(Kernel::for_tier(CpuTier::Avx2, Reduced::Int8), avx2);
         assert_eq!(labels(CpuTier::Avx2), native, "P2NET_CPU=avx2");
     }
     // A kernel the CPU lacks is refused, not run.

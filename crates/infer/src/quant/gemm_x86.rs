@@ -19,8 +19,9 @@
 //! pair sums are at most 2 x 127 x 127 = 32,258 < 32,767 (with u8 up to
 //! 255 they reach 64,770, and the kernel had to split each activation or
 //! widen both sides to i16 and use `vpmaddwd`: 1.2-1.4x slower, measured).
-//! [`u7i8_avx2`] is that kernel; [`u8i8_vnni_avx512`] uses AVX-512 VNNI's
-//! `vpdpbusd` (four u8 x i8 products summed into i32, exact for any u8).
+//! [`u7i8_avx2`] is that kernel; [`u8i8_avxvnni`] and [`u8i8_vnni_avx512`]
+//! use AVX-VNNI's and AVX-512 VNNI's `vpdpbusd` (four u8 x i8 products
+//! summed into i32, exact for any u8).
 
 #![cfg(target_arch = "x86_64")]
 #![allow(dead_code)]
@@ -92,6 +93,71 @@ unsafe fn u7i8_tile_avx2<const R: usize>(
                     let pairs = _mm256_maddubs_epi16(av, w);
                     *acc = _mm256_add_epi32(*acc, _mm256_madd_epi16(pairs, ones));
                 }
+            }
+        }
+        for (r, acc) in acc.iter().enumerate() {
+            let dst = c.add((r0 + r) * 32 + cs * 16);
+            _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
+            _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
+        }
+    }
+}
+
+/// `c = A B` for a 32 x 32 block, int8, with AVX-VNNI's `vpdpbusd` on
+/// 256-bit registers (VEX: Alder Lake and later, Zen 5); the arguments of
+/// [`u7i8_avx2`], the tiles of [`u7i8_avx2`] (one instruction for its
+/// three). Exact for any u8. Not measured (no such CPU here; the tier
+/// tests run it where there is one).
+///
+/// # Safety
+/// AVX2 and AVX-VNNI present; the pointers as in [`u7i8_avx2`].
+#[target_feature(enable = "avx2,avxvnni")]
+pub unsafe fn u8i8_avxvnni(
+    a: *const u8,
+    lda: usize,
+    b0: *const u8,
+    b1: *const u8,
+    k_groups: usize,
+    c: *mut i32,
+) {
+    // SAFETY: (whole body) every access is within the sizes documented.
+    unsafe {
+        for (cs, b) in [b0, b1].into_iter().enumerate() {
+            for r0 in (0..30).step_by(6) {
+                u8i8_tile_avxvnni::<6>(a, lda, b, k_groups, c, r0, cs);
+            }
+            u8i8_tile_avxvnni::<2>(a, lda, b, k_groups, c, 30, cs);
+        }
+    }
+}
+
+/// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of
+/// [`u8i8_avxvnni`], `b` being that column group.
+///
+/// # Safety
+/// As [`u8i8_avxvnni`], `r0 + R <= 32`, `cs < 2`.
+#[target_feature(enable = "avx2,avxvnni")]
+#[inline]
+unsafe fn u8i8_tile_avxvnni<const R: usize>(
+    a: *const u8,
+    lda: usize,
+    b: *const u8,
+    k_groups: usize,
+    c: *mut i32,
+    r0: usize,
+    cs: usize,
+) {
+    // SAFETY: (whole body) every access is within the sizes documented.
+    unsafe {
+        let mut acc = [[_mm256_setzero_si256(); 2]; R];
+        for g in 0..k_groups {
+            let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
+            let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
+                let av = _mm256_set1_epi32(p.read_unaligned());
+                acc[0] = _mm256_dpbusd_avx_epi32(acc[0], av, w0);
+                acc[1] = _mm256_dpbusd_avx_epi32(acc[1], av, w1);
             }
         }
         for (r, acc) in acc.iter().enumerate() {

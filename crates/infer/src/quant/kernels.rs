@@ -63,8 +63,9 @@ pub(super) fn layer_amx(
     }
 }
 
-/// One layer on AVX2 (`Kernel::Avx2`) or AVX-512 VNNI (`Kernel::Avx512Vnni`,
-/// int8 layers; its float layers run on AVX2): 32 x 32 blocks of
+/// One layer on AVX2 (`Kernel::Avx2`), AVX-VNNI (`Kernel::AvxVnni`) or
+/// AVX-512 VNNI (`Kernel::Avx512Vnni`) (the latter two for int8 layers;
+/// their float layers run on AVX2): 32 x 32 blocks of
 /// accumulators, then the AVX2 epilogue. `wide_f32` is scratch.
 pub(super) fn layer_x86(
     layer: &TileLayer,
@@ -113,6 +114,11 @@ pub(super) fn layer_x86(
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
                             g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                        }
+                        Kind::Int8 if kernel == Kernel::AvxVnni => {
+                            let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
+                            let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
+                            g::u8i8_avxvnni(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
                         }
                         Kind::Int8 => {
                             // Activations are u7 (ACTIVATION_MAX): every
@@ -300,7 +306,9 @@ pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
         Kernel::Amx => done = unsafe { to_bf16_avx512(src, out) },
         // SAFETY: both kernels are only chosen on CPUs with AVX2
         // (Kernel::available).
-        Kernel::Avx2 | Kernel::Avx512Vnni => done = unsafe { to_bf16_avx2(src, out) },
+        Kernel::Avx2 | Kernel::AvxVnni | Kernel::Avx512Vnni => {
+            done = unsafe { to_bf16_avx2(src, out) }
+        }
         Kernel::RtenGemm | Kernel::Portable => {}
     }
     let _ = kernel;
@@ -776,6 +784,7 @@ mod tests {
             assert_eq!(rten, slow, "rten-gemm, {out:?}");
             let variants = [
                 (CpuTier::Avx2, Kernel::Avx2, "avx2"),
+                (CpuTier::Avx2, Kernel::AvxVnni, "avx-vnni"),
                 (CpuTier::Avx512, Kernel::Avx512Vnni, "avx512 vnni"),
             ];
             for (tier, kernel, what) in variants {
@@ -784,11 +793,8 @@ mod tests {
                     continue;
                 }
                 if !kernel.available(super::super::Reduced::Int8) {
-                    use std::io::Write;
-                    let _ = writeln!(
-                        std::io::stderr(),
-                        "skipped: {name}: this CPU has no AVX-512 VNNI"
-                    );
+                    let why = format!("this CPU has no {}", kernel.name());
+                    p2net_cpu::report_skip(&name, &why);
                     continue;
                 }
                 let mut fast = vec![0xaau8; size];

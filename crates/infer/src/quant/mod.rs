@@ -90,6 +90,10 @@ pub enum Kernel {
     /// AVX-512 VNNI (`vpdpbusd`) for the int8 layers, AVX2 for the float
     /// ones.
     Avx512Vnni,
+    /// AVX-VNNI (`vpdpbusd` on 256-bit registers, VEX) for the int8
+    /// layers, AVX2 for the float ones: the `avx2` tier on CPUs that have it
+    /// (Alder Lake and later, Zen 5).
+    AvxVnni,
     /// AVX2 and FMA (`vpmaddubsw` for int8, `vfmadd` for float).
     Avx2,
     /// rten-gemm's u8 x i8 kernels (its own dispatch: NEON, dot product or
@@ -106,6 +110,7 @@ impl Kernel {
         match self {
             Kernel::Amx => "AMX",
             Kernel::Avx512Vnni => "AVX-512 VNNI",
+            Kernel::AvxVnni => "AVX-VNNI",
             Kernel::Avx2 => "AVX2",
             Kernel::RtenGemm => "rten-gemm",
             Kernel::Portable => "portable",
@@ -118,6 +123,11 @@ impl Kernel {
         match self {
             Kernel::Amx => Self::amx_available(precision),
             Kernel::Avx512Vnni => CpuTier::Avx512.supported() && p2net_cpu::features().avx512vnni,
+            Kernel::AvxVnni => {
+                CpuTier::Avx2.supported()
+                    && p2net_cpu::features().avxvnni
+                    && precision == Reduced::Int8
+            }
             Kernel::Avx2 => CpuTier::Avx2.supported(),
             Kernel::RtenGemm => precision == Reduced::Int8,
             Kernel::Portable => true,
@@ -126,8 +136,8 @@ impl Kernel {
 
     /// The fastest kernel of `tier` for `precision` on this CPU: bf16
     /// only on AMX (elsewhere it runs in float32 arithmetic on AVX2);
-    /// AVX-512 VNNI for int8 where the CPU has it, else AVX2; rten-gemm
-    /// for int8 on `neon`.
+    /// AVX-512 VNNI for int8 where the CPU has it, else AVX-VNNI where it
+    /// has that, else AVX2; rten-gemm for int8 on `neon`.
     pub fn for_tier(tier: CpuTier, precision: Reduced) -> Kernel {
         let amx = tier >= CpuTier::Amx && Self::amx_available(precision);
         let vnni = tier >= CpuTier::Avx512 && Kernel::Avx512Vnni.available(precision);
@@ -135,6 +145,8 @@ impl Kernel {
             Kernel::Amx
         } else if vnni && precision == Reduced::Int8 {
             Kernel::Avx512Vnni
+        } else if tier >= CpuTier::Avx2 && Kernel::AvxVnni.available(precision) {
+            Kernel::AvxVnni
         } else if tier >= CpuTier::Avx2 && CpuTier::Avx2.supported() {
             Kernel::Avx2
         } else if tier == CpuTier::Neon && precision == Reduced::Int8 {
@@ -850,7 +862,7 @@ impl QuantNet {
             };
             match self.kernel {
                 Kernel::Amx => layer_amx(layer, src, rows_pad, target, &mut s.c.0),
-                Kernel::Avx2 | Kernel::Avx512Vnni => layer_x86(
+                Kernel::Avx2 | Kernel::AvxVnni | Kernel::Avx512Vnni => layer_x86(
                     layer,
                     src,
                     rows_pad,
