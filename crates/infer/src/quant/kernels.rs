@@ -304,9 +304,9 @@ pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
     match kernel {
         // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL/BF16 (amx::support()).
         Kernel::Amx => done = unsafe { to_bf16_avx512(src, out) },
-        // SAFETY: both kernels are only chosen on CPUs with AVX2
-        // (Kernel::available).
         Kernel::Avx2 | Kernel::AvxVnni | Kernel::Avx512Vnni => {
+            // SAFETY: these kernels are only chosen on CPUs with AVX2
+            // (Kernel::available).
             done = unsafe { to_bf16_avx2(src, out) }
         }
         Kernel::RtenGemm | Kernel::Portable => {}
