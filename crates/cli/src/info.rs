@@ -40,6 +40,19 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", p2net_cpu::describe());
         println!("tiers this CPU runs: {}", tiers.join(", "));
         p2net_cpu::selected()?;
+        let (int8, bf16) = (
+            p2net_models::Kernel::best(p2net_models::Reduced::Int8),
+            p2net_models::Kernel::best(p2net_models::Reduced::Bf16),
+        );
+        println!(
+            "kernels: int8 {}, bf16 {}",
+            int8.name(),
+            if bf16 == p2net_models::Kernel::Amx {
+                "AMX".to_string()
+            } else {
+                format!("{} (in float32: no bf16 hardware)", bf16.name())
+            }
+        );
     }
     let Some(dataset) = &args.dataset else {
         return Ok(());

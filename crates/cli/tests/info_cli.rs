@@ -157,3 +157,49 @@ fn info_flags_inconsistencies_and_fails() {
         "{all}"
     );
 }
+
+/// `p2net info --cpu` names the tier and the int8 kernel it picks: the
+/// native one, the portable kernel under `P2NET_CPU=scalar`, and a tier
+/// this CPU lacks is refused with the reason (`neon` on x86, `avx2` on
+/// aarch64).
+#[test]
+fn info_cpu_names_the_tier_and_its_kernels() {
+    use p2net_models::{Kernel, Reduced};
+    let run = |tier: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_p2net"));
+        cmd.args(["info", "--cpu"]);
+        match tier {
+            Some(t) => cmd.env("P2NET_CPU", t),
+            None => cmd.env_remove("P2NET_CPU"),
+        };
+        cmd.env_remove("P2NET_NO_AMX");
+        cmd.output().unwrap()
+    };
+    let native = run(None);
+    assert!(native.status.success());
+    let text = String::from_utf8_lossy(&native.stdout);
+    let want = format!("kernels: int8 {}", Kernel::best(Reduced::Int8).name());
+    assert!(text.contains(&want), "{text}");
+    assert!(
+        text.contains(&format!("cpu tier {}", p2net_cpu::native())),
+        "{text}"
+    );
+    let scalar = run(Some("scalar"));
+    assert!(scalar.status.success());
+    let text = String::from_utf8_lossy(&scalar.stdout);
+    assert!(text.contains("kernels: int8 portable"), "{text}");
+    let lacking = if p2net_cpu::CpuTier::Neon.supported() {
+        "avx2"
+    } else {
+        "neon"
+    };
+    let refused = run(Some(lacking));
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains(&format!(
+            "P2NET_CPU={lacking}: this CPU has no {lacking} tier"
+        )),
+        "{err}"
+    );
+}
