@@ -479,7 +479,9 @@ impl QuantNet {
     /// 2048 bench frames int8 alone gave 98.75 % / 99.19 % of float32's
     /// labels (P²Net behind PointNet++ / PointNet), and with this margin
     /// 99.73 % / 99.79 %, rerunning 4.0 % / 2.1 % of the rows (bf16 alone:
-    /// 99.92 %, at 1.8 times int8's time per row).
+    /// 99.92 %, at 1.8 times int8's time per row); 8-bit activations then.
+    /// With 7-bit ones: the recommended network 99.966 %, the paper-width
+    /// one 99.372 % (0.2 would give 99.804 % rerunning 8.4 %).
     pub const RECHECK_MARGIN: f32 = 0.1;
 
     /// The int8 form of `net` with activation scales from `ranges`.
