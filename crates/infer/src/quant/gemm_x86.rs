@@ -28,144 +28,113 @@
 
 use std::arch::x86_64::*;
 
-/// `c = A B` for a 32 x 32 block, int8, with `vpmaddubsw`: `a` holds 32
-/// rows of `4 * k_groups` activations in `0..=ACTIVATION_MAX` (127), `lda`
-/// bytes apart; `b0`, `b1` the two 16-column groups, `64 * k_groups` bytes
-/// each (AMX's B tile packing).
-///
-/// # Safety
-/// AVX2 present; the pointers readable (`a`, `b0`, `b1`) and writable
-/// (`c`: 1024 i32) for the sizes above. An activation above 127 gives a
-/// wrong (saturated) sum, not undefined behaviour.
-#[target_feature(enable = "avx2")]
-pub unsafe fn u7i8_avx2(
-    a: *const u8,
-    lda: usize,
-    b0: *const u8,
-    b1: *const u8,
-    k_groups: usize,
-    c: *mut i32,
-) {
-    // Tiles of 6 rows x 16 columns: 12 accumulators, two weight registers
-    // and one broadcast fill the 16 registers (4-row tiles ran 1.3-1.4x
-    // slower on the AMD EPYC, Zen 3); 32 rows are five such tiles and one
-    // of 2.
-    // SAFETY: (whole body) every access is within the sizes documented.
-    unsafe {
-        for (cs, b) in [b0, b1].into_iter().enumerate() {
-            for r0 in (0..30).step_by(6) {
-                u7i8_tile_avx2::<6>(a, lda, b, k_groups, c, r0, cs);
-            }
-            u7i8_tile_avx2::<2>(a, lda, b, k_groups, c, 30, cs);
-        }
-    }
-}
-
-/// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of [`u7i8_avx2`],
-/// `b` being that column group.
-///
-/// # Safety
-/// As [`u7i8_avx2`], `r0 + R <= 32`, `cs < 2`.
-#[target_feature(enable = "avx2")]
-#[inline]
-unsafe fn u7i8_tile_avx2<const R: usize>(
-    a: *const u8,
-    lda: usize,
-    b: *const u8,
-    k_groups: usize,
-    c: *mut i32,
-    r0: usize,
-    cs: usize,
-) {
-    // SAFETY: (whole body) every access is within the sizes documented.
-    unsafe {
-        let ones = _mm256_set1_epi16(1);
-        let mut acc = [[_mm256_setzero_si256(); 2]; R];
-        for g in 0..k_groups {
-            let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
-            let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
-                let av = _mm256_set1_epi32(p.read_unaligned());
-                // Pair sums of u7 x i8 are within i16 (|2 x 127 x 127|
-                // = 32,258), so vpmaddubsw does not saturate: exact.
-                for (acc, w) in acc.iter_mut().zip([w0, w1]) {
-                    let pairs = _mm256_maddubs_epi16(av, w);
-                    *acc = _mm256_add_epi32(*acc, _mm256_madd_epi16(pairs, ones));
+/// A 256-bit int8 block kernel `$block` (the arguments and packing of
+/// [`u7i8_avx2`]) and its tile `$tile`, which differ between kernels only
+/// in `$step`: the multiply-add of one 4-k group, `acc` (8 i32 lanes) plus
+/// the products of the four u8 in each lane of `av` by the four i8 of `w`.
+/// Tiles of 6 rows x 16 columns: 12 accumulators, two weight registers and
+/// one broadcast fill the 16 registers (4-row tiles ran 1.3-1.4x slower on
+/// the AMD EPYC, Zen 3); 32 rows are five such tiles and one of 2.
+macro_rules! int8_block_256 {
+    (
+        $(#[$meta:meta])*
+        pub fn $block:ident, $tile:ident, $features:literal,
+        |$acc:ident, $av:ident, $w:ident| $step:expr
+    ) => {
+        $(#[$meta])*
+        #[target_feature(enable = $features)]
+        pub unsafe fn $block(
+            a: *const u8,
+            lda: usize,
+            b0: *const u8,
+            b1: *const u8,
+            k_groups: usize,
+            c: *mut i32,
+        ) {
+            // SAFETY: (whole body) every access is within the sizes
+            // documented.
+            unsafe {
+                for (cs, b) in [b0, b1].into_iter().enumerate() {
+                    for r0 in (0..30).step_by(6) {
+                        $tile::<6>(a, lda, b, k_groups, c, r0, cs);
+                    }
+                    $tile::<2>(a, lda, b, k_groups, c, 30, cs);
                 }
             }
         }
-        for (r, acc) in acc.iter().enumerate() {
-            let dst = c.add((r0 + r) * 32 + cs * 16);
-            _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
-            _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
-        }
-    }
-}
 
-/// `c = A B` for a 32 x 32 block, int8, with AVX-VNNI's `vpdpbusd` on
-/// 256-bit registers (VEX: Alder Lake and later, Zen 5); the arguments of
-/// [`u7i8_avx2`], the tiles of [`u7i8_avx2`] (one instruction for its
-/// three). Exact for any u8. Not measured (no such CPU here; the tier
-/// tests run it where there is one).
-///
-/// # Safety
-/// AVX2 and AVX-VNNI present; the pointers as in [`u7i8_avx2`].
-#[target_feature(enable = "avx2,avxvnni")]
-pub unsafe fn u8i8_avxvnni(
-    a: *const u8,
-    lda: usize,
-    b0: *const u8,
-    b1: *const u8,
-    k_groups: usize,
-    c: *mut i32,
-) {
-    // SAFETY: (whole body) every access is within the sizes documented.
-    unsafe {
-        for (cs, b) in [b0, b1].into_iter().enumerate() {
-            for r0 in (0..30).step_by(6) {
-                u8i8_tile_avxvnni::<6>(a, lda, b, k_groups, c, r0, cs);
-            }
-            u8i8_tile_avxvnni::<2>(a, lda, b, k_groups, c, 30, cs);
-        }
-    }
-}
-
-/// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of
-/// [`u8i8_avxvnni`], `b` being that column group.
-///
-/// # Safety
-/// As [`u8i8_avxvnni`], `r0 + R <= 32`, `cs < 2`.
-#[target_feature(enable = "avx2,avxvnni")]
-#[inline]
-unsafe fn u8i8_tile_avxvnni<const R: usize>(
-    a: *const u8,
-    lda: usize,
-    b: *const u8,
-    k_groups: usize,
-    c: *mut i32,
-    r0: usize,
-    cs: usize,
-) {
-    // SAFETY: (whole body) every access is within the sizes documented.
-    unsafe {
-        let mut acc = [[_mm256_setzero_si256(); 2]; R];
-        for g in 0..k_groups {
-            let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
-            let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
-                let av = _mm256_set1_epi32(p.read_unaligned());
-                acc[0] = _mm256_dpbusd_avx_epi32(acc[0], av, w0);
-                acc[1] = _mm256_dpbusd_avx_epi32(acc[1], av, w1);
+        /// Rows `r0 .. r0 + R`, columns `16 cs .. 16 cs + 16` of the
+        /// block kernel, `b` being that column group.
+        ///
+        /// # Safety
+        /// As the block kernel, `r0 + R <= 32`, `cs < 2`.
+        #[target_feature(enable = $features)]
+        #[inline]
+        unsafe fn $tile<const R: usize>(
+            a: *const u8,
+            lda: usize,
+            b: *const u8,
+            k_groups: usize,
+            c: *mut i32,
+            r0: usize,
+            cs: usize,
+        ) {
+            // SAFETY: (whole body) every access is within the sizes
+            // documented.
+            unsafe {
+                let mut acc = [[_mm256_setzero_si256(); 2]; R];
+                for g in 0..k_groups {
+                    let w0 = _mm256_loadu_si256(b.add(g * 64) as *const __m256i);
+                    let w1 = _mm256_loadu_si256(b.add(g * 64 + 32) as *const __m256i);
+                    for (r, acc) in acc.iter_mut().enumerate() {
+                        let p = a.add((r0 + r) * lda + 4 * g) as *const i32;
+                        let $av = _mm256_set1_epi32(p.read_unaligned());
+                        for (acc, $w) in acc.iter_mut().zip([w0, w1]) {
+                            let $acc = *acc;
+                            *acc = $step;
+                        }
+                    }
+                }
+                for (r, acc) in acc.iter().enumerate() {
+                    let dst = c.add((r0 + r) * 32 + cs * 16);
+                    _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
+                    _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
+                }
             }
         }
-        for (r, acc) in acc.iter().enumerate() {
-            let dst = c.add((r0 + r) * 32 + cs * 16);
-            _mm256_storeu_si256(dst as *mut __m256i, acc[0]);
-            _mm256_storeu_si256(dst.add(8) as *mut __m256i, acc[1]);
-        }
-    }
+    };
+}
+
+int8_block_256! {
+    /// `c = A B` for a 32 x 32 block, int8, with `vpmaddubsw`: `a` holds 32
+    /// rows of `4 * k_groups` activations in `0..=ACTIVATION_MAX` (127),
+    /// `lda` bytes apart; `b0`, `b1` the two 16-column groups, `64 *
+    /// k_groups` bytes each (AMX's B tile packing).
+    ///
+    /// # Safety
+    /// AVX2 present; the pointers readable (`a`, `b0`, `b1`) and writable
+    /// (`c`: 1024 i32) for the sizes above. An activation above 127 gives a
+    /// wrong (saturated) sum, not undefined behaviour.
+    pub fn u7i8_avx2, u7i8_tile_avx2, "avx2",
+    // Pair sums of u7 x i8 are within i16 (|2 x 127 x 127| = 32,258), so
+    // vpmaddubsw does not saturate: exact.
+    |acc, av, w| _mm256_add_epi32(
+        acc,
+        _mm256_madd_epi16(_mm256_maddubs_epi16(av, w), _mm256_set1_epi16(1)),
+    )
+}
+
+int8_block_256! {
+    /// `c = A B` for a 32 x 32 block, int8, with AVX-VNNI's `vpdpbusd` on
+    /// 256-bit registers (VEX: Alder Lake and later, Zen 5); the arguments
+    /// and tiles of [`u7i8_avx2`] (one instruction for its three). Exact for
+    /// any u8. Not measured (no such CPU here; the tier tests run it where
+    /// there is one).
+    ///
+    /// # Safety
+    /// AVX2 and AVX-VNNI present; the pointers as in [`u7i8_avx2`].
+    pub fn u8i8_avxvnni, u8i8_tile_avxvnni, "avx2,avxvnni",
+    |acc, av, w| _mm256_dpbusd_avx_epi32(acc, av, w)
 }
 
 /// `c = A B` for a 32 x 32 block, int8, with AVX-512 VNNI's `vpdpbusd`;
