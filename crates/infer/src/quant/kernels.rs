@@ -200,7 +200,8 @@ pub(super) fn layer_rten(
     let b = layer.rten_b.get_or_init(|| {
         RtenB(exec.prepack_b(NdTensorView::from_data([k, n], &layer.plain_i8[..])))
     });
-    acc.clear();
+    // No zeroing: with beta 0 (the default) rten-gemm writes every output
+    // without reading it.
     acc.resize(rows_pad * n, 0);
     let a = NdTensorView::from_data([rows_pad, k], &input[..rows_pad * k]);
     exec.gemm(
