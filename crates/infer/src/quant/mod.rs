@@ -936,7 +936,7 @@ thread_local! {
     /// Each thread's buffers, kept between calls: allocating and zeroing
     /// them per rayon task cost more than the rows of a small call (the
     /// bf16 recheck of a few thousand rows).
-    static SCRATCH: std::cell::RefCell<Option<Scratch>> = const { std::cell::RefCell::new(None) };
+    static SCRATCH: std::cell::Cell<Option<Scratch>> = const { std::cell::Cell::new(None) };
 }
 
 impl Scratch {
@@ -952,21 +952,46 @@ impl Scratch {
     }
 
     /// Runs `f` with this thread's buffers, grown to at least these sizes.
-    /// `f` must not re-enter (it runs no rayon work).
+    /// The buffers are taken out of the thread's slot while `f` runs, so
+    /// that a nested call gets buffers of its own: rten-gemm runs rayon
+    /// work inside `f`, and a worker waiting there takes another block of
+    /// the same `run`, which calls this again on the same thread (a
+    /// `RefCell` borrow held across `f` panicked then, now and then).
     fn with<R>(
         activation_bytes: usize,
         logits_bytes: usize,
         f: impl FnOnce(&mut Scratch) -> R,
     ) -> R {
-        SCRATCH.with(|cell| {
-            let mut slot = cell.borrow_mut();
-            let fits = slot
-                .as_ref()
-                .is_some_and(|s| s.a.len() >= activation_bytes && s.logits.len() >= logits_bytes);
-            if !fits {
-                *slot = Some(Scratch::new(activation_bytes, logits_bytes));
-            }
-            f(slot.as_mut().expect("just made"))
-        })
+        let mut scratch = SCRATCH
+            .take()
+            .filter(|s| s.a.len() >= activation_bytes && s.logits.len() >= logits_bytes)
+            .unwrap_or_else(|| Scratch::new(activation_bytes, logits_bytes));
+        let result = f(&mut scratch);
+        SCRATCH.set(Some(scratch));
+        result
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Scratch;
+
+    /// A call nested in another on the same thread (what rten-gemm's rayon
+    /// work leads to) gets buffers of its own and leaves the outer's alone.
+    #[test]
+    fn scratch_calls_nest() {
+        Scratch::with(64, 64, |outer| {
+            outer.a[0] = 7;
+            let inner_first = Scratch::with(64, 64, |inner| {
+                let first = inner.a[0];
+                inner.a[0] = 9;
+                first
+            });
+            assert_eq!(inner_first, 0, "the nested call got the outer's buffers");
+            assert_eq!(outer.a[0], 7);
+        });
+        // The buffers are kept for the next call on this thread.
+        let again = Scratch::with(64, 64, |s| s.a[0]);
+        assert!(again == 7 || again == 9, "{again}");
     }
 }
