@@ -15,12 +15,16 @@ use crate::common::ConfigArg;
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root (DATASET/sequences/XX/...)
-    #[arg(long, value_name = "DIR", required_unless_present = "cpu")]
+    #[arg(long, value_name = "DIR", required_unless_present_any = ["cpu", "gpu"])]
     dataset: Option<PathBuf>,
     /// Print the CPU tier the kernels run (scalar, neon, avx2, avx512, amx;
     /// `P2NET_CPU` to pick a lower one) and the CPU's features
     #[arg(long)]
     cpu: bool,
+    /// List the GPU adapters burn's wgpu backend sees (a build with --features
+    /// p2net-models/gpu); an error when there is none
+    #[arg(long)]
+    gpu: bool,
     /// Only these sequences, e.g. 00-03,08 [default: all]
     #[arg(long, value_name = "LIST")]
     sequences: Option<String>,
@@ -53,6 +57,11 @@ pub fn run(args: Args) -> Result<()> {
                 format!("{} (in float32: no bf16 hardware)", bf16.name())
             }
         );
+    }
+    if args.gpu {
+        for (i, name) in p2net_models::wgpu_adapters()?.iter().enumerate() {
+            println!("wgpu adapter {i}: {name}");
+        }
     }
     let Some(dataset) = &args.dataset else {
         return Ok(());

@@ -137,7 +137,9 @@ pub struct Args {
     /// Also write the refined probabilities, OUT/sequences/XX/scores/NNNNNN.npy (float32)
     #[arg(long)]
     pub write_scores: bool,
-    /// cpu: refining runs on the host (`p2net info --cpu` shows its SIMD tier)
+    /// cpu: refining runs on the host (`p2net info --cpu` shows its SIMD tier); gpu / wgpu
+    /// (a build with --features p2net-models/gpu; `p2net info --gpu` lists the adapters):
+    /// P²Net's layers run there in fp32, the rest of the refinement on the host
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Which weights of the run
@@ -192,7 +194,9 @@ pub fn run(args: Args) -> Result<()> {
     let options = RefinerOptions {
         rangenet,
         method: args.method,
-        device: args.device.clone(),
+        // The refiner itself runs on the host; another device gets the
+        // network's layers below.
+        device: "cpu".into(),
         weights: args.weights,
         prev: args.prev,
         max_dist: args.max_dist,
@@ -205,6 +209,21 @@ pub fn run(args: Args) -> Result<()> {
         "--precision and --skip apply to --method p2net only"
     );
     let mut refiner = Refiner::load(args.model.as_deref(), options)?;
+    if !matches!(args.device.as_str(), "cpu" | "flex") {
+        anyhow::ensure!(
+            args.method == Method::P2net,
+            "--device {}: only P²Net's network runs on a device (--method p2net)",
+            args.device
+        );
+        refiner
+            .offload_network(|net| {
+                Ok(std::sync::Arc::new(p2net_models::DeviceNet::new(
+                    net,
+                    &args.device,
+                )?))
+            })
+            .context("--device")?;
+    }
     let scorer = refiner.scorer();
     let network = scorer.network();
     for note in network.map(|n| n.notes()).unwrap_or_default() {

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ModelError, Result};
-use crate::folded::FoldedNet;
+use crate::folded::{FoldedNet, OffloadedNet};
 use crate::quant::{ActivationRanges, Kernel, QuantNet, Reduced};
 use crate::rundir::{RunConfig, Which, read_json, write_json};
 use crate::skip::SkipRule;
@@ -235,6 +235,8 @@ impl Calibration {
 pub struct InferenceNet {
     fp32: FoldedNet,
     quant: Option<QuantNet>,
+    /// The float32 layers on another device (`--device gpu`), if any.
+    offload: Option<std::sync::Arc<dyn OffloadedNet>>,
     skip: Option<SkipRule>,
     q: usize,
     k: usize,
@@ -357,6 +359,7 @@ impl InferenceNet {
         Ok(InferenceNet {
             fp32,
             quant,
+            offload: None,
             skip,
             q,
             k,
@@ -370,14 +373,44 @@ impl InferenceNet {
             q: fp32.num_classes(),
             fp32,
             quant: None,
+            offload: None,
             skip: None,
             k,
             notes: Vec::new(),
         }
     }
 
+    /// The float32 network's layers run by `net` (another device) instead
+    /// of the host; the skip rule, the head and the softmax stay on the
+    /// host. Refused for a reduced-precision network (those are the host's
+    /// kernels) and for an offloaded network of other widths.
+    pub fn with_offload(mut self, net: std::sync::Arc<dyn OffloadedNet>) -> Result<InferenceNet> {
+        if let Some(q) = &self.quant {
+            return Err(ModelError::Input(format!(
+                "--precision {} runs on the CPU's kernels; on {} P²Net runs in fp32 \
+                 (--precision fp32 or auto)",
+                q.precision().name(),
+                net.device_name()
+            )));
+        }
+        let probe = net.forward(&vec![0.0; self.input_dim()], 1, self.input_dim())?;
+        if probe.len() != self.fp32.output_width() {
+            return Err(ModelError::Input(format!(
+                "the network on {} gives {} outputs per row, the run's {}",
+                net.device_name(),
+                probe.len(),
+                self.fp32.output_width()
+            )));
+        }
+        self.offload = Some(net);
+        Ok(self)
+    }
+
     /// "fp32", "int8 (AMX)", "int8 (AVX2, recheck fp32)", "bf16 (portable)".
     pub fn precision_name(&self) -> String {
+        if let Some(net) = &self.offload {
+            return format!("fp32 ({})", net.device_name());
+        }
         match &self.quant {
             None => "fp32".into(),
             Some(q) => match q.recheck_precision() {
@@ -497,10 +530,20 @@ impl InferenceNet {
         cols: usize,
         rows: Option<&[u32]>,
     ) -> Result<(Vec<f32>, usize)> {
+        let fp32 = |x: &[f32], n: usize| -> Result<Vec<f32>> {
+            match &self.offload {
+                None => self.fp32.predict_proba(x, n, cols),
+                Some(net) => {
+                    self.check_matrix(x, n, cols)?;
+                    let out = net.forward(x, n, cols)?;
+                    self.fp32.proba_from_outputs(&out, x, n, cols)
+                }
+            }
+        };
         match (&self.quant, rows) {
             // The reduced-precision net reads the listed rows in place.
             (Some(quant), _) => quant.predict_proba_counted(features, n, cols, rows),
-            (None, None) => Ok((self.fp32.predict_proba(features, n, cols)?, 0)),
+            (None, None) => Ok((fp32(features, n)?, 0)),
             // Only `refine` lists rows here, after its own check_matrix.
             (None, Some(keep)) => {
                 let mut packed = Vec::with_capacity(keep.len() * cols);
@@ -508,7 +551,7 @@ impl InferenceNet {
                     let i = i as usize;
                     packed.extend_from_slice(&features[i * cols..(i + 1) * cols]);
                 }
-                Ok((self.fp32.predict_proba(&packed, keep.len(), cols)?, 0))
+                Ok((fp32(&packed, keep.len())?, 0))
             }
         }
     }

@@ -113,6 +113,16 @@ impl FoldedLayer {
     }
 }
 
+/// A folded network's layers run on another device (a GPU through burn,
+/// `p2net_models::DeviceNet`): the last layer's outputs (before the head),
+/// row-major `n x output_width`, of the `n x cols` feature matrix. The
+/// head and the softmax stay on the host ([`FoldedNet::proba_from_outputs`]).
+pub trait OffloadedNet: Send + Sync + std::fmt::Debug {
+    fn forward(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>>;
+    /// Where it runs, for the user: e.g. `wgpu (llvmpipe (LLVM 15.0.6, 256 bits))`.
+    fn device_name(&self) -> String;
+}
+
 /// P²Net in eval form: BatchNorm folded into the preceding Linear, so a
 /// forward pass is `Linear, ReLU, ..., Linear` with no normalisation: row
 /// blocks of [`FoldedNet::HOST_BLOCK_ROWS`] spread over the rayon threads,
@@ -190,6 +200,37 @@ impl FoldedNet {
     /// feature matrix.
     pub fn predict_proba(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
         self.run(features, n, cols, true)
+    }
+
+    /// Softmax probabilities, row-major `n x q`, from the last layer's
+    /// outputs `net` (`n x output_width`, row-major) computed elsewhere
+    /// (an [`OffloadedNet`]): the head and the softmax of
+    /// [`FoldedNet::predict_proba`] on the host.
+    pub fn proba_from_outputs(
+        &self,
+        net: &[f32],
+        features: &[f32],
+        n: usize,
+        cols: usize,
+    ) -> Result<Vec<f32>> {
+        self.check(features, n, cols)?;
+        let (q, w) = (self.num_classes(), self.output_width());
+        if net.len() != n * w {
+            return Err(ModelError::Input(format!(
+                "{} network outputs for {n} rows of {w}",
+                net.len()
+            )));
+        }
+        let mut out = vec![0.0f32; n * q];
+        if self.head.in_place() {
+            out.copy_from_slice(net);
+            self.head
+                .logits_in_place(&mut out, q, features, cols, |r| r);
+        } else {
+            self.head.logits(net, &mut out, q, features, cols, |r| r);
+        }
+        p2net_kitti::softmax_rows(&mut out, q);
+        Ok(out)
     }
 
     /// Raw logits, row-major `n x q`.

@@ -47,7 +47,8 @@ pub use fast::{
     SkipChoice, SkipMode, SkipTrial, file_checksum, load_inference,
 };
 pub use folded::{
-    BATCH_NORM_EPSILON, FoldedLayer, FoldedNet, TrainedLayer, TrainedNorm, fold_layers,
+    BATCH_NORM_EPSILON, FoldedLayer, FoldedNet, OffloadedNet, TrainedLayer, TrainedNorm,
+    fold_layers,
 };
 pub use head::{PRIOR_FLOOR, ScoreHead};
 pub use p2net_kitti::{softmax_rows, softmax_rows_fast};

@@ -3,9 +3,9 @@
 
 use std::time::Instant;
 
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
-use crate::{ModelError, Result};
+use crate::{FoldedNet, ModelError, OffloadedNet, Result};
 
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
 /// kernels), `cuda` (GPU 0; only when built with the `cuda` feature) or
@@ -49,6 +49,133 @@ fn wgpu_device() -> Result<Device> {
     Err(ModelError::Device(
         "this p2net was built without wgpu; rebuild with `--features p2net-models/gpu`".into(),
     ))
+}
+
+/// The adapters burn's wgpu backend sees, each by its name (`p2net info
+/// --gpu`; a real GPU is listed before Mesa's software Vulkan, lavapipe).
+/// Opens every adapter. An error without the `gpu` feature, and when no
+/// adapter is found (naming the driver to install).
+pub fn wgpu_adapters() -> Result<Vec<String>> {
+    wgpu_adapter_names().and_then(|names| {
+        if names.is_empty() {
+            Err(ModelError::Device(
+                "burn's wgpu backend found no adapter: no GPU driver and no Vulkan driver \
+                 (for Mesa's software one, lavapipe: `apt-get install mesa-vulkan-drivers`)"
+                    .into(),
+            ))
+        } else {
+            Ok(names)
+        }
+    })
+}
+
+#[cfg(feature = "gpu")]
+fn wgpu_adapter_names() -> Result<Vec<String>> {
+    Ok(Device::enumerate(burn::tensor::DeviceType::Wgpu)
+        .iter()
+        .map(device_label)
+        .collect())
+}
+
+#[cfg(not(feature = "gpu"))]
+fn wgpu_adapter_names() -> Result<Vec<String>> {
+    wgpu_device().map(|_| Vec::new())
+}
+
+/// A device as the user reads it: its own name where it reports one.
+fn device_label(device: &Device) -> String {
+    #[cfg(feature = "gpu")]
+    if let Some(id) = device.identity() {
+        return format!("{device:?}: {}", id.name);
+    }
+    format!("{device:?}")
+}
+
+/// A folded P²Net's layers on a burn device (`p2net refine --device gpu`):
+/// the weights uploaded per call (a few hundred kB), the feature rows in
+/// blocks of [`DeviceNet::BLOCK_ROWS`], `x W + b` and ReLU per layer. The
+/// head and the softmax stay on the host ([`OffloadedNet`]).
+#[derive(Debug)]
+pub struct DeviceNet {
+    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
+    device: Device,
+    label: String,
+}
+
+impl DeviceNet {
+    /// Feature rows per upload: 65,536 rows of the paper's 71 columns are
+    /// 18.6 MB, the widest hidden layer (256) 67 MB on the device.
+    pub const BLOCK_ROWS: usize = 65_536;
+
+    /// `net`'s layers on the device named as on the command line (`gpu`,
+    /// `wgpu`, `cuda`, `cpu`: see [`device_from_name`]).
+    pub fn new(net: &FoldedNet, device_name: &str) -> Result<DeviceNet> {
+        let device = device_from_name(device_name)?;
+        // Opening a wgpu device without an adapter would panic inside
+        // burn: the adapters are listed first (an error when none).
+        if device != Device::flex() {
+            wgpu_adapters()?;
+        }
+        let label = format!("{device_name}: {}", device_label(&device));
+        let layers = net
+            .layers()
+            .iter()
+            .map(|l| (l.weight.clone(), l.bias.clone(), l.d_in, l.d_out))
+            .collect();
+        Ok(DeviceNet {
+            layers,
+            device,
+            label,
+        })
+    }
+}
+
+impl OffloadedNet for DeviceNet {
+    fn forward(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
+        let d_in = self.layers.first().map_or(0, |l| l.2);
+        if cols != d_in || features.len() != n * cols {
+            return Err(ModelError::Input(format!(
+                "feature matrix of {} floats as {n} x {cols}; the network takes {d_in} columns",
+                features.len()
+            )));
+        }
+        let width = self.layers.last().map_or(0, |l| l.3);
+        let weights: Vec<(Tensor<2>, Tensor<2>)> = self
+            .layers
+            .iter()
+            .map(|(w, b, d_in, d_out)| {
+                (
+                    Tensor::from_data(TensorData::new(w.clone(), [*d_in, *d_out]), &self.device),
+                    Tensor::from_data(TensorData::new(b.clone(), [1, *d_out]), &self.device),
+                )
+            })
+            .collect();
+        let last = weights.len() - 1;
+        let mut out = Vec::with_capacity(n * width);
+        for block in features.chunks(Self::BLOCK_ROWS * cols) {
+            let rows = block.len() / cols;
+            let mut x =
+                Tensor::<2>::from_data(TensorData::new(block.to_vec(), [rows, cols]), &self.device);
+            for (i, (w, b)) in weights.iter().enumerate() {
+                x = x.matmul(w.clone()) + b.clone();
+                if i < last {
+                    x = burn::tensor::activation::relu(x);
+                }
+            }
+            let values = x.into_data().try_into_vec::<f32>().map_err(|e| {
+                ModelError::Device(format!(
+                    "reading the network's outputs back from {}: {e:?}",
+                    self.label
+                ))
+            })?;
+            out.extend_from_slice(&values);
+        }
+        Ok(out)
+    }
+
+    fn device_name(&self) -> String {
+        self.label.clone()
+    }
 }
 
 /// The device's float32 matrix-multiply rate in GFLOP/s (2 FLOP per

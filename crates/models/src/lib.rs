@@ -41,7 +41,7 @@ mod net;
 pub mod segmenters;
 mod train;
 
-pub use device::{device_from_name, measure_matmul_gflops};
+pub use device::{DeviceNet, device_from_name, measure_matmul_gflops, wgpu_adapters};
 pub use engine::{
     EpochReport, Estimate, PointSampler, SourceError, TrainEvent, TrainSource, TrainSummary,
 };

@@ -40,7 +40,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use glam::DMat4;
-use p2net_infer::{FoldedNet, InferenceNet, InferenceOptions, RunConfig, Which, load_inference};
+use p2net_infer::{
+    FoldedNet, InferenceNet, InferenceOptions, ModelError, OffloadedNet, RunConfig, Which,
+    load_inference,
+};
 use p2net_kitti::{LabelConfig, Scan, Scores};
 use p2net_temporal::{
     CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, RangenetKnn,
@@ -433,6 +436,22 @@ impl Refiner {
         Ok(refiner)
     }
 
+    /// P²Net's float32 layers run on another device from now on: `make`
+    /// builds that network from the loaded one (`p2net refine --device gpu`:
+    /// `p2net_models::DeviceNet`, burn's wgpu backend). The features, the
+    /// skip rule, the head and the softmax stay on the host. Refused
+    /// without a P²Net network, and for a reduced precision.
+    pub fn offload_network(
+        &mut self,
+        make: impl FnOnce(&FoldedNet) -> std::result::Result<Arc<dyn OffloadedNet>, ModelError>,
+    ) -> Result<()> {
+        let net = self.scorer.network_or_error()?;
+        let offloaded = make(net.fp32())?;
+        let net = net.clone().with_offload(offloaded)?;
+        self.scorer.net = Some(Arc::new(net));
+        Ok(())
+    }
+
     fn build(options: RefinerOptions, net: Option<(RunConfig, InferenceNet)>) -> Result<Refiner> {
         let q = options.config.num_classes();
         let layout = match (&net, options.method) {
@@ -746,7 +765,8 @@ fn check_device(device: &str) -> Result<()> {
         other => Err(RefinerError::Option {
             what: "device".into(),
             msg: format!(
-                "{other:?}: refining runs on the CPU (`cpu`); GPUs train only (`p2net train --device`)"
+                "{other:?}: refining runs on the CPU (`cpu`) here; `p2net refine --device \
+                 gpu` (a build with --features p2net-models/gpu) runs P²Net's layers on a GPU"
             ),
         }),
     }

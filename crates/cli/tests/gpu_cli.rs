@@ -1,0 +1,256 @@
+//! `--device gpu` (burn's wgpu backend) against `--device cpu` through the
+//! binary: `p2net info --gpu`, one epoch of `train` (the losses within
+//! 1e-3, relative) and `refine` (labels equal on >= 99.9 % of points) on a
+//! tiny simulated dataset. They run where the binary was built with
+//! `--features p2net-models/gpu` and wgpu finds an adapter (Mesa's
+//! lavapipe in CI: `scripts/test-gpu`); elsewhere they say skipped and
+//! why, or fail where `P2NET_REQUIRE_GPU` is set.
+
+mod support;
+
+use std::path::Path;
+
+use support::{p2net, run_ok, s, write_noisy_scores};
+
+/// The adapters `p2net info --gpu` lists, or why there are none.
+fn adapters() -> Result<String, String> {
+    let out = p2net().args(["info", "--gpu"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    if out.status.success() {
+        assert!(stdout.contains("wgpu adapter 0: "), "{stdout}");
+        Ok(stdout)
+    } else {
+        // Either reason names what to do about it.
+        assert!(
+            stderr.contains("--features p2net-models/gpu")
+                || stderr.contains("mesa-vulkan-drivers"),
+            "{stderr}"
+        );
+        Err(stderr.trim().to_string())
+    }
+}
+
+/// Whether the GPU tests run here: false after reporting the skip.
+fn gpu_or_skip(test: &str) -> bool {
+    match adapters() {
+        Ok(list) => {
+            eprintln!("{test}: {}", list.trim());
+            true
+        }
+        Err(why) if std::env::var_os("P2NET_REQUIRE_GPU").is_some() => {
+            panic!("P2NET_REQUIRE_GPU is set, but: {why}")
+        }
+        Err(why) => {
+            p2net_cpu::report_skip(test, &why);
+            false
+        }
+    }
+}
+
+/// `p2net info --gpu` lists adapters, or says which feature or driver is
+/// missing (checked inside `adapters`), without a panic.
+#[test]
+fn info_gpu_lists_adapters_or_says_what_is_missing() {
+    let _ = adapters();
+}
+
+/// The epochs' training losses of `metrics.csv`.
+fn losses(run: &Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect()
+}
+
+/// Every label file under `out/sequences/SEQ/predictions`, in order.
+fn labels(out: &Path, seq: &str) -> Vec<u32> {
+    let dir = out.join("sequences").join(seq).join("predictions");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "{}", dir.display());
+    files
+        .iter()
+        .flat_map(|f| {
+            std::fs::read(f)
+                .unwrap()
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+#[test]
+fn train_and_refine_on_gpu_match_the_cpu() {
+    let test = "gpu_cli::train_and_refine_on_gpu_match_the_cpu";
+    if !gpu_or_skip(test) {
+        return;
+    }
+    let seed = 1;
+    eprintln!("{test}: seed {seed}");
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, sc) = (tmp.path().join("data"), tmp.path().join("scores"));
+    run_ok(p2net().args([
+        "simulate",
+        "--out",
+        s(&d),
+        "--sequences",
+        "00,08",
+        "--frames",
+        "6",
+        "--beams",
+        "16",
+        "--azimuth-steps",
+        "512",
+        "--seed",
+        "1",
+    ]));
+    write_noisy_scores(&d, &sc, &["00", "08"], seed);
+    // The pool heads (train's default `auto`) train on the CPU only.
+    for head in ["direct", "residual"] {
+        let mut runs = Vec::new();
+        for device in ["cpu", "gpu"] {
+            let run = tmp.path().join(format!("run-{head}-{device}"));
+            run_ok(p2net().args([
+                "train",
+                "--dataset",
+                s(&d),
+                "--scores",
+                s(&sc),
+                "--train",
+                "00",
+                "--val",
+                "08",
+                "--out",
+                s(&run),
+                "--epochs",
+                "1",
+                "--points",
+                "2048",
+                "--seed",
+                "1",
+                "--head",
+                head,
+                "--device",
+                device,
+            ]));
+            runs.push(run);
+        }
+        let (cpu, gpu) = (losses(&runs[0]), losses(&runs[1]));
+        eprintln!("{test}: --head {head}: loss cpu {cpu:?}, gpu {gpu:?}");
+        assert_eq!(cpu.len(), 1);
+        assert_eq!(gpu.len(), 1);
+        let rel = (cpu[0] - gpu[0]).abs() / cpu[0].abs();
+        assert!(rel <= 1e-3, "--head {head}: {cpu:?} vs {gpu:?} ({rel:e})");
+    }
+    // refine with the CPU-trained direct run: fp32 on the host against
+    // the network on the GPU.
+    let run = tmp.path().join("run-direct-cpu");
+    let mut outs = Vec::new();
+    for device in ["cpu", "gpu"] {
+        let out = tmp.path().join(format!("refined-{device}"));
+        let (_, stderr) = run_ok(p2net().args([
+            "refine",
+            "--dataset",
+            s(&d),
+            "--scores",
+            s(&sc),
+            "--model",
+            s(&run),
+            "--sequences",
+            "08",
+            "--precision",
+            "fp32",
+            "--device",
+            device,
+            "--out",
+            s(&out),
+        ]));
+        eprintln!("{test}: refine --device {device}: {}", stderr.trim());
+        outs.push(labels(&out, "08"));
+    }
+    let (cpu, gpu) = (&outs[0], &outs[1]);
+    assert_eq!(cpu.len(), gpu.len());
+    let equal = cpu.iter().zip(gpu).filter(|(a, b)| a == b).count();
+    eprintln!(
+        "{test}: refine labels equal on {equal} of {} points",
+        cpu.len()
+    );
+    assert!(
+        equal as f64 >= 0.999 * cpu.len() as f64,
+        "{equal} of {} labels equal",
+        cpu.len()
+    );
+}
+
+/// Without a device, `refine --device` still fails cleanly; with one, a
+/// reduced precision there is refused with the reason.
+#[test]
+fn refine_on_a_device_refuses_reduced_precision() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("data");
+    run_ok(p2net().args([
+        "simulate",
+        "--out",
+        s(&d),
+        "--sequences",
+        "00,08",
+        "--frames",
+        "3",
+        "--beams",
+        "8",
+        "--azimuth-steps",
+        "256",
+        "--seed",
+        "2",
+    ]));
+    let sc = tmp.path().join("scores");
+    write_noisy_scores(&d, &sc, &["00", "08"], 2);
+    let run = tmp.path().join("run");
+    run_ok(p2net().args([
+        "train",
+        "--dataset",
+        s(&d),
+        "--scores",
+        s(&sc),
+        "--train",
+        "00",
+        "--out",
+        s(&run),
+        "--epochs",
+        "1",
+        "--points",
+        "512",
+        "--head",
+        "direct",
+    ]));
+    let err = support::run_err(p2net().args([
+        "refine",
+        "--dataset",
+        s(&d),
+        "--scores",
+        s(&sc),
+        "--model",
+        s(&run),
+        "--sequences",
+        "00",
+        "--precision",
+        "bf16",
+        "--device",
+        "gpu",
+        "--out",
+        s(&tmp.path().join("x")),
+    ]));
+    assert!(
+        err.contains("--features p2net-models/gpu")
+            || err.contains("mesa-vulkan-drivers")
+            || (err.contains("bf16") && err.contains("fp32")),
+        "{err}"
+    );
+}
