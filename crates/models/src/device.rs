@@ -82,11 +82,12 @@ fn wgpu_adapter_names() -> Result<Vec<String>> {
     wgpu_device().map(|_| Vec::new())
 }
 
-/// A device as the user reads it: its own name where it reports one.
+/// A device as the user reads it: its own name where it reports one
+/// (`llvmpipe (LLVM 15.0.6, 256 bits)` for lavapipe), else burn's.
 fn device_label(device: &Device) -> String {
     #[cfg(feature = "gpu")]
     if let Some(id) = device.identity() {
-        return format!("{device:?}: {}", id.name);
+        return id.name;
     }
     format!("{device:?}")
 }
