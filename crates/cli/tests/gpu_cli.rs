@@ -8,7 +8,7 @@
 
 mod support;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use support::{p2net, run_ok, s, write_noisy_scores};
 
@@ -86,6 +86,56 @@ fn labels(out: &Path, seq: &str) -> Vec<u32> {
         .collect()
 }
 
+/// `p2net simulate` of `seqs` (16-beam, 512-step frames: tiny), then the
+/// noisy segmenter's scores beside it: (dataset, scores).
+fn tiny_dataset(root: &Path, seqs: &[&str], frames: &str, seed: u64) -> (PathBuf, PathBuf) {
+    let (d, sc) = (root.join("data"), root.join("scores"));
+    run_ok(p2net().args([
+        "simulate",
+        "--out",
+        s(&d),
+        "--sequences",
+        &seqs.join(","),
+        "--frames",
+        frames,
+        "--beams",
+        "16",
+        "--azimuth-steps",
+        "512",
+        "--seed",
+        &seed.to_string(),
+    ]));
+    write_noisy_scores(&d, &sc, seqs, seed);
+    (d, sc)
+}
+
+/// One epoch of `p2net train` on sequence 00 (validation 08).
+fn train_one_epoch(d: &Path, sc: &Path, run: &Path, points: &str, head: &str, device: &str) {
+    run_ok(p2net().args([
+        "train",
+        "--dataset",
+        s(d),
+        "--scores",
+        s(sc),
+        "--train",
+        "00",
+        "--val",
+        "08",
+        "--out",
+        s(run),
+        "--epochs",
+        "1",
+        "--points",
+        points,
+        "--seed",
+        "1",
+        "--head",
+        head,
+        "--device",
+        device,
+    ]));
+}
+
 #[test]
 fn train_and_refine_on_gpu_match_the_cpu() {
     let test = "gpu_cli::train_and_refine_on_gpu_match_the_cpu";
@@ -95,51 +145,13 @@ fn train_and_refine_on_gpu_match_the_cpu() {
     let seed = 1;
     eprintln!("{test}: seed {seed}");
     let tmp = tempfile::tempdir().unwrap();
-    let (d, sc) = (tmp.path().join("data"), tmp.path().join("scores"));
-    run_ok(p2net().args([
-        "simulate",
-        "--out",
-        s(&d),
-        "--sequences",
-        "00,08",
-        "--frames",
-        "6",
-        "--beams",
-        "16",
-        "--azimuth-steps",
-        "512",
-        "--seed",
-        "1",
-    ]));
-    write_noisy_scores(&d, &sc, &["00", "08"], seed);
+    let (d, sc) = tiny_dataset(tmp.path(), &["00", "08"], "6", seed);
     // The pool heads (train's default `auto`) train on the CPU only.
     for head in ["direct", "residual"] {
         let mut runs = Vec::new();
         for device in ["cpu", "gpu"] {
             let run = tmp.path().join(format!("run-{head}-{device}"));
-            run_ok(p2net().args([
-                "train",
-                "--dataset",
-                s(&d),
-                "--scores",
-                s(&sc),
-                "--train",
-                "00",
-                "--val",
-                "08",
-                "--out",
-                s(&run),
-                "--epochs",
-                "1",
-                "--points",
-                "2048",
-                "--seed",
-                "1",
-                "--head",
-                head,
-                "--device",
-                device,
-            ]));
+            train_one_epoch(&d, &sc, &run, "2048", head, device);
             runs.push(run);
         }
         let (cpu, gpu) = (losses(&runs[0]), losses(&runs[1]));
@@ -194,42 +206,9 @@ fn train_and_refine_on_gpu_match_the_cpu() {
 #[test]
 fn refine_on_a_device_refuses_reduced_precision() {
     let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().join("data");
-    run_ok(p2net().args([
-        "simulate",
-        "--out",
-        s(&d),
-        "--sequences",
-        "00,08",
-        "--frames",
-        "3",
-        "--beams",
-        "8",
-        "--azimuth-steps",
-        "256",
-        "--seed",
-        "2",
-    ]));
-    let sc = tmp.path().join("scores");
-    write_noisy_scores(&d, &sc, &["00", "08"], 2);
+    let (d, sc) = tiny_dataset(tmp.path(), &["00", "08"], "3", 2);
     let run = tmp.path().join("run");
-    run_ok(p2net().args([
-        "train",
-        "--dataset",
-        s(&d),
-        "--scores",
-        s(&sc),
-        "--train",
-        "00",
-        "--out",
-        s(&run),
-        "--epochs",
-        "1",
-        "--points",
-        "512",
-        "--head",
-        "direct",
-    ]));
+    train_one_epoch(&d, &sc, &run, "512", "direct", "cpu");
     let err = support::run_err(p2net().args([
         "refine",
         "--dataset",

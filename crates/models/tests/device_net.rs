@@ -6,39 +6,19 @@
 
 use std::sync::Arc;
 
-use p2net_models::{
-    DeviceNet, FoldedLayer, FoldedNet, InferenceNet, OffloadedNet, ScoreHead, wgpu_adapters,
-};
+use p2net_models::{DeviceNet, FoldedNet, InferenceNet, OffloadedNet, ScoreHead, wgpu_adapters};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const SEED: u64 = 24;
+mod support;
+use support::{argmax, random_folded_net as net};
 
-fn net(widths: &[usize], rng: &mut ChaCha8Rng) -> FoldedNet {
-    let layers = widths
-        .windows(2)
-        .map(|w| {
-            let (d_in, d_out) = (w[0], w[1]);
-            let s = (2.0 / d_in as f32).sqrt();
-            FoldedLayer {
-                d_in,
-                d_out,
-                weight: (0..d_in * d_out).map(|_| rng.random_range(-s..s)).collect(),
-                bias: (0..d_out).map(|_| rng.random_range(-0.1..0.1)).collect(),
-            }
-        })
-        .collect();
-    FoldedNet::new(layers)
-}
+const SEED: u64 = 24;
 
 /// Feature rows whose score groups are probabilities (the pool head takes
 /// their logs).
 fn features(n: usize, cols: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
     (0..n * cols).map(|_| rng.random_range(0.01..1.0)).collect()
-}
-
-fn argmax(row: &[f32]) -> usize {
-    (0..row.len()).fold(0, |b, i| if row[i] > row[b] { i } else { b })
 }
 
 /// `device`'s probabilities against the host's: within `tol` each, and the

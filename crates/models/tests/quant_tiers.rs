@@ -9,28 +9,16 @@
 //! within a tolerance in `quant.rs`, not here.
 
 use p2net_cpu::{CpuTier, tier_or_skip};
-use p2net_models::{ActivationRanges, FoldedLayer, FoldedNet, Kernel, QuantNet, Reduced};
+use p2net_models::{ActivationRanges, FoldedNet, Kernel, QuantNet, Reduced};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// A random folded network of the given widths (He-like weights, small
-/// biases).
+mod support;
+use support::{argmax, random_folded_net};
+
+/// A random folded network of the given widths, drawn from `seed`.
 fn net(widths: &[usize], seed: u64) -> FoldedNet {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let layers = widths
-        .windows(2)
-        .map(|w| {
-            let (d_in, d_out) = (w[0], w[1]);
-            let s = (2.0 / d_in as f32).sqrt();
-            FoldedLayer {
-                d_in,
-                d_out,
-                weight: (0..d_in * d_out).map(|_| rng.random_range(-s..s)).collect(),
-                bias: (0..d_out).map(|_| rng.random_range(-0.1..0.1)).collect(),
-            }
-        })
-        .collect();
-    FoldedNet::new(layers)
+    random_folded_net(widths, &mut ChaCha8Rng::seed_from_u64(seed))
 }
 
 fn features(n: usize, cols: usize, seed: u64) -> Vec<f32> {
@@ -42,10 +30,6 @@ fn features(n: usize, cols: usize, seed: u64) -> Vec<f32> {
             _ => rng.random_range(-2.0..2.0),
         })
         .collect()
-}
-
-fn argmax(row: &[f32]) -> usize {
-    (0..row.len()).fold(0, |b, i| if row[i] > row[b] { i } else { b })
 }
 
 /// The kernels of every tier up to `amx` except AMX itself (its bf16 first
