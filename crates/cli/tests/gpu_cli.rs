@@ -136,6 +136,37 @@ fn train_one_epoch(d: &Path, sc: &Path, run: &Path, points: &str, head: &str, de
     ]));
 }
 
+/// `p2net refine` of sequence `seq` with `run` at `precision` on `device`,
+/// into `out`.
+fn refine(
+    data: (&Path, &Path),
+    run: &Path,
+    seq: &str,
+    precision: &str,
+    device: &str,
+    out: &Path,
+) -> std::process::Command {
+    let mut cmd = p2net();
+    cmd.args([
+        "refine",
+        "--dataset",
+        s(data.0),
+        "--scores",
+        s(data.1),
+        "--model",
+        s(run),
+        "--sequences",
+        seq,
+        "--precision",
+        precision,
+        "--device",
+        device,
+        "--out",
+        s(out),
+    ]);
+    cmd
+}
+
 #[test]
 fn train_and_refine_on_gpu_match_the_cpu() {
     let test = "gpu_cli::train_and_refine_on_gpu_match_the_cpu";
@@ -167,23 +198,7 @@ fn train_and_refine_on_gpu_match_the_cpu() {
     let mut outs = Vec::new();
     for device in ["cpu", "gpu"] {
         let out = tmp.path().join(format!("refined-{device}"));
-        let (_, stderr) = run_ok(p2net().args([
-            "refine",
-            "--dataset",
-            s(&d),
-            "--scores",
-            s(&sc),
-            "--model",
-            s(&run),
-            "--sequences",
-            "08",
-            "--precision",
-            "fp32",
-            "--device",
-            device,
-            "--out",
-            s(&out),
-        ]));
+        let (_, stderr) = run_ok(&mut refine((&d, &sc), &run, "08", "fp32", device, &out));
         eprintln!("{test}: refine --device {device}: {}", stderr.trim());
         outs.push(labels(&out, "08"));
     }
@@ -209,23 +224,8 @@ fn refine_on_a_device_refuses_reduced_precision() {
     let (d, sc) = tiny_dataset(tmp.path(), &["00", "08"], "3", 2);
     let run = tmp.path().join("run");
     train_one_epoch(&d, &sc, &run, "512", "direct", "cpu");
-    let err = support::run_err(p2net().args([
-        "refine",
-        "--dataset",
-        s(&d),
-        "--scores",
-        s(&sc),
-        "--model",
-        s(&run),
-        "--sequences",
-        "00",
-        "--precision",
-        "bf16",
-        "--device",
-        "gpu",
-        "--out",
-        s(&tmp.path().join("x")),
-    ]));
+    let out = tmp.path().join("x");
+    let err = support::run_err(&mut refine((&d, &sc), &run, "00", "bf16", "gpu", &out));
     assert!(
         err.contains("--features p2net-models/gpu")
             || err.contains("mesa-vulkan-drivers")

@@ -222,13 +222,7 @@ impl FoldedNet {
             )));
         }
         let mut out = vec![0.0f32; n * q];
-        if self.head.in_place() {
-            out.copy_from_slice(net);
-            self.head
-                .logits_in_place(&mut out, q, features, cols, |r| r);
-        } else {
-            self.head.logits(net, &mut out, q, features, cols, |r| r);
-        }
+        self.head.logits(net, &mut out, q, features, cols, |r| r);
         p2net_kitti::softmax_rows(&mut out, q);
         Ok(out)
     }

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
-use crate::{FoldedNet, ModelError, OffloadedNet, Result};
+use crate::{FoldedLayer, FoldedNet, ModelError, OffloadedNet, Result};
 
 /// The device named on the command line: `cpu` (burn flex, AVX-512 matmul
 /// kernels), `cuda` (GPU 0; only when built with the `cuda` feature) or
@@ -98,7 +98,7 @@ fn device_label(device: &Device) -> String {
 /// head and the softmax stay on the host ([`OffloadedNet`]).
 #[derive(Debug)]
 pub struct DeviceNet {
-    layers: Vec<(Vec<f32>, Vec<f32>, usize, usize)>,
+    layers: Vec<FoldedLayer>,
     device: Device,
     label: String,
 }
@@ -118,13 +118,8 @@ impl DeviceNet {
             wgpu_adapters()?;
         }
         let label = format!("{device_name}: {}", device_label(&device));
-        let layers = net
-            .layers()
-            .iter()
-            .map(|l| (l.weight.clone(), l.bias.clone(), l.d_in, l.d_out))
-            .collect();
         Ok(DeviceNet {
-            layers,
+            layers: net.layers().to_vec(),
             device,
             label,
         })
@@ -133,21 +128,24 @@ impl DeviceNet {
 
 impl OffloadedNet for DeviceNet {
     fn forward(&self, features: &[f32], n: usize, cols: usize) -> Result<Vec<f32>> {
-        let d_in = self.layers.first().map_or(0, |l| l.2);
+        let d_in = self.layers.first().map_or(0, |l| l.d_in);
         if cols != d_in || features.len() != n * cols {
             return Err(ModelError::Input(format!(
                 "feature matrix of {} floats as {n} x {cols}; the network takes {d_in} columns",
                 features.len()
             )));
         }
-        let width = self.layers.last().map_or(0, |l| l.3);
+        let width = self.layers.last().map_or(0, |l| l.d_out);
         let weights: Vec<(Tensor<2>, Tensor<2>)> = self
             .layers
             .iter()
-            .map(|(w, b, d_in, d_out)| {
+            .map(|l| {
                 (
-                    Tensor::from_data(TensorData::new(w.clone(), [*d_in, *d_out]), &self.device),
-                    Tensor::from_data(TensorData::new(b.clone(), [1, *d_out]), &self.device),
+                    Tensor::from_data(
+                        TensorData::new(l.weight.clone(), [l.d_in, l.d_out]),
+                        &self.device,
+                    ),
+                    Tensor::from_data(TensorData::new(l.bias.clone(), [1, l.d_out]), &self.device),
                 )
             })
             .collect();
