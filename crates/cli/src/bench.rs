@@ -52,7 +52,7 @@ pub struct Args {
     /// directory); may be given more than once
     #[arg(long, value_name = "RUN")]
     pub segmenter: Vec<PathBuf>,
-    /// The base segmenters' device: cpu (burn flex), cuda (a build with --features cuda) or gpu (burn wgpu: a build with --features gpu); P²Net runs on the CPU
+    /// The base segmenters' device: cpu (burn flex), cuda (a build with --features cuda) or gpu (burn wgpu: a build with --features gpu); with --model and a device other than cpu, also P²Net's fp32 network there (stage p2net_gpu, as `refine --device`)
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// With --model: the fast setting timed beside the fp32 reference
@@ -88,11 +88,22 @@ fn extra_stages() -> Vec<Box<dyn Stage>> {
     Vec::new()
 }
 
+/// Where the P²Net stages of one run record what they see: the reference
+/// and the fast stage in `seen`, the stage on `--device` in `on_device`,
+/// with that network's description once loaded.
+#[derive(Default)]
+struct Seen {
+    seen: Rc<RefCell<Agreement>>,
+    on_device: Rc<RefCell<Agreement>>,
+    device_precision: Option<String>,
+}
+
 fn network_stages(
     args: &Args,
     config: &LabelConfig,
-    seen: &Rc<RefCell<Agreement>>,
+    record: &mut Seen,
 ) -> Result<Vec<Box<dyn Stage>>> {
+    let seen = &record.seen;
     let mut stages = extra_stages();
     for run in &args.segmenter {
         let device = p2net_models::device_from_name(&args.device)?;
@@ -137,6 +148,19 @@ fn network_stages(
                 eprintln!("note: {note}");
             }
             stages.push(Box::new(P2netStage::fast(fast, config, seen.clone())));
+        }
+        if !matches!(args.device.as_str(), "cpu" | "flex") {
+            let (_, net) = load(&InferenceOptions::default())?;
+            let offloaded = p2net_models::DeviceNet::new(net.fp32(), &args.device)
+                .with_context(|| format!("--device {}", args.device))?;
+            let net = net.with_offload(std::sync::Arc::new(offloaded))?;
+            record.device_precision = Some(net.precision_name());
+            stages.push(Box::new(P2netStage::offloaded(
+                net,
+                config,
+                seen.clone(),
+                record.on_device.clone(),
+            )));
         }
     }
     Ok(stages)
@@ -197,8 +221,8 @@ pub fn run(args: Args) -> Result<()> {
         .min(seq.frames.len());
     anyhow::ensure!(count > 0, "sequence {}: no frames to time", seq.id);
     let bar = progress(count as u64, "bench");
-    let seen = Rc::new(RefCell::new(Agreement::default()));
-    let mut extra = network_stages(&args, &config, &seen)?;
+    let mut record = Seen::default();
+    let mut extra = network_stages(&args, &config, &mut record)?;
     let layout = layout(&args)?;
     let opts = BenchOptions {
         q,
@@ -210,7 +234,10 @@ pub fn run(args: Args) -> Result<()> {
     })?;
     bar.finish_and_clear();
     drop(extra);
-    let fast = fast_report(&args, &config, &seen.borrow())?;
+    let fast = fast_report(&args, &config, &record.seen.borrow())?;
+    let on_device = record
+        .device_precision
+        .map(|p| record.on_device.borrow().report_as(p, None));
     let m = machine();
     let scores_desc = match &args.scores {
         Some(p) => p.display().to_string(),
@@ -225,11 +252,20 @@ pub fn run(args: Args) -> Result<()> {
                 &seq.id,
                 &layout,
                 &scores_desc,
-                fast.as_ref()
+                fast.as_ref(),
+                on_device.as_ref(),
             ))?
         );
     } else {
-        print_table(&report, &m, &seq.id, &layout, &scores_desc, fast.as_ref());
+        print_table(
+            &report,
+            &m,
+            &seq.id,
+            &layout,
+            &scores_desc,
+            fast.as_ref(),
+            on_device.as_ref(),
+        );
     }
     Ok(())
 }
@@ -257,6 +293,7 @@ fn to_json(
     layout: &FeatureLayout,
     scores: &str,
     fast: Option<&FastReport>,
+    on_device: Option<&FastReport>,
 ) -> serde_json::Value {
     let mut stages: serde_json::Map<String, serde_json::Value> = r
         .stages
@@ -272,11 +309,11 @@ fn to_json(
     if let Some(t) = fp32_total {
         stages.insert("refine_total_fp32".into(), serde_json::json!(t));
     }
+    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+        _ => None,
+    };
     let fast = fast.map(|f| {
-        let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
-            _ => None,
-        };
         serde_json::json!({
             "precision": f.precision,
             "skip_rule": f.skip,
@@ -291,6 +328,17 @@ fn to_json(
             "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again at higher precision; parts_ms: with a skip rule p2net_fast decides the skipped points first, then searches the spatial and further neighbours and builds the features of the others only (refine_total: align + the previous-frame part of nn + p2net_fast); speedups: fp32 time / fast time, same run",
         })
     });
+    let on_device = on_device.map(|d| {
+        let total = refine_total(r, "p2net_gpu", false);
+        serde_json::json!({
+            "precision": d.precision,
+            "agreement": d.agreement,
+            "refine_total": total,
+            "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_gpu")),
+            "refine_total_speedup": ratio(fp32_total, total),
+            "note": "p2net_gpu: the fp32 network's layers on --device (features, head and softmax on the host), as `refine --device`; agreement: fraction of points whose label equals the CPU fp32 label; speedups: CPU fp32 time / device time, same run",
+        })
+    });
     serde_json::json!({
         "sequence": seq,
         "frames": r.frames,
@@ -301,6 +349,7 @@ fn to_json(
         "scores": scores,
         "stages_ms": stages,
         "fast": fast,
+        "device": on_device,
         "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
         "cpu_ms": r.cpu_ms.map(|c| serde_json::json!({
             "load": c[0], "align_nn": c[1], "features": c[2],
@@ -325,6 +374,7 @@ fn print_table(
     layout: &FeatureLayout,
     scores: &str,
     fast: Option<&FastReport>,
+    on_device: Option<&FastReport>,
 ) {
     println!(
         "sequence {seq}: {} frames, {:.0} points per frame on average, K = {}{}",
@@ -378,6 +428,19 @@ fn print_table(
                 median_variants(r)
             );
         }
+    }
+    if let (Some(t), Some(d)) = (refine_total(r, "p2net_gpu", false), on_device) {
+        let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
+        println!(
+            "{:<10} {t:>12.2}  (the same with p2net_gpu: {}; {:.2}x the CPU's fp32 speed in this run)",
+            "refine",
+            d.precision,
+            fp32 / t
+        );
+        println!(
+            "p2net_gpu: labels equal to the CPU fp32 ones on {:.3} % of points",
+            100.0 * d.agreement
+        );
     }
     println!(
         "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",
@@ -439,6 +502,7 @@ mod tests {
             "00",
             &FeatureLayout::paper(2),
             "uniform",
+            None,
             None,
         );
         for k in ["load", "align", "nn", "features", "total"] {

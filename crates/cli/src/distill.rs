@@ -32,11 +32,8 @@ pub const TEACHER_SCORES: &str = "teacher-scores";
 
 pub fn run(args: Args) -> Result<()> {
     let t = &args.train;
-    anyhow::ensure!(
-        t.device == "cpu",
-        "p2net distill trains on the CPU (--device cpu): the soft-target loss is in the \
-         CPU training step only"
-    );
+    // A device this build or machine lacks, before the teacher's work.
+    p2net_models::device_from_name(&t.device)?;
     let config = t.config.load()?;
     let ds = Dataset::open(&t.dataset).context("--dataset")?;
     let scores = Dataset::open(&t.scores).context("--scores")?;

@@ -1,6 +1,6 @@
 //! `--device gpu` (burn's wgpu backend) against `--device cpu` through the
-//! binary: `p2net info --gpu`, one epoch of `train` (the losses within
-//! 1e-3, relative) and `refine` (labels equal on >= 99.9 % of points) on a
+//! binary: `p2net info --gpu`, one epoch of `train` with every head and
+//! of `distill` (the losses within 1e-3, relative) and `refine` (labels equal on >= 99.9 % of points) on a
 //! tiny simulated dataset. They run where the binary was built with
 //! `--features p2net-models/gpu` and wgpu finds an adapter (Mesa's
 //! lavapipe in CI: `scripts/test-gpu`); elsewhere they say skipped and
@@ -111,8 +111,23 @@ fn tiny_dataset(root: &Path, seqs: &[&str], frames: &str, seed: u64) -> (PathBuf
 
 /// One epoch of `p2net train` on sequence 00 (validation 08).
 fn train_one_epoch(d: &Path, sc: &Path, run: &Path, points: &str, head: &str, device: &str) {
-    run_ok(p2net().args([
-        "train",
+    run_ok(&mut one_epoch("train", d, sc, run, points, head, device));
+}
+
+/// One epoch of `p2net <command>` (`train` or `distill`) on sequence 00,
+/// validated on 08, with the given sample size, head and device.
+fn one_epoch(
+    command: &str,
+    d: &Path,
+    sc: &Path,
+    run: &Path,
+    points: &str,
+    head: &str,
+    device: &str,
+) -> std::process::Command {
+    let mut cmd = p2net();
+    cmd.args([
+        command,
         "--dataset",
         s(d),
         "--scores",
@@ -133,7 +148,18 @@ fn train_one_epoch(d: &Path, sc: &Path, run: &Path, points: &str, head: &str, de
         head,
         "--device",
         device,
-    ]));
+    ]);
+    cmd
+}
+
+/// The one epoch's losses of two runs (CPU first) within 1e-3, relative.
+fn assert_same_loss(test: &str, what: &str, cpu_run: &Path, gpu_run: &Path) {
+    let (cpu, gpu) = (losses(cpu_run), losses(gpu_run));
+    eprintln!("{test}: {what}: loss cpu {cpu:?}, gpu {gpu:?}");
+    assert_eq!(cpu.len(), 1);
+    assert_eq!(gpu.len(), 1);
+    let rel = (cpu[0] - gpu[0]).abs() / cpu[0].abs();
+    assert!(rel <= 1e-3, "{what}: {cpu:?} vs {gpu:?} ({rel:e})");
 }
 
 /// `p2net refine` of sequence `seq` with `run` at `precision` on `device`,
@@ -177,21 +203,26 @@ fn train_and_refine_on_gpu_match_the_cpu() {
     eprintln!("{test}: seed {seed}");
     let tmp = tempfile::tempdir().unwrap();
     let (d, sc) = tiny_dataset(tmp.path(), &["00", "08"], "6", seed);
-    // The pool heads (train's default `auto`) train on the CPU only.
-    for head in ["direct", "residual"] {
+    // Every head: the pool-residual one is train's default with validation.
+    for head in ["direct", "residual", "pool-residual"] {
         let mut runs = Vec::new();
         for device in ["cpu", "gpu"] {
             let run = tmp.path().join(format!("run-{head}-{device}"));
             train_one_epoch(&d, &sc, &run, "2048", head, device);
             runs.push(run);
         }
-        let (cpu, gpu) = (losses(&runs[0]), losses(&runs[1]));
-        eprintln!("{test}: --head {head}: loss cpu {cpu:?}, gpu {gpu:?}");
-        assert_eq!(cpu.len(), 1);
-        assert_eq!(gpu.len(), 1);
-        let rel = (cpu[0] - gpu[0]).abs() / cpu[0].abs();
-        assert!(rel <= 1e-3, "--head {head}: {cpu:?} vs {gpu:?} ({rel:e})");
+        assert_same_loss(test, &format!("--head {head}"), &runs[0], &runs[1]);
     }
+    // distill: the loss with a teacher's soft targets (the direct run).
+    let teacher = tmp.path().join("run-direct-cpu");
+    let mut runs = Vec::new();
+    for device in ["cpu", "gpu"] {
+        let run = tmp.path().join(format!("student-{device}"));
+        let mut cmd = one_epoch("distill", &d, &sc, &run, "2048", "pool-residual", device);
+        run_ok(cmd.args(["--teacher", s(&teacher)]));
+        runs.push(run);
+    }
+    assert_same_loss(test, "distill", &runs[0], &runs[1]);
     // refine with the CPU-trained direct run: fp32 on the host against
     // the network on the GPU.
     let run = tmp.path().join("run-direct-cpu");
@@ -214,6 +245,30 @@ fn train_and_refine_on_gpu_match_the_cpu() {
         "{equal} of {} labels equal",
         cpu.len()
     );
+    // bench times the network on the device beside the CPU's fp32 one,
+    // with the same labels.
+    let (stdout, _) = run_ok(&mut bench((&d, &sc), &run, "gpu"));
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    eprintln!("{test}: bench --device gpu: {}", v["device"]);
+    assert!(v["stages_ms"]["p2net_gpu"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(
+        v["device"]["precision"]
+            .as_str()
+            .unwrap()
+            .starts_with("fp32 (gpu"),
+        "{v}"
+    );
+    assert!(v["device"]["agreement"].as_f64().unwrap() >= 0.999, "{v}");
+    assert!(v["device"]["refine_total"].as_f64().unwrap() > 0.0, "{v}");
+}
+
+/// `p2net bench` of sequence 08 with `run` on `device`, as JSON.
+fn bench(data: (&Path, &Path), run: &Path, device: &str) -> std::process::Command {
+    let mut cmd = p2net();
+    cmd.args(["bench", "--dataset", s(data.0), "--scores", s(data.1)])
+        .args(["--sequence", "08", "--frames", "3", "--model", s(run)])
+        .args(["--device", device, "--json"]);
+    cmd
 }
 
 /// Without a device, `refine --device` still fails cleanly; with one, a
@@ -232,4 +287,13 @@ fn refine_on_a_device_refuses_reduced_precision() {
             || (err.contains("bf16") && err.contains("fp32")),
         "{err}"
     );
+    // bench --device too: a device it cannot open is an error naming why
+    // (with one, the GPU test above runs it).
+    if adapters().is_err() {
+        let err = support::run_err(&mut bench((&d, &sc), &run, "gpu"));
+        assert!(
+            err.contains("--features p2net-models/gpu") || err.contains("mesa-vulkan-drivers"),
+            "{err}"
+        );
+    }
 }

@@ -86,7 +86,7 @@ impl Head {
     /// the smaller).
     pub const CORRECTION_WEIGHTS: [f32; 3] = [0.0, 0.5, 1.0];
 
-    /// Whether the head pools score groups (trains on the CPU only).
+    /// Whether the head pools score groups.
     pub fn pools(self) -> bool {
         matches!(self, Head::Pool | Head::PoolResidual)
     }

@@ -37,10 +37,12 @@ fn cuda_device() -> Result<Device> {
 }
 
 /// burn's wgpu device: the best adapter (a real GPU before lavapipe);
-/// `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` picks the software one. Lazy: the adapter
-/// is opened on first use.
+/// `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` picks the software one. The adapters
+/// are listed first: opening a wgpu device without one would panic inside
+/// burn, on first use (an error naming the driver instead).
 #[cfg(feature = "gpu")]
 fn wgpu_device() -> Result<Device> {
+    wgpu_adapters()?;
     Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
 }
 
@@ -112,11 +114,6 @@ impl DeviceNet {
     /// `wgpu`, `cuda`, `cpu`: see [`device_from_name`]).
     pub fn new(net: &FoldedNet, device_name: &str) -> Result<DeviceNet> {
         let device = device_from_name(device_name)?;
-        // Opening a wgpu device without an adapter would panic inside
-        // burn: the adapters are listed first (an error when none).
-        if device != Device::flex() {
-            wgpu_adapters()?;
-        }
         let label = format!("{device_name}: {}", device_label(&device));
         Ok(DeviceNet {
             layers: net.layers().to_vec(),

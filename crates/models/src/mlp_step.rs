@@ -478,8 +478,6 @@ pub(crate) fn step(
 mod tests {
     use super::*;
     use crate::{Head, NetConfig};
-    use burn::nn::loss::CrossEntropyLossConfig;
-    use burn::tensor::Int;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -623,26 +621,9 @@ mod tests {
         assert_eq!(again.beta, ours.beta);
 
         let x = Tensor::<2>::from_data(TensorData::new(batch.features.clone(), [n, cols]), &ad);
-        let y = Tensor::<1, Int>::from_data(
-            TensorData::new(
-                batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
-                [n],
-            ),
-            &ad,
-        );
         let reference = random_last(P2Net::new(&config, &ad, 3).unwrap());
-        // The log scores of a feature column group, as a constant tensor.
-        let log_scores = |column: usize| {
-            let mut p = vec![0.0f32; n * 5];
-            crate::ScoreHead::Residual { column }.logits_in_place(
-                &mut p,
-                5,
-                &batch.features,
-                cols,
-                |r| r,
-            );
-            Tensor::<2>::from_data(TensorData::new(p, [n, 5]), &ad)
-        };
+        // The forward pass through burn's own BatchNorm (training mode),
+        // the head and the loss as every other device trains them.
         let mut h = x;
         let last = reference.layers.len() - 1;
         for (i, layer) in reference.layers.iter().enumerate() {
@@ -651,60 +632,7 @@ mod tests {
                 h = burn::tensor::activation::relu(reference.norms[i].forward(h));
             }
         }
-        h = match &batch.head {
-            crate::ScoreHead::Direct => h,
-            crate::ScoreHead::Residual { column } => h.add(log_scores(*column)),
-            crate::ScoreHead::Pool {
-                columns,
-                own,
-                correction,
-                ..
-            } => {
-                let mut logits = log_scores(columns[*own]);
-                for (j, &c) in columns.iter().enumerate() {
-                    let weight = h.clone().slice([0..n, j..j + 1]).repeat_dim(1, 5);
-                    logits = logits.add(weight.mul(log_scores(c)));
-                }
-                if *correction {
-                    let g = columns.len();
-                    logits = logits.add(h.clone().slice([0..n, g..g + 5]));
-                }
-                logits
-            }
-        };
-        let hard = CrossEntropyLossConfig::new()
-            .with_pad_tokens(Some(vec![0]))
-            .with_weights(class_weights.clone())
-            .init(&ad)
-            .forward(h.clone(), y);
-        let loss = match &batch.soft {
-            None => hard,
-            Some(st) => {
-                // sum_i w_i (-sum_c t_ic ln p_ic) / sum_i w_i over the
-                // labelled rows, mixed with the hard loss.
-                let w: Vec<f32> = batch
-                    .labels
-                    .iter()
-                    .map(|&l| match (l, &class_weights) {
-                        (0, _) => 0.0,
-                        (l, Some(cw)) => cw[l as usize],
-                        (_, None) => 1.0,
-                    })
-                    .collect();
-                let total: f32 = w.iter().sum();
-                let w = Tensor::<2>::from_data(TensorData::new(w, [n, 1]), &ad);
-                let t = Tensor::<2>::from_data(TensorData::new(st.probs.clone(), [n, 5]), &ad);
-                let soft_loss = burn::tensor::activation::log_softmax(h, 1)
-                    .mul(t)
-                    .sum_dim(1)
-                    .mul(w)
-                    .sum()
-                    .neg()
-                    .div_scalar(total);
-                hard.mul_scalar(1.0 - st.weight)
-                    .add(soft_loss.mul_scalar(st.weight))
-            }
-        };
+        let loss = crate::train::loss_of_outputs(h, &batch, &ad);
         let loss_value = loss.clone().into_scalar::<f32>() as f64;
         let grads = GradientsParams::from_grads(loss.backward(), &reference);
         assert!(

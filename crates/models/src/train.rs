@@ -43,42 +43,11 @@ impl Trainable for P2Net {
         if device.clone().inner() == Device::flex() {
             return crate::mlp_step::step(self, &batch, optim, lr, device);
         }
-        let n = batch.n;
-        // (A pool head trains on the CPU only: `train` refuses it here.)
-        let log_scores = match &batch.head {
-            ScoreHead::Residual { .. } => {
-                let q = self
-                    .layers
-                    .last()
-                    .expect("a last layer")
-                    .weight
-                    .val()
-                    .dims()[1];
-                let mut p = vec![0.0f32; n * q];
-                batch
-                    .head
-                    .logits_in_place(&mut p, q, &batch.features, batch.cols, |r| r);
-                Some(Tensor::<2>::from_data(TensorData::new(p, [n, q]), device))
-            }
-            _ => None,
-        };
-        let x = Tensor::<2>::from_data(TensorData::new(batch.features, [n, batch.cols]), device);
-        let logits = match log_scores {
-            None => self.forward(x),
-            Some(p) => self.forward(x).add(p),
-        };
-        let y = Tensor::<1, Int>::from_data(
-            TensorData::new(
-                batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
-                [n],
-            ),
+        let x = Tensor::<2>::from_data(
+            TensorData::new(batch.features.clone(), [batch.n, batch.cols]),
             device,
         );
-        let loss = CrossEntropyLossConfig::new()
-            .with_pad_tokens(Some(vec![0]))
-            .with_weights(batch.class_weights.as_ref().map(|w| w.to_vec()))
-            .init(device)
-            .forward(logits, y);
+        let loss = loss_of_outputs(self.forward(x), &batch, device);
         autodiff_step(loss, |grads| {
             let g = GradientsParams::from_grads(grads, &self);
             optim.step(lr, self, g)
@@ -100,6 +69,95 @@ impl Trainable for P2Net {
     fn load_state(self, bytes: Vec<u8>) -> std::result::Result<P2Net, String> {
         rundir::module_load_state(self, bytes)
     }
+}
+
+/// The training loss of the network's outputs `out` (`[n, width]`) on
+/// `batch`, in burn tensors on `device` (any device, autodiff through it):
+/// the head's logits ([`ScoreHead`]: direct, residual on the own scores'
+/// logs, or a pool of the score groups' logs weighted by the outputs, plus
+/// a correction), cross-entropy over the labelled rows with the run's class
+/// weights, mixed with a teacher's soft targets. The CPU's hand-written step
+/// (`mlp_step`) takes the same loss by hand; its tests compare the
+/// gradients of the two.
+pub(crate) fn loss_of_outputs(out: Tensor<2>, batch: &TrainFrame, device: &Device) -> Tensor<1> {
+    let n = batch.n;
+    // The logs of a feature column group's scores, a constant `[n, q]`.
+    let log_scores = |column: usize, q: usize| {
+        let mut p = vec![0.0f32; n * q];
+        ScoreHead::Residual { column }.logits_in_place(
+            &mut p,
+            q,
+            &batch.features,
+            batch.cols,
+            |r| r,
+        );
+        Tensor::<2>::from_data(TensorData::new(p, [n, q]), device)
+    };
+    let logits = match &batch.head {
+        ScoreHead::Direct => out,
+        ScoreHead::Residual { column } => {
+            let q = out.dims()[1];
+            out.add(log_scores(*column, q))
+        }
+        ScoreHead::Pool {
+            columns,
+            own,
+            q,
+            correction,
+        } => {
+            let q = *q;
+            let mut logits = log_scores(columns[*own], q);
+            for (j, &c) in columns.iter().enumerate() {
+                let weight = out.clone().slice([0..n, j..j + 1]).repeat_dim(1, q);
+                logits = logits.add(weight.mul(log_scores(c, q)));
+            }
+            if *correction {
+                let g = columns.len();
+                logits = logits.add(out.slice([0..n, g..g + q]));
+            }
+            logits
+        }
+    };
+    let q = logits.dims()[1];
+    let labels = Tensor::<1, Int>::from_data(
+        TensorData::new(
+            batch.labels.iter().map(|&l| l as i64).collect::<Vec<_>>(),
+            [n],
+        ),
+        device,
+    );
+    let class_weights = batch.class_weights.as_ref().map(|w| w.to_vec());
+    let hard = CrossEntropyLossConfig::new()
+        .with_pad_tokens(Some(vec![0]))
+        .with_weights(class_weights.clone())
+        .init(device)
+        .forward(logits.clone(), labels);
+    let Some(soft) = &batch.soft else {
+        return hard;
+    };
+    // sum_i w_i (-sum_c t_ic ln p_ic) / sum_i w_i over the labelled rows
+    // (w_i: the row's class weight), mixed with the hard loss.
+    let w: Vec<f32> = batch
+        .labels
+        .iter()
+        .map(|&l| match (l, &class_weights) {
+            (0, _) => 0.0,
+            (l, Some(cw)) => cw[l as usize],
+            (_, None) => 1.0,
+        })
+        .collect();
+    let total: f32 = w.iter().sum();
+    let w = Tensor::<2>::from_data(TensorData::new(w, [n, 1]), device);
+    let t = Tensor::<2>::from_data(TensorData::new(soft.probs.clone(), [n, q]), device);
+    let soft_loss = burn::tensor::activation::log_softmax(logits, 1)
+        .mul(t)
+        .sum_dim(1)
+        .mul(w)
+        .sum()
+        .neg()
+        .div_scalar(total.max(f32::MIN_POSITIVE));
+    hard.mul_scalar(1.0 - soft.weight)
+        .add(soft_loss.mul_scalar(soft.weight))
 }
 
 /// A caller's source, its frames checked against the network and reduced
@@ -171,11 +229,6 @@ pub fn train(
 ) -> Result<TrainSummary> {
     config.net.validate()?;
     config.train.augment.validate()?;
-    if config.net.head.pools() && device.clone().inner() != Device::flex() {
-        return Err(ModelError::Device(
-            "the pool head trains on the CPU only (--device cpu); refine with it anywhere".into(),
-        ));
-    }
     let class_weights = match &config.train.class_weights {
         None => None,
         Some(w) if w.len() == config.net.q && w.iter().all(|v| v.is_finite() && *v > 0.0) => {

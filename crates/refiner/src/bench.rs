@@ -54,10 +54,15 @@ pub struct FastReport {
 impl Agreement {
     /// The fast network `net`'s report from what its stage saw.
     pub fn report(&self, net: &InferenceNet) -> FastReport {
+        self.report_as(net.precision_name(), net.skip_rule())
+    }
+
+    /// The same, for a network described as `precision` with `skip`.
+    pub fn report_as(&self, precision: String, skip: Option<SkipRule>) -> FastReport {
         let points = self.points.max(1) as f64;
         FastReport {
-            precision: net.precision_name(),
-            skip: net.skip_rule(),
+            precision,
+            skip,
             agreement: self.same as f64 / points,
             skipped_fraction: self.skipped as f64 / points,
             rechecked_fraction: self.rechecked as f64 / points,
@@ -73,13 +78,19 @@ impl Agreement {
 /// The P²Net network on the frame's features, then the labels (argmax over
 /// the scored classes): the reference (fp32, every point, stage `p2net`)
 /// or a fast setting (stage `p2net_fast`), both recording into one
-/// [`Agreement`]. The reference stage must come first.
+/// [`Agreement`], or the fp32 network on another device (stage
+/// `p2net_gpu`, into an [`Agreement`] of its own). The reference stage must
+/// come first.
 pub struct P2netStage {
     name: &'static str,
     net: InferenceNet,
     classes: Vec<usize>,
     reference: bool,
+    /// Where this stage counts its points (the reference: its labels).
     seen: Rc<RefCell<Agreement>>,
+    /// Where the reference stage's labels are (the same as `seen` but for
+    /// an offloaded stage, which counts on its own).
+    against: Rc<RefCell<Agreement>>,
     /// The fast stage's feature matrix, reused from frame to frame.
     features: Features,
 }
@@ -96,6 +107,7 @@ impl P2netStage {
             net,
             classes: config.scored_classes(),
             reference: true,
+            against: seen.clone(),
             seen,
             features: Features::empty(),
         }
@@ -110,6 +122,23 @@ impl P2netStage {
         P2netStage {
             reference: false,
             name: "p2net_fast",
+            ..P2netStage::reference(net, config, seen)
+        }
+    }
+
+    /// The fp32 network with its layers on another device
+    /// ([`InferenceNet::with_offload`]), named `p2net_gpu`: its labels
+    /// against the reference's (`against`), counted into its own `seen`.
+    pub fn offloaded(
+        net: InferenceNet,
+        config: &LabelConfig,
+        against: Rc<RefCell<Agreement>>,
+        seen: Rc<RefCell<Agreement>>,
+    ) -> P2netStage {
+        P2netStage {
+            reference: false,
+            name: "p2net_gpu",
+            against,
             ..P2netStage::reference(net, config, seen)
         }
     }
@@ -146,18 +175,18 @@ impl Stage for P2netStage {
             }
         };
         let labels = Scores::new(step.current.len(), q, r.probs).argmax_among(&self.classes);
-        let mut seen = self.seen.borrow_mut();
         if self.reference {
-            seen.reference = labels;
+            self.seen.borrow_mut().reference = labels;
         } else {
+            let same = labels
+                .iter()
+                .zip(&self.against.borrow().reference)
+                .filter(|(a, b)| a == b)
+                .count();
+            let mut seen = self.seen.borrow_mut();
             seen.points += labels.len() as u64;
             seen.skipped += r.skipped as u64;
             seen.rechecked += r.rechecked as u64;
-            let same = labels
-                .iter()
-                .zip(&seen.reference)
-                .filter(|(a, b)| a == b)
-                .count();
             seen.same += same as u64;
         }
         Ok(())
