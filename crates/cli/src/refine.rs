@@ -191,6 +191,32 @@ pub fn run(args: Args) -> Result<()> {
     if args.method == Method::P2net && args.model.is_none() {
         bail!("--method p2net needs --model RUN (a `p2net train` run directory)");
     }
+    anyhow::ensure!(
+        args.method == Method::P2net || args.fast.options() == InferenceOptions::default(),
+        "--precision and --skip apply to --method p2net only"
+    );
+    let on_device = !matches!(args.device.as_str(), "cpu" | "flex");
+    let mut fast = args.fast.options();
+    if on_device {
+        // A device this build or machine lacks is an error for every
+        // method (`demo`/`ablate --device` pass it to all of them).
+        p2net_models::device_from_name(&args.device).context("--device")?;
+        if args.method != Method::P2net {
+            eprintln!(
+                "note: --device {}: --method {} has no network; it runs on the CPU",
+                args.device,
+                args.method.name()
+            );
+        } else if fast.precision == Precision::Auto {
+            // auto: the fastest the machine runs the network at; on a
+            // device, its float32 (the reduced ones are the CPU's kernels).
+            fast.precision = Precision::Fp32;
+            eprintln!(
+                "note: --precision auto with --device {}: fp32 there",
+                args.device
+            );
+        }
+    }
     let options = RefinerOptions {
         rangenet,
         method: args.method,
@@ -200,21 +226,12 @@ pub fn run(args: Args) -> Result<()> {
         weights: args.weights,
         prev: args.prev,
         max_dist: args.max_dist,
-        fast: args.fast.options(),
+        fast,
         config: config.clone(),
         ..RefinerOptions::default()
     };
-    anyhow::ensure!(
-        args.method == Method::P2net || args.fast.options() == InferenceOptions::default(),
-        "--precision and --skip apply to --method p2net only"
-    );
     let mut refiner = Refiner::load(args.model.as_deref(), options)?;
-    if !matches!(args.device.as_str(), "cpu" | "flex") {
-        anyhow::ensure!(
-            args.method == Method::P2net,
-            "--device {}: only P²Net's network runs on a device (--method p2net)",
-            args.device
-        );
+    if on_device && args.method == Method::P2net {
         refiner
             .offload_network(|net| {
                 Ok(std::sync::Arc::new(p2net_models::DeviceNet::new(

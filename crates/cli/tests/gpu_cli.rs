@@ -245,6 +245,11 @@ fn train_and_refine_on_gpu_match_the_cpu() {
         "{equal} of {} labels equal",
         cpu.len()
     );
+    // --precision auto on the device is its fp32: the same labels.
+    let out = tmp.path().join("refined-gpu-auto");
+    let (_, stderr) = run_ok(&mut refine((&d, &sc), &run, "08", "auto", "gpu", &out));
+    assert!(stderr.contains("fp32 there"), "{stderr}");
+    assert_eq!(&labels(&out, "08"), gpu);
     // bench times the network on the device beside the CPU's fp32 one,
     // with the same labels.
     let (stdout, _) = run_ok(&mut bench((&d, &sc), &run, "gpu"));
@@ -271,8 +276,9 @@ fn bench(data: (&Path, &Path), run: &Path, device: &str) -> std::process::Comman
     cmd
 }
 
-/// Without a device, `refine --device` still fails cleanly; with one, a
-/// reduced precision there is refused with the reason.
+/// Without a device, `refine --device` (and `bench --device`) fail cleanly;
+/// with one, a reduced precision there is refused with the reason. A method
+/// without a network says it runs on the CPU.
 #[test]
 fn refine_on_a_device_refuses_reduced_precision() {
     let tmp = tempfile::tempdir().unwrap();
@@ -287,6 +293,26 @@ fn refine_on_a_device_refuses_reduced_precision() {
             || (err.contains("bf16") && err.contains("fp32")),
         "{err}"
     );
+    // A method without a network runs on the CPU, saying so; a device the
+    // build or machine lacks is an error for it too (demo and ablate pass
+    // --device to every method).
+    let mut cmd = p2net();
+    cmd.args(["refine", "--dataset", s(&d), "--scores", s(&sc)])
+        .args(["--sequences", "00", "--method", "temporal-vote"])
+        .args(["--device", "gpu", "--out", s(&out)]);
+    match adapters() {
+        Ok(_) => {
+            let (_, stderr) = run_ok(&mut cmd);
+            assert!(stderr.contains("runs on the CPU"), "{stderr}");
+        }
+        Err(_) => {
+            let err = support::run_err(&mut cmd);
+            assert!(
+                err.contains("--features p2net-models/gpu") || err.contains("mesa-vulkan-drivers"),
+                "{err}"
+            );
+        }
+    }
     // bench --device too: a device it cannot open is an error naming why
     // (with one, the GPU test above runs it).
     if adapters().is_err() {
