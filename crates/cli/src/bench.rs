@@ -105,17 +105,20 @@ fn network_stages(
 ) -> Result<Vec<Box<dyn Stage>>> {
     let seen = &record.seen;
     let mut stages = extra_stages();
-    for run in &args.segmenter {
+    if !args.segmenter.is_empty() {
+        // Opened once (a wgpu device lists its adapters first).
         let device = p2net_models::device_from_name(&args.device)?;
-        let segmenter =
-            Segmenter::load(run, p2net_models::segmenters::Which::Best, config, &device)
-                .with_context(|| format!("--segmenter {}", run.display()))?;
-        let name = segmenter.arch().to_string();
-        stages.push(Box::new(SegmenterStage {
-            name,
-            segmenter,
-            frame: 0,
-        }));
+        for run in &args.segmenter {
+            let segmenter =
+                Segmenter::load(run, p2net_models::segmenters::Which::Best, config, &device)
+                    .with_context(|| format!("--segmenter {}", run.display()))?;
+            let name = segmenter.arch().to_string();
+            stages.push(Box::new(SegmenterStage {
+                name,
+                segmenter,
+                frame: 0,
+            }));
+        }
     }
     if let Some(run) = &args.model {
         let load = |options: &InferenceOptions| {
@@ -137,7 +140,7 @@ fn network_stages(
             args.prev.unwrap_or_default()
         );
         stages.push(Box::new(P2netStage::reference(
-            reference,
+            reference.clone(),
             config,
             seen.clone(),
         )));
@@ -149,11 +152,10 @@ fn network_stages(
             }
             stages.push(Box::new(P2netStage::fast(fast, config, seen.clone())));
         }
-        if !matches!(args.device.as_str(), "cpu" | "flex") {
-            let (_, net) = load(&InferenceOptions::default())?;
-            let offloaded = p2net_models::DeviceNet::new(net.fp32(), &args.device)
+        if !p2net_models::is_host_device(&args.device) {
+            let offloaded = p2net_models::DeviceNet::new(reference.fp32(), &args.device)
                 .with_context(|| format!("--device {}", args.device))?;
-            let net = net.with_offload(std::sync::Arc::new(offloaded))?;
+            let net = reference.with_offload(std::sync::Arc::new(offloaded))?;
             record.device_precision = Some(net.precision_name());
             stages.push(Box::new(P2netStage::offloaded(
                 net,

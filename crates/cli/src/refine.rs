@@ -195,13 +195,14 @@ pub fn run(args: Args) -> Result<()> {
         args.method == Method::P2net || args.fast.options() == InferenceOptions::default(),
         "--precision and --skip apply to --method p2net only"
     );
-    let on_device = !matches!(args.device.as_str(), "cpu" | "flex");
+    let on_device = !p2net_models::is_host_device(&args.device);
     let mut fast = args.fast.options();
     if on_device {
-        // A device this build or machine lacks is an error for every
-        // method (`demo`/`ablate --device` pass it to all of them).
-        p2net_models::device_from_name(&args.device).context("--device")?;
         if args.method != Method::P2net {
+            // A device this build or machine lacks is an error for every
+            // method (`demo`/`ablate --device` pass it to all of them); for
+            // P²Net, opening its network there below says so.
+            p2net_models::device_from_name(&args.device).context("--device")?;
             eprintln!(
                 "note: --device {}: --method {} has no network; it runs on the CPU",
                 args.device,

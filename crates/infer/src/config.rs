@@ -85,11 +85,6 @@ impl Head {
     /// validation sequences after every epoch, smallest first (a tie keeps
     /// the smaller).
     pub const CORRECTION_WEIGHTS: [f32; 3] = [0.0, 0.5, 1.0];
-
-    /// Whether the head pools score groups.
-    pub fn pools(self) -> bool {
-        matches!(self, Head::Pool | Head::PoolResidual)
-    }
 }
 
 fn one() -> usize {

@@ -113,6 +113,12 @@ impl FoldedLayer {
     }
 }
 
+/// Whether a `--device` name is the host's: `cpu`, or burn's name for it,
+/// `flex` (every other name is a device the network's layers can go to).
+pub fn is_host_device(name: &str) -> bool {
+    matches!(name, "cpu" | "flex")
+}
+
 /// A folded network's layers run on another device (a GPU through burn,
 /// `p2net_models::DeviceNet`): the last layer's outputs (before the head),
 /// row-major `n x output_width`, of the `n x cols` feature matrix. The

@@ -48,7 +48,7 @@ pub use fast::{
 };
 pub use folded::{
     BATCH_NORM_EPSILON, FoldedLayer, FoldedNet, OffloadedNet, TrainedLayer, TrainedNorm,
-    fold_layers,
+    fold_layers, is_host_device,
 };
 pub use head::{PRIOR_FLOOR, ScoreHead};
 pub use p2net_kitti::{softmax_rows, softmax_rows_fast};

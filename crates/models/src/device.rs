@@ -13,7 +13,7 @@ use crate::{FoldedLayer, FoldedNet, ModelError, OffloadedNet, Result};
 /// where built with it, else wgpu.
 pub fn device_from_name(name: &str) -> Result<Device> {
     match name {
-        "cpu" | "flex" => Ok(Device::flex()),
+        host if crate::is_host_device(host) => Ok(Device::flex()),
         "cuda" => cuda_device(),
         "wgpu" => wgpu_device(),
         "gpu" if cfg!(feature = "cuda") => cuda_device(),

@@ -761,7 +761,7 @@ fn load_network(run_dir: &Path, options: &RefinerOptions) -> Result<(RunConfig, 
 /// Refining runs on the host: `cpu` (or burn's name for it, `flex`).
 fn check_device(device: &str) -> Result<()> {
     match device {
-        "cpu" | "flex" => Ok(()),
+        host if p2net_infer::is_host_device(host) => Ok(()),
         other => Err(RefinerError::Option {
             what: "device".into(),
             msg: format!(
