@@ -113,6 +113,22 @@ fn row_label(seg: &str, trained_on: Option<&str>) -> String {
     }
 }
 
+/// The report's line on the bench's `p2net_gpu` stage (`--device` other
+/// than the CPU: P²Net's layers there), from the bench JSON's `device`;
+/// `None` when the bench ran none.
+fn device_description(device: &serde_json::Value) -> Option<String> {
+    device.is_object().then(|| {
+        format!(
+            "\n`p2net_gpu` is {}: P²Net's layers on the device (features, head and softmax on the host), \
+             as `refine --device`; refine total with it {:.1} ms; its labels equal the CPU's fp32 ones \
+             on {:.2} % of the benched points.\n",
+            device["precision"].as_str().unwrap_or("?"),
+            device["refine_total"].as_f64().unwrap_or(f64::NAN),
+            100.0 * device["agreement"].as_f64().unwrap_or(f64::NAN),
+        )
+    })
+}
+
 pub(super) struct Report<'a> {
     pub(super) config: &'a LabelConfig,
     pub(super) settings: &'a Settings,
@@ -134,6 +150,7 @@ impl Report<'_> {
                 [
                     "p2net",
                     "p2net_fast",
+                    "p2net_gpu",
                     "refine_total_fp32",
                     "refine_total",
                     "total",
@@ -270,6 +287,9 @@ impl Report<'_> {
                 },
             ));
         }
+        if let Some(line) = device_description(&self.bench["device"]) {
+            md.push_str(&line);
+        }
         md.push_str("\n## Figures\n\nPredictions at t-2, t-1 (moved into frame t with the poses) and t, the P²Net \
                      refinement, ground truth, right (green) / wrong (red) without and with P²Net, and the points P²Net \
                      changed (blue).\n\n");
@@ -345,6 +365,7 @@ impl Report<'_> {
             "timing_ms_per_frame": timing,
             "timing_machine": self.bench["machine"],
             "fast": self.bench["fast"],
+            "device": self.bench["device"],
             "figures": self.figures,
             "settings": self.settings,
             "simulated": self.settings.simulated(),
@@ -431,5 +452,26 @@ impl Report<'_> {
             md.push('\n');
         }
         md
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::device_description;
+
+    /// The bench's device stage becomes one line with its precision (the
+    /// adapter's name in it), refine total and agreement; none without.
+    #[test]
+    fn device_line_names_the_adapter_and_the_agreement() {
+        let device = serde_json::json!({
+            "precision": "fp32 (gpu: llvmpipe (LLVM 15.0.6, 256 bits))",
+            "agreement": 0.99949,
+            "refine_total": 3728.75,
+        });
+        let line = device_description(&device).unwrap();
+        assert!(line.contains("is fp32 (gpu: llvmpipe (LLVM 15.0.6, 256 bits)):"), "{line}");
+        assert!(line.contains("refine total with it 3728.8 ms"), "{line}");
+        assert!(line.contains("on 99.95 % of the benched points"), "{line}");
+        assert_eq!(device_description(&serde_json::Value::Null), None);
     }
 }
