@@ -245,31 +245,35 @@ pub fn run(args: Args) -> Result<()> {
         Some(p) => p.display().to_string(),
         None => format!("uniform 1/{q} (no --scores given)"),
     };
+    let outcome = Outcome {
+        report: &report,
+        machine: &m,
+        seq: &seq.id,
+        layout: &layout,
+        scores: &scores_desc,
+        fast: fast.as_ref(),
+        on_device: on_device.as_ref(),
+    };
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&to_json(
-                &report,
-                &m,
-                &seq.id,
-                &layout,
-                &scores_desc,
-                fast.as_ref(),
-                on_device.as_ref(),
-            ))?
-        );
+        println!("{}", serde_json::to_string_pretty(&outcome.to_json())?);
     } else {
-        print_table(
-            &report,
-            &m,
-            &seq.id,
-            &layout,
-            &scores_desc,
-            fast.as_ref(),
-            on_device.as_ref(),
-        );
+        outcome.print_table();
     }
     Ok(())
+}
+
+/// What one bench run measured and on what, for its JSON and its table.
+#[derive(Clone, Copy)]
+struct Outcome<'a> {
+    report: &'a BenchReport,
+    machine: &'a Machine,
+    seq: &'a str,
+    layout: &'a FeatureLayout,
+    /// Where the scores came from, as printed.
+    scores: &'a str,
+    fast: Option<&'a FastReport>,
+    /// The stage on `--device` (p2net_gpu).
+    on_device: Option<&'a FastReport>,
 }
 
 /// Whether the fast stage built its own rows (a skip rule): see
@@ -288,34 +292,36 @@ fn median_variants(r: &BenchReport) -> f64 {
     )
 }
 
-fn to_json(
-    r: &BenchReport,
-    m: &Machine,
-    seq: &str,
-    layout: &FeatureLayout,
-    scores: &str,
-    fast: Option<&FastReport>,
-    on_device: Option<&FastReport>,
-) -> serde_json::Value {
-    let mut stages: serde_json::Map<String, serde_json::Value> = r
-        .stages
-        .iter()
-        .zip(&r.median_ms)
-        .map(|(s, v)| (s.clone(), serde_json::json!(v)))
-        .collect();
-    let fp32_total = refine_total(r, "p2net", false);
-    let fast_total = refine_total(r, "p2net_fast", own_rows(fast));
-    if let Some(t) = fast_total.or(fp32_total) {
-        stages.insert("refine_total".into(), serde_json::json!(t));
-    }
-    if let Some(t) = fp32_total {
-        stages.insert("refine_total_fp32".into(), serde_json::json!(t));
-    }
-    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
-        _ => None,
-    };
-    let fast = fast.map(|f| {
+impl Outcome<'_> {
+    fn to_json(self) -> serde_json::Value {
+        let Outcome {
+            report: r,
+            machine: m,
+            seq,
+            layout,
+            scores,
+            fast,
+            on_device,
+        } = self;
+        let mut stages: serde_json::Map<String, serde_json::Value> = r
+            .stages
+            .iter()
+            .zip(&r.median_ms)
+            .map(|(s, v)| (s.clone(), serde_json::json!(v)))
+            .collect();
+        let fp32_total = refine_total(r, "p2net", false);
+        let fast_total = refine_total(r, "p2net_fast", own_rows(fast));
+        if let Some(t) = fast_total.or(fp32_total) {
+            stages.insert("refine_total".into(), serde_json::json!(t));
+        }
+        if let Some(t) = fp32_total {
+            stages.insert("refine_total_fp32".into(), serde_json::json!(t));
+        }
+        let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        let fast = fast.map(|f| {
         serde_json::json!({
             "precision": f.precision,
             "skip_rule": f.skip,
@@ -330,7 +336,7 @@ fn to_json(
             "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again at higher precision; parts_ms: with a skip rule p2net_fast decides the skipped points first, then searches the spatial and further neighbours and builds the features of the others only (refine_total: align + the previous-frame part of nn + p2net_fast); speedups: fp32 time / fast time, same run",
         })
     });
-    let on_device = on_device.map(|d| {
+        let on_device = on_device.map(|d| {
         let total = refine_total(r, "p2net_gpu", false);
         serde_json::json!({
             "precision": d.precision,
@@ -341,122 +347,124 @@ fn to_json(
             "note": "p2net_gpu: the fp32 network's layers on --device (features, head and softmax on the host), as `refine --device`; agreement: fraction of points whose label equals the CPU fp32 label; speedups: CPU fp32 time / device time, same run",
         })
     });
-    serde_json::json!({
-        "sequence": seq,
-        "frames": r.frames,
-        "points_mean": r.points_mean,
-        "prev": layout.prev,
-        "neighbours": layout.neighbours,
-        "spatial": layout.spatial,
-        "scores": scores,
-        "stages_ms": stages,
-        "fast": fast,
-        "device": on_device,
-        "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
-        "cpu_ms": r.cpu_ms.map(|c| serde_json::json!({
-            "load": c[0], "align_nn": c[1], "features": c[2],
-            "note": "median CPU time of all threads together, ms per frame",
-        })),
-        "statistic": "median over frames, ms per frame",
-        "machine": {
-            "cpu": m.cpu,
-            "logical_cpus": m.logical_cpus,
-            "threads": m.threads,
-            "cpu_tier": p2net_cpu::selected_or_native().name(),
-            "cpu_tier_native": p2net_cpu::native().name(),
-            "cpu_features": p2net_cpu::features().names(),
-        },
-    })
-}
+        serde_json::json!({
+            "sequence": seq,
+            "frames": r.frames,
+            "points_mean": r.points_mean,
+            "prev": layout.prev,
+            "neighbours": layout.neighbours,
+            "spatial": layout.spatial,
+            "scores": scores,
+            "stages_ms": stages,
+            "fast": fast,
+            "device": on_device,
+            "nn_detail_ms": {"build": r.nn_build_ms, "query": r.nn_query_ms},
+            "cpu_ms": r.cpu_ms.map(|c| serde_json::json!({
+                "load": c[0], "align_nn": c[1], "features": c[2],
+                "note": "median CPU time of all threads together, ms per frame",
+            })),
+            "statistic": "median over frames, ms per frame",
+            "machine": {
+                "cpu": m.cpu,
+                "logical_cpus": m.logical_cpus,
+                "threads": m.threads,
+                "cpu_tier": p2net_cpu::selected_or_native().name(),
+                "cpu_tier_native": p2net_cpu::native().name(),
+                "cpu_features": p2net_cpu::features().names(),
+            },
+        })
+    }
 
-fn print_table(
-    r: &BenchReport,
-    m: &Machine,
-    seq: &str,
-    layout: &FeatureLayout,
-    scores: &str,
-    fast: Option<&FastReport>,
-    on_device: Option<&FastReport>,
-) {
-    println!(
-        "sequence {seq}: {} frames, {:.0} points per frame on average, K = {}{}",
-        r.frames,
-        r.points_mean,
-        layout.prev,
-        if layout.is_paper() {
-            String::new()
-        } else {
-            format!(
-                ", {} neighbours per previous frame, {} spatial",
-                layout.neighbours, layout.spatial
-            )
+    fn print_table(self) {
+        let Outcome {
+            report: r,
+            machine: m,
+            seq,
+            layout,
+            scores,
+            fast,
+            on_device,
+        } = self;
+        println!(
+            "sequence {seq}: {} frames, {:.0} points per frame on average, K = {}{}",
+            r.frames,
+            r.points_mean,
+            layout.prev,
+            if layout.is_paper() {
+                String::new()
+            } else {
+                format!(
+                    ", {} neighbours per previous frame, {} spatial",
+                    layout.neighbours, layout.spatial
+                )
+            }
+        );
+        println!("scores: {scores}");
+        println!("machine: {m}");
+        println!("{}", p2net_cpu::describe());
+        println!("{:<10} {:>12}", "stage", "median ms");
+        for (s, v) in r.stages.iter().zip(&r.median_ms) {
+            println!("{s:<10} {v:>12.2}");
         }
-    );
-    println!("scores: {scores}");
-    println!("machine: {m}");
-    println!("{}", p2net_cpu::describe());
-    println!("{:<10} {:>12}", "stage", "median ms");
-    for (s, v) in r.stages.iter().zip(&r.median_ms) {
-        println!("{s:<10} {v:>12.2}");
-    }
-    if let Some(t) = refine_total(r, "p2net", false) {
-        println!(
-            "{:<10} {t:>12.2}  (align + nn + features + p2net + argmax, fp32)",
-            "refine"
-        );
-    }
-    if let (Some(t), Some(f)) = (refine_total(r, "p2net_fast", own_rows(fast)), fast) {
-        let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
-        println!(
-            "{:<10} {t:>12.2}  (the same with p2net_fast: {}, skip {}; {:.2}x faster than fp32 in this run)",
-            "refine",
-            f.precision,
-            f.skip.map_or("off".to_string(), |s| s.describe()),
-            fp32 / t
-        );
-        println!(
-            "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped, {:.1} % run again at higher precision (int8 near ties)",
-            100.0 * f.agreement,
-            100.0 * f.skipped_fraction,
-            100.0 * f.rechecked_fraction
-        );
-        if let Some(p) = f.parts_ms {
+        if let Some(t) = refine_total(r, "p2net", false) {
             println!(
-                "p2net_fast: skip rule first {:.2} ms, then for the points left the spatial neighbours {:.2}, features {:.2}, network {:.2} (the refine total counts nn without its spatial part, {:.2} ms)",
-                p[0],
-                p[1],
-                p[2],
-                p[3],
-                median_variants(r)
+                "{:<10} {t:>12.2}  (align + nn + features + p2net + argmax, fp32)",
+                "refine"
             );
         }
-    }
-    if let (Some(t), Some(d)) = (refine_total(r, "p2net_gpu", false), on_device) {
-        let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
+        if let (Some(t), Some(f)) = (refine_total(r, "p2net_fast", own_rows(fast)), fast) {
+            let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
+            println!(
+                "{:<10} {t:>12.2}  (the same with p2net_fast: {}, skip {}; {:.2}x faster than fp32 in this run)",
+                "refine",
+                f.precision,
+                f.skip.map_or("off".to_string(), |s| s.describe()),
+                fp32 / t
+            );
+            println!(
+                "p2net_fast: labels equal to fp32's on {:.3} % of points, {:.1} % of points skipped, {:.1} % run again at higher precision (int8 near ties)",
+                100.0 * f.agreement,
+                100.0 * f.skipped_fraction,
+                100.0 * f.rechecked_fraction
+            );
+            if let Some(p) = f.parts_ms {
+                println!(
+                    "p2net_fast: skip rule first {:.2} ms, then for the points left the spatial neighbours {:.2}, features {:.2}, network {:.2} (the refine total counts nn without its spatial part, {:.2} ms)",
+                    p[0],
+                    p[1],
+                    p[2],
+                    p[3],
+                    median_variants(r)
+                );
+            }
+        }
+        if let (Some(t), Some(d)) = (refine_total(r, "p2net_gpu", false), on_device) {
+            let fp32 = refine_total(r, "p2net", false).unwrap_or(f64::NAN);
+            println!(
+                "{:<10} {t:>12.2}  (the same with p2net_gpu: {}; {:.2}x the CPU's fp32 speed in this run)",
+                "refine",
+                d.precision,
+                fp32 / t
+            );
+            println!(
+                "p2net_gpu: labels equal to the CPU fp32 ones on {:.3} % of points",
+                100.0 * d.agreement
+            );
+        }
         println!(
-            "{:<10} {t:>12.2}  (the same with p2net_gpu: {}; {:.2}x the CPU's fp32 speed in this run)",
-            "refine",
-            d.precision,
-            fp32 / t
+            "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",
+            r.nn_build_ms, r.nn_query_ms
         );
-        println!(
-            "p2net_gpu: labels equal to the CPU fp32 ones on {:.3} % of points",
-            100.0 * d.agreement
-        );
-    }
-    println!(
-        "(nn: tree build {:.2} ms and queries {:.2} ms, run at the same time; paper, Table IV: nearest-neighbour search 1039.79 ms)",
-        r.nn_build_ms, r.nn_query_ms
-    );
-    if let Some(c) = r.cpu_ms {
-        println!(
-            "CPU time, all threads together (median ms per frame): load {:.2}, align + nn {:.2}, features {:.2}; divided by {} threads: {:.2} for align + nn + features",
-            c[0],
-            c[1],
-            c[2],
-            m.threads,
-            (c[1] + c[2]) / m.threads as f64
-        );
+        if let Some(c) = r.cpu_ms {
+            println!(
+                "CPU time, all threads together (median ms per frame): load {:.2}, align + nn {:.2}, features {:.2}; divided by {} threads: {:.2} for align + nn + features",
+                c[0],
+                c[1],
+                c[2],
+                m.threads,
+                (c[1] + c[2]) / m.threads as f64
+            );
+        }
     }
 }
 
@@ -498,15 +506,16 @@ mod tests {
         let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
-        let v = to_json(
-            &r,
-            &machine(),
-            "00",
-            &FeatureLayout::paper(2),
-            "uniform",
-            None,
-            None,
-        );
+        let v = Outcome {
+            report: &r,
+            machine: &machine(),
+            seq: "00",
+            layout: &FeatureLayout::paper(2),
+            scores: "uniform",
+            fast: None,
+            on_device: None,
+        }
+        .to_json();
         for k in ["load", "align", "nn", "features", "total"] {
             assert!(v["stages_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
         }

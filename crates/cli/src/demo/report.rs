@@ -469,7 +469,10 @@ mod tests {
             "refine_total": 3728.75,
         });
         let line = device_description(&device).unwrap();
-        assert!(line.contains("is fp32 (gpu: llvmpipe (LLVM 15.0.6, 256 bits)):"), "{line}");
+        assert!(
+            line.contains("is fp32 (gpu: llvmpipe (LLVM 15.0.6, 256 bits)):"),
+            "{line}"
+        );
         assert!(line.contains("refine total with it 3728.8 ms"), "{line}");
         assert!(line.contains("on 99.95 % of the benched points"), "{line}");
         assert_eq!(device_description(&serde_json::Value::Null), None);
