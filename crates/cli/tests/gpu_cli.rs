@@ -1,7 +1,8 @@
 //! `--device gpu` (burn's wgpu backend) against `--device cpu` through the
-//! binary: `p2net info --gpu`, one epoch of `train` with every head and
-//! of `distill` (the losses within 1e-3, relative) and `refine` (labels equal on >= 99.9 % of points) on a
-//! tiny simulated dataset. They run where the binary was built with
+//! binary: `p2net info --gpu`, one epoch of `train` with every head, of
+//! `distill` and of `train-base` (PointNet, PointNet++) (the losses within
+//! 1e-3, relative), `refine` and `predict` (labels equal on >= 99.9 % of
+//! points) on a tiny simulated dataset. They run where the binary was built with
 //! `--features p2net-models/gpu` and wgpu finds an adapter (Mesa's
 //! lavapipe in CI: `scripts/test-gpu`); elsewhere they say skipped and
 //! why, or fail where `P2NET_REQUIRE_GPU` is set.
@@ -265,6 +266,82 @@ fn train_and_refine_on_gpu_match_the_cpu() {
     );
     assert!(v["device"]["agreement"].as_f64().unwrap() >= 0.999, "{v}");
     assert!(v["device"]["refine_total"].as_f64().unwrap() > 0.0, "{v}");
+}
+
+/// The base segmenters on the GPU: one epoch of `train-base` of PointNet
+/// and PointNet++ on each device (losses within 1e-3, relative), then
+/// `predict` with the CPU-trained runs on each device (labels equal on >=
+/// 99.9 % of points).
+#[test]
+fn base_segmenters_on_gpu_match_the_cpu() {
+    let test = "gpu_cli::base_segmenters_on_gpu_match_the_cpu";
+    if !gpu_or_skip(test) {
+        return;
+    }
+    let seed = 1;
+    eprintln!("{test}: seed {seed}");
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, _) = tiny_dataset(tmp.path(), &["00", "08"], "3", seed);
+    // Few points: PointNet++ epoch on lavapipe is ~25 s even so.
+    for (arch, points) in [("pointnet", "1024"), ("pointnet2", "512")] {
+        let mut runs = Vec::new();
+        for device in ["cpu", "gpu"] {
+            let run = tmp.path().join(format!("{arch}-{device}"));
+            run_ok(
+                p2net()
+                    .args(["train-base", "--arch", arch, "--dataset", s(&d)])
+                    .args([
+                        "--train",
+                        "00",
+                        "--val",
+                        "08",
+                        "--val-stride",
+                        "3",
+                        "--out",
+                        s(&run),
+                        "--epochs",
+                        "1",
+                        "--points",
+                        points,
+                        "--width",
+                        "0.25",
+                        "--seed",
+                        "1",
+                        "--device",
+                        device,
+                    ]),
+            );
+            runs.push(run);
+        }
+        assert_same_loss(
+            test,
+            &format!("train-base --arch {arch}"),
+            &runs[0],
+            &runs[1],
+        );
+        let mut predicted = Vec::new();
+        for device in ["cpu", "gpu"] {
+            let out = tmp.path().join(format!("scores-{arch}-{device}"));
+            run_ok(
+                p2net()
+                    .args(["predict", "--model", s(&runs[0]), "--dataset", s(&d)])
+                    .args(["--sequences", "08", "--out", s(&out), "--device", device]),
+            );
+            predicted.push(labels(&out, "08"));
+        }
+        let (cpu, gpu) = (&predicted[0], &predicted[1]);
+        assert_eq!(cpu.len(), gpu.len());
+        let equal = cpu.iter().zip(gpu).filter(|(a, b)| a == b).count();
+        eprintln!(
+            "{test}: predict --arch {arch}: labels equal on {equal} of {} points",
+            cpu.len()
+        );
+        assert!(
+            equal as f64 >= 0.999 * cpu.len() as f64,
+            "{arch}: {equal} of {} labels equal",
+            cpu.len()
+        );
+    }
 }
 
 /// `p2net bench` of sequence 08 with `run` on `device`, as JSON.
