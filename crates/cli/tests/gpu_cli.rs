@@ -163,6 +163,21 @@ fn assert_same_loss(test: &str, what: &str, cpu_run: &Path, gpu_run: &Path) {
     assert!(rel <= 1e-3, "{what}: {cpu:?} vs {gpu:?} ({rel:e})");
 }
 
+/// The labels of the CPU and of the GPU equal on >= 99.9 % of points.
+fn assert_labels_agree(test: &str, what: &str, cpu: &[u32], gpu: &[u32]) {
+    assert_eq!(cpu.len(), gpu.len(), "{what}");
+    let equal = cpu.iter().zip(gpu).filter(|(a, b)| a == b).count();
+    eprintln!(
+        "{test}: {what}: labels equal on {equal} of {} points",
+        cpu.len()
+    );
+    assert!(
+        equal as f64 >= 0.999 * cpu.len() as f64,
+        "{what}: {equal} of {} labels equal",
+        cpu.len()
+    );
+}
+
 /// `p2net refine` of sequence `seq` with `run` at `precision` on `device`,
 /// into `out`.
 fn refine(
@@ -234,18 +249,8 @@ fn train_and_refine_on_gpu_match_the_cpu() {
         eprintln!("{test}: refine --device {device}: {}", stderr.trim());
         outs.push(labels(&out, "08"));
     }
-    let (cpu, gpu) = (&outs[0], &outs[1]);
-    assert_eq!(cpu.len(), gpu.len());
-    let equal = cpu.iter().zip(gpu).filter(|(a, b)| a == b).count();
-    eprintln!(
-        "{test}: refine labels equal on {equal} of {} points",
-        cpu.len()
-    );
-    assert!(
-        equal as f64 >= 0.999 * cpu.len() as f64,
-        "{equal} of {} labels equal",
-        cpu.len()
-    );
+    assert_labels_agree(test, "refine", &outs[0], &outs[1]);
+    let gpu = &outs[1];
     // --precision auto on the device is its fp32: the same labels.
     let out = tmp.path().join("refined-gpu-auto");
     let (_, stderr) = run_ok(&mut refine((&d, &sc), &run, "08", "auto", "gpu", &out));
@@ -329,18 +334,8 @@ fn base_segmenters_on_gpu_match_the_cpu() {
             );
             predicted.push(labels(&out, "08"));
         }
-        let (cpu, gpu) = (&predicted[0], &predicted[1]);
-        assert_eq!(cpu.len(), gpu.len());
-        let equal = cpu.iter().zip(gpu).filter(|(a, b)| a == b).count();
-        eprintln!(
-            "{test}: predict --arch {arch}: labels equal on {equal} of {} points",
-            cpu.len()
-        );
-        assert!(
-            equal as f64 >= 0.999 * cpu.len() as f64,
-            "{arch}: {equal} of {} labels equal",
-            cpu.len()
-        );
+        let what = format!("predict --arch {arch}");
+        assert_labels_agree(test, &what, &predicted[0], &predicted[1]);
     }
 }
 
