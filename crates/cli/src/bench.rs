@@ -322,31 +322,31 @@ impl Outcome<'_> {
             _ => None,
         };
         let fast = fast.map(|f| {
-        serde_json::json!({
-            "precision": f.precision,
-            "skip_rule": f.skip,
-            "agreement": f.agreement,
-            "skipped_fraction": f.skipped_fraction,
-            "rechecked_fraction": f.rechecked_fraction,
-            "parts_ms": f.parts_ms.map(|p| serde_json::json!({
-                "skip_rule": p[0], "neighbours": p[1], "features": p[2], "network": p[3],
-            })),
-            "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_fast")),
-            "refine_total_speedup": ratio(fp32_total, fast_total),
-            "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again at higher precision; parts_ms: with a skip rule p2net_fast decides the skipped points first, then searches the spatial and further neighbours and builds the features of the others only (refine_total: align + the previous-frame part of nn + p2net_fast); speedups: fp32 time / fast time, same run",
-        })
-    });
+            serde_json::json!({
+                "precision": f.precision,
+                "skip_rule": f.skip,
+                "agreement": f.agreement,
+                "skipped_fraction": f.skipped_fraction,
+                "rechecked_fraction": f.rechecked_fraction,
+                "parts_ms": f.parts_ms.map(|p| serde_json::json!({
+                    "skip_rule": p[0], "neighbours": p[1], "features": p[2], "network": p[3],
+                })),
+                "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_fast")),
+                "refine_total_speedup": ratio(fp32_total, fast_total),
+                "note": "agreement: fraction of points whose label equals the fp32, no-skip label on the benched frames; rechecked: int8 near ties run again at higher precision; parts_ms: with a skip rule p2net_fast decides the skipped points first, then searches the spatial and further neighbours and builds the features of the others only (refine_total: align + the previous-frame part of nn + p2net_fast); speedups: fp32 time / fast time, same run",
+            })
+        });
         let on_device = on_device.map(|d| {
-        let total = refine_total(r, "p2net_gpu", false);
-        serde_json::json!({
-            "precision": d.precision,
-            "agreement": d.agreement,
-            "refine_total": total,
-            "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_gpu")),
-            "refine_total_speedup": ratio(fp32_total, total),
-            "note": "p2net_gpu: the fp32 network's layers on --device (features, head and softmax on the host), as `refine --device`; agreement: fraction of points whose label equals the CPU fp32 label; speedups: CPU fp32 time / device time, same run",
-        })
-    });
+            let total = refine_total(r, "p2net_gpu", false);
+            serde_json::json!({
+                "precision": d.precision,
+                "agreement": d.agreement,
+                "refine_total": total,
+                "network_speedup": ratio(r.stage_ms("p2net"), r.stage_ms("p2net_gpu")),
+                "refine_total_speedup": ratio(fp32_total, total),
+                "note": "p2net_gpu: the fp32 network's layers on --device (features, head and softmax on the host), as `refine --device`; agreement: fraction of points whose label equals the CPU fp32 label; speedups: CPU fp32 time / device time, same run",
+            })
+        });
         serde_json::json!({
             "sequence": seq,
             "frames": r.frames,

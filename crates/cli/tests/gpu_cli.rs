@@ -311,7 +311,7 @@ fn base_segmenters_on_gpu_match_the_cpu() {
                         "--width",
                         "0.25",
                         "--seed",
-                        "1",
+                        &seed.to_string(),
                         "--device",
                         device,
                     ]),
