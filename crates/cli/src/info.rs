@@ -50,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
         );
         println!(
             "kernels: int8 {}, bf16 {}",
-            int8.name(),
+            int8.describe(),
             if bf16 == p2net_models::Kernel::Amx {
                 "AMX".to_string()
             } else {

@@ -417,9 +417,9 @@ impl InferenceNet {
                 Some(r) if r != "bf16" => format!(
                     "{} ({}, recheck {r})",
                     q.precision().name(),
-                    q.kernel().name()
+                    q.kernel().describe()
                 ),
-                _ => format!("{} ({})", q.precision().name(), q.kernel().name()),
+                _ => format!("{} ({})", q.precision().name(), q.kernel().describe()),
             },
         }
     }

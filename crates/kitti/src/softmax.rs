@@ -160,10 +160,15 @@ fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     _mm256_and_ps(e, keep)
 }
 
+// The AVX2 exp's constants (x86 only).
+#[cfg(target_arch = "x86_64")]
 const EXP_LOG2E: f32 = std::f32::consts::LOG2_E;
 // ln 2 split so that n * LN2_HI is exact for |n| < 2^11.
+#[cfg(target_arch = "x86_64")]
 const EXP_LN2_HI: f32 = 0.693_145_75;
+#[cfg(target_arch = "x86_64")]
 const EXP_LN2_LO: f32 = 1.428_606_8e-6;
+#[cfg(target_arch = "x86_64")]
 const EXP_TAYLOR: [f32; 8] = [
     1.0,
     1.0,

@@ -10,6 +10,7 @@ use p2net_models::{DeviceNet, FoldedNet, InferenceNet, OffloadedNet, ScoreHead, 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+#[path = "../../infer/tests/support/mod.rs"]
 mod support;
 use support::{argmax, random_folded_net as net};
 

@@ -48,7 +48,9 @@ pub(crate) struct LeafTree {
     index: Vec<u32>,
     /// The slot of each caller's index (`index` inverted).
     slot_of: Vec<u32>,
-    /// The leaf scan: scalar, AVX2 or AVX-512 (never above the CPU's).
+    /// The leaf scan: scalar, AVX2 or AVX-512 (never above the CPU's);
+    /// off x86 always scalar, so not read there.
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     scan: Scan,
 }
 

@@ -7,6 +7,7 @@
 #[cfg(test)]
 use super::AlignedBytes;
 use super::{ACTIVATION_MAX, Kernel, Kind, Out, TileLayer, bf16_to_f32, f32_to_bf16};
+#[cfg(target_arch = "x86_64")]
 use crate::amx;
 
 /// One layer on AMX: `input` is `rows_pad x k_pad` elements, `output`
@@ -175,6 +176,11 @@ fn rten_executor() -> &'static rten_gemm::GemmExecutor<u8, i8, i32> {
     EXECUTOR.get_or_init(|| Box::leak(Box::new(Executor::default())))
 }
 
+/// The name of the kernel rten-gemm runs on this CPU.
+pub(super) fn rten_kernel_name() -> &'static str {
+    rten_executor().kernel_name()
+}
+
 /// One int8 layer through rten-gemm (`Kernel::RtenGemm`): the exact i32
 /// sums of all `rows_pad` rows into `acc` (row-major), then the portable
 /// epilogue per 32 x 32 block, so the portable kernel's bits. rten-gemm's
@@ -300,19 +306,23 @@ pub(super) fn layer_portable(layer: &TileLayer, input: &[u8], rows_pad: usize, o
 /// One feature row as bf16 (little-endian bytes) into `out`, zero-padded
 /// to `out`'s width.
 pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
-    let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    match kernel {
+    let done = match kernel {
         // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL/BF16 (amx::support()).
-        Kernel::Amx => done = unsafe { to_bf16_avx512(src, out) },
+        Kernel::Amx => unsafe { to_bf16_avx512(src, out) },
         Kernel::Avx2 | Kernel::AvxVnni | Kernel::Avx512Vnni => {
             // SAFETY: these kernels are only chosen on CPUs with AVX2
             // (Kernel::available).
-            done = unsafe { to_bf16_avx2(src, out) }
+            unsafe { to_bf16_avx2(src, out) }
         }
-        Kernel::RtenGemm | Kernel::Portable => {}
-    }
-    let _ = kernel;
+        Kernel::RtenGemm | Kernel::Portable => 0,
+    };
+    // Elsewhere only the portable conversion exists.
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = {
+        let _ = kernel;
+        0
+    };
     for (c, &v) in src.iter().enumerate().skip(done) {
         out[2 * c..2 * c + 2].copy_from_slice(&f32_to_bf16(v).to_le_bytes());
     }
@@ -473,16 +483,13 @@ unsafe fn epilogue_avx2(
 }
 
 /// Writes one 32 x 32 block of accumulators `c` (row-major, 4 bytes each)
-/// at rows `m0..m0+32`, columns `n0..n0+32` of `output`.
+/// at rows `m0..m0+32`, columns `n0..n0+32` of `output` (AMX's: it
+/// exists on x86 only).
+#[cfg(target_arch = "x86_64")]
 fn epilogue(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, output: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL (and BF16 for bf16),
-        // checked by amx::support().
-        unsafe { epilogue_avx512(layer, c, m0, n0, output) }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    epilogue_scalar(layer, c, m0, n0, output)
+    // SAFETY: Kernel::Amx implies AVX-512 F/BW/VL (and BF16 for bf16),
+    // checked by amx::support().
+    unsafe { epilogue_avx512(layer, c, m0, n0, output) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -687,6 +694,8 @@ mod tests {
                 let (layer, c) = epilogue_layer(kind, out);
                 let n_pad = layer.n_pad;
                 let bytes = 32 * n_pad * 4;
+                // Off x86 no tier runs here (tier_or_skip), so `fast` stays unwritten.
+                #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
                 let (mut fast, mut slow) = (vec![0xaau8; bytes], vec![0x55u8; bytes]);
                 for n0 in [0, 32] {
                     #[cfg(target_arch = "x86_64")]

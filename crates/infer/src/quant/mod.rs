@@ -117,6 +117,15 @@ impl Kernel {
         }
     }
 
+    /// [`Kernel::name`] for the user; rten-gemm's with the kernel of its own
+    /// that its CPU detection chose (`rten-gemm aarch64-u8i8i32-i8mm`).
+    pub fn describe(self) -> String {
+        match self {
+            Kernel::RtenGemm => format!("rten-gemm {}", kernels::rten_kernel_name()),
+            other => other.name().to_string(),
+        }
+    }
+
     /// Whether this CPU (whatever `P2NET_CPU` says) runs the kernel for
     /// `precision`.
     pub fn available(self, precision: Reduced) -> bool {
@@ -273,6 +282,8 @@ enum Out {
 }
 
 impl Out {
+    // Used by the x86 kernels and the tests only.
+    #[cfg_attr(not(any(target_arch = "x86_64", test)), allow(dead_code))]
     fn bytes(self) -> usize {
         match self {
             Out::U8 => 1,
@@ -322,9 +333,13 @@ struct TileLayer {
     /// bits are the same), and a width-32 hidden layer padded to 64 would
     /// be half padding. AMX runs whole tiles, the portable kernel all of
     /// `k_pad` x `n_pad`.
+    // Read by the x86 kernels only (elsewhere the portable kernel runs).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     k_used: usize,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     n_used: usize,
     /// `[n_pad / 16][k_tiles][16 rows][64 bytes]` (int8 and bf16).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     packed: AlignedBytes,
     /// The same weights row-major `[k_pad][n_pad]`: i8 (int8), or float32
     /// (bf16: the bf16 values), for the portable and AVX2 kernels.

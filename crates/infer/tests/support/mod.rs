@@ -1,7 +1,7 @@
-//! Helpers shared by the integration tests of p2net-models.
+//! Helpers shared by the integration tests of p2net-infer (and, by path, of p2net-models).
 #![allow(dead_code)]
 
-use p2net_models::{FoldedLayer, FoldedNet};
+use p2net_infer::{FoldedLayer, FoldedNet};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 

@@ -6,10 +6,10 @@
 //! environment). A tier this CPU lacks is reported on stderr as
 //! `skipped: <test>: ...` (not captured by the test harness).
 //! AMX adds its first layer's bf16 sums in another order: it is compared
-//! within a tolerance in `quant.rs`, not here.
+//! within a tolerance in p2net-models' `tests/quant.rs`, not here.
 
 use p2net_cpu::{CpuTier, tier_or_skip};
-use p2net_models::{ActivationRanges, FoldedNet, Kernel, QuantNet, Reduced};
+use p2net_infer::{ActivationRanges, FoldedNet, Kernel, QuantNet, Reduced};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -201,9 +201,10 @@ fn scalar_and_avx2_overrides_give_the_native_labels() {
 
     let native = labels(p2net_cpu::native());
     eprintln!(
-        "native tier {}: {}",
+        "native tier {}: {}; the neon tier's int8 kernel: {}",
         p2net_cpu::native(),
-        p2net_cpu::describe()
+        p2net_cpu::describe(),
+        Kernel::RtenGemm.describe()
     );
     assert_eq!(labels(CpuTier::Scalar), native, "P2NET_CPU=scalar");
     // The neon tier's kernel (rten-gemm) runs on any CPU: here through its
