@@ -461,11 +461,19 @@ fn fast_path(d: &Path, s: &Path, run: &Path, fp32_out: &Path, tmp: &Path) {
     if b["fast"]["skip_rule"].is_null() {
         assert!(parts.is_null(), "{b}");
     } else {
-        let sum: f64 = ["skip_rule", "neighbours", "features", "network"]
-            .iter()
-            .map(|k| parts[k].as_f64().unwrap())
-            .sum();
-        assert!(sum <= stages["p2net_fast"].as_f64().unwrap() + 1e-6, "{b}");
+        // Each part is within the stage on every frame, so its median is
+        // within the stage's median. Medians do not add up (a sum of medians
+        // exceeded the median of the sums by 0.3 % in one CI run), so their
+        // sum gets slack: it catches a part timed outside the stage or
+        // counted twice, not noise.
+        let fast = stages["p2net_fast"].as_f64().unwrap();
+        let mut sum = 0.0;
+        for key in ["skip_rule", "neighbours", "features", "network"] {
+            let part = parts[key].as_f64().unwrap();
+            assert!(part <= fast + 1e-6, "{key}: {b}");
+            sum += part;
+        }
+        assert!(sum <= 1.2 * fast, "{b}");
     }
     let a = b["fast"]["agreement"].as_f64().unwrap();
     assert!((0.97..=1.0).contains(&a), "{b}");
