@@ -12,6 +12,15 @@ pub fn atomic_write(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<()> {
+    atomic_write_seekable(path, |w| write(w))
+}
+
+/// [`atomic_write`] for writers that seek back into what they wrote (an
+/// MCAP file's summary offsets): `write` gets the buffered file itself.
+pub fn atomic_write_seekable(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<fs::File>) -> std::io::Result<()>,
+) -> Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
     if let Some(dir) = dir {
         fs::create_dir_all(dir).map_err(|e| KittiError::io(dir, e))?;

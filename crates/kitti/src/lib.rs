@@ -25,7 +25,7 @@ mod softmax;
 mod stats;
 mod subset;
 
-pub use atomic::{atomic_write, atomic_write_bytes};
+pub use atomic::{atomic_write, atomic_write_bytes, atomic_write_seekable};
 pub use config::{LabelConfig, MAX_RAW_ID, RawToTrain};
 pub use dataset::{Dataset, Sequence, frame_file_name, list_frames};
 pub use error::{KittiError, Result};
