@@ -122,6 +122,9 @@ pub fn info(path: &Path) -> Result<BagInfo> {
     while let Some(record) = reader.next() {
         let record = match record {
             Ok(r) => r,
+            // Nothing readable before the cut (not even a channel): the
+            // error itself, not an empty bag.
+            Err(e @ BagError::Truncated { .. }) if out.topics.is_empty() => return Err(e),
             Err(BagError::Truncated { .. }) => {
                 out.truncated = true;
                 break;
