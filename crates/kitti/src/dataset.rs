@@ -1,5 +1,7 @@
 use std::path::{Path, PathBuf};
 
+use glam::DMat4;
+
 use crate::{
     KittiError, Result, Scan, SequencePoses, read_calib, read_labels, read_poses, read_scan,
 };
@@ -9,6 +11,20 @@ use crate::{
 #[derive(Debug, Clone)]
 pub struct Dataset {
     pub root: PathBuf,
+    /// Where the sequences' poses are read from, when not from their own
+    /// `poses.txt` (`--poses FILE|DIR`, or the odometry's cache).
+    pub poses_at: Option<PosesAt>,
+}
+
+/// Poses kept outside a dataset (`--poses`), in the SemanticKITTI
+/// convention (camera frame). Their calibration: `calib.txt` beside them
+/// (`Dir` only), else the sequence's own, else an identity `Tr`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PosesAt {
+    /// One `poses.txt`, for the one sequence worked on.
+    File(PathBuf),
+    /// A SemanticKITTI-layout root: `DIR/sequences/SS/poses.txt`.
+    Dir(PathBuf),
 }
 
 /// The path of a frame's file: `NNNNNN.ext`.
@@ -45,7 +61,16 @@ pub fn list_frames(dir: &Path, ext: &str) -> Result<Vec<u32>> {
 
 impl Dataset {
     pub fn new(root: impl Into<PathBuf>) -> Dataset {
-        Dataset { root: root.into() }
+        Dataset {
+            root: root.into(),
+            poses_at: None,
+        }
+    }
+
+    /// The same dataset, its poses read from `at`.
+    pub fn with_poses(mut self, at: PosesAt) -> Dataset {
+        self.poses_at = Some(at);
+        self
     }
 
     /// Opens an existing dataset: `ROOT/sequences` must be a directory.
@@ -108,6 +133,7 @@ impl Dataset {
             id: id.to_string(),
             dir,
             frames,
+            poses_at: self.poses_at.clone(),
         })
     }
 
@@ -126,6 +152,8 @@ pub struct Sequence {
     pub id: String,
     pub dir: PathBuf,
     pub frames: Vec<u32>,
+    /// The dataset's [`Dataset::poses_at`].
+    pub poses_at: Option<PosesAt>,
 }
 
 impl Sequence {
@@ -141,11 +169,35 @@ impl Sequence {
             .join(frame_file_name(frame, "label"))
     }
 
-    pub fn poses_path(&self) -> PathBuf {
+    /// The sequence's own `poses.txt`.
+    pub fn own_poses_path(&self) -> PathBuf {
         self.dir.join("poses.txt")
     }
 
+    /// Where its poses are read from: its own `poses.txt` or
+    /// [`Sequence::poses_at`]'s.
+    pub fn poses_path(&self) -> PathBuf {
+        match &self.poses_at {
+            None => self.own_poses_path(),
+            Some(PosesAt::File(path)) => path.clone(),
+            Some(PosesAt::Dir(root)) => root.join("sequences").join(&self.id).join("poses.txt"),
+        }
+    }
+
+    /// The sequence's own `calib.txt`.
+    pub fn own_calib_path(&self) -> PathBuf {
+        self.dir.join("calib.txt")
+    }
+
+    /// The calibration its poses go with: beside poses kept in a `Dir`
+    /// where there is one, else its own.
     pub fn calib_path(&self) -> PathBuf {
+        if let Some(PosesAt::Dir(root)) = &self.poses_at {
+            let beside = root.join("sequences").join(&self.id).join("calib.txt");
+            if beside.exists() {
+                return beside;
+            }
+        }
         self.dir.join("calib.txt")
     }
 
@@ -168,9 +220,22 @@ impl Sequence {
 
     /// Poses and calibration; poses.txt must have a line for every scan
     /// (line number = frame number).
+    /// Poses kept outside the dataset may go without a calibration
+    /// (an identity `Tr`: the poses are then the LiDAR's own).
     pub fn poses(&self) -> Result<SequencePoses> {
-        let calib = read_calib(&self.calib_path())?;
         let path = self.poses_path();
+        if !path.exists() {
+            return Err(KittiError::MissingPoses {
+                id: self.id.clone(),
+                path,
+            });
+        }
+        let calib_path = self.calib_path();
+        let cam_from_velo = if self.poses_at.is_some() && !calib_path.exists() {
+            DMat4::IDENTITY
+        } else {
+            read_calib(&calib_path)?.cam_from_velo()
+        };
         let poses = read_poses(&path)?;
         let needed = *self.frames.last().unwrap() as usize + 1;
         if poses.len() < needed {
@@ -180,6 +245,6 @@ impl Sequence {
                 scans: needed,
             });
         }
-        Ok(SequencePoses::new(calib.cam_from_velo(), &poses))
+        Ok(SequencePoses::new(cam_from_velo, &poses))
     }
 }

@@ -32,6 +32,11 @@ pub enum KittiError {
         line: usize,
         msg: String,
     },
+    #[error(
+        "sequence {id}: no poses: {} does not exist; a dataset without poses works with `--poses odometry` (estimated from the scans) or `--poses FILE|DIR`",
+        path.display()
+    )]
+    MissingPoses { id: String, path: PathBuf },
     #[error("{path}: {poses} poses for {scans} scans")]
     PoseCount {
         path: PathBuf,

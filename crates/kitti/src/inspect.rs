@@ -85,6 +85,7 @@ pub fn inspect_sequence(ds: &Dataset, id: &str, config: &LabelConfig) -> Sequenc
         id: id.to_string(),
         dir: dir.clone(),
         frames: frames.clone(),
+        poses_at: ds.poses_at.clone(),
     };
     if let (Some(first), Some(last)) = (frames.first(), frames.last())
         && (*first != 0 || (*last - *first) as usize + 1 != frames.len())

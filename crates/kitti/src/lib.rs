@@ -27,7 +27,7 @@ mod subset;
 
 pub use atomic::{atomic_write, atomic_write_bytes};
 pub use config::{LabelConfig, MAX_RAW_ID, RawToTrain};
-pub use dataset::{Dataset, Sequence, frame_file_name, list_frames};
+pub use dataset::{Dataset, PosesAt, Sequence, frame_file_name, list_frames};
 pub use error::{KittiError, Result};
 pub use inspect::{SequenceInfo, dataset_stats, inspect_sequence, label_totals};
 pub use labels::{instance_id, read_labels, semantic_id, write_labels};

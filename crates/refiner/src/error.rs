@@ -28,6 +28,13 @@ pub enum RefinerError {
     NonFinite { what: String, msg: String },
     #[error("{what}: world_from_velo is not a rigid transform: {msg}")]
     NotRigid { what: String, msg: String },
+    #[error(
+        "{what}: {}; a sequence is pushed all with poses or all without (the refiner's odometry), until reset()",
+        if *given { "a pose given after frames without one" } else { "no pose given after frames with one" }
+    )]
+    PoseMode { what: String, given: bool },
+    #[error(transparent)]
+    Odometry(#[from] p2net_odometry::OdometryError),
     #[error(transparent)]
     Temporal(#[from] TemporalError),
     #[error(transparent)]

@@ -45,6 +45,7 @@ use p2net_infer::{
     load_inference,
 };
 use p2net_kitti::{LabelConfig, Scan, Scores};
+use p2net_odometry::{FrameEstimate, Odometry, OdometryConfig};
 use p2net_temporal::{
     CorrespondenceStream, DEFAULT_PREV, FeatureLayout, Features, Frame, KnnVote, RangenetKnn,
     RangenetKnnStream, StageTimes, knn_vote, rangenet_knn,
@@ -190,8 +191,11 @@ pub struct InputFrame {
     /// The segmenter's class probabilities, `N x q`, train-id order.
     pub scores: Scores,
     /// The LiDAR's pose in its world (the first scan's Velodyne frame for
-    /// SemanticKITTI).
-    pub world_from_velo: DMat4,
+    /// SemanticKITTI); `None`: the refiner's own odometry estimates it
+    /// from the scans (`p2net-odometry`; the world is then the first
+    /// scan's frame). A sequence is pushed either all with poses or all
+    /// without, between two resets.
+    pub world_from_velo: Option<DMat4>,
     /// Names the frame in errors; `None`: "frame N of the stream".
     pub label: Option<String>,
 }
@@ -201,7 +205,17 @@ impl InputFrame {
         InputFrame {
             scan,
             scores,
-            world_from_velo,
+            world_from_velo: Some(world_from_velo),
+            label: None,
+        }
+    }
+
+    /// A frame whose pose the refiner's odometry estimates.
+    pub fn without_pose(scan: Scan, scores: Scores) -> InputFrame {
+        InputFrame {
+            scan,
+            scores,
+            world_from_velo: None,
             label: None,
         }
     }
@@ -365,6 +379,14 @@ pub struct Refiner {
     scorer: Scorer,
     run_config: Option<RunConfig>,
     pushed: usize,
+    /// The odometry of a sequence pushed without poses (built at its
+    /// first frame); `Some` also fixes the sequence's mode: frames without
+    /// poses until the next reset.
+    odometry: Option<Odometry>,
+    /// The pose of the last frame pushed (given or estimated).
+    last_pose: Option<DMat4>,
+    /// The odometry's estimate of the last frame (pushed without a pose).
+    last_odometry: Option<FrameEstimate>,
     /// The history stage's times of the last frame (temporal-vote, P²Net).
     last_history: Option<StageTimes>,
     /// [`Refiner::last_times`].
@@ -504,6 +526,9 @@ impl Refiner {
             scorer,
             run_config,
             pushed: 0,
+            odometry: None,
+            last_pose: None,
+            last_odometry: None,
             last_history: None,
             last_times: None,
         };
@@ -561,8 +586,23 @@ impl Refiner {
             r.reset();
         }
         self.pushed = 0;
+        self.odometry = None;
+        self.last_pose = None;
+        self.last_odometry = None;
         self.last_history = None;
         self.last_times = None;
+    }
+
+    /// The pose (`world_from_velo`) of the last frame pushed: the one
+    /// given, or the odometry's estimate; `None` before the first frame.
+    pub fn pose(&self) -> Option<DMat4> {
+        self.last_pose
+    }
+
+    /// The odometry's estimate of the last frame, with its flags, when it
+    /// was pushed without a pose.
+    pub fn last_odometry(&self) -> Option<&FrameEstimate> {
+        self.last_odometry.as_ref()
     }
 
     /// Refines the next frame.
@@ -601,12 +641,8 @@ impl Refiner {
             .clone()
             .unwrap_or_else(|| format!("frame {} of the stream", self.pushed));
         self.check(&what, &frame)?;
-        let InputFrame {
-            scan,
-            scores,
-            world_from_velo,
-            ..
-        } = frame;
+        let world_from_velo = self.frame_pose(&what, &frame)?;
+        let InputFrame { scan, scores, .. } = frame;
         let prepared = match (self.method, self.stream.as_mut()) {
             (Method::None, _) => Prepared::Scores(scores),
             (Method::KnnVote, _) => {
@@ -731,7 +767,39 @@ impl Refiner {
                 ),
             });
         }
-        check_rigid(what, &frame.world_from_velo)
+        if self.pushed > 0 && frame.world_from_velo.is_some() == self.odometry.is_some() {
+            return Err(RefinerError::PoseMode {
+                what: what.into(),
+                given: frame.world_from_velo.is_some(),
+            });
+        }
+        match &frame.world_from_velo {
+            Some(pose) => check_rigid(what, pose),
+            None => Ok(()),
+        }
+    }
+
+    /// The frame's pose: the one given, or the odometry's (after
+    /// [`Refiner::check`], so that a refused frame leaves the map as it
+    /// was).
+    fn frame_pose(&mut self, what: &str, frame: &InputFrame) -> Result<DMat4> {
+        let pose = match frame.world_from_velo {
+            Some(pose) => pose,
+            None => {
+                let odometry = match self.odometry.as_mut() {
+                    Some(o) => o,
+                    None => self
+                        .odometry
+                        .insert(Odometry::new(OdometryConfig::default())?),
+                };
+                let estimate = odometry.register(&frame.scan.xyz, None, what)?;
+                let pose = estimate.world_from_sensor;
+                self.last_odometry = Some(estimate);
+                pose
+            }
+        };
+        self.last_pose = Some(pose);
+        Ok(pose)
     }
 }
 

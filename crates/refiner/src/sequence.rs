@@ -15,8 +15,9 @@ pub fn ground_truth(seq: &Sequence, frame: u32, n: usize, map: &RawToTrain) -> R
 }
 
 /// Checks that sequence `id` of `ds` can be worked on before any work
-/// starts: scans, labels where `need_labels`, poses for every scan, a
-/// first score file under `scores` with `q` classes.
+/// starts: scans, labels where `need_labels`, poses for every scan (where
+/// the dataset reads them from: [`Dataset::poses_at`]), a first score file
+/// under `scores` with `q` classes.
 pub fn preflight(
     ds: &Dataset,
     scores: &Dataset,
@@ -35,9 +36,12 @@ pub fn preflight(
     if need_labels && !seq.has_labels() {
         return Err(bad(format!("no labels/ in {}", seq.dir.display())));
     }
-    let poses = seq
-        .poses()
-        .map_err(|e| bad(format!("poses and calibration: {e}")))?;
+    let poses = match seq.poses() {
+        Ok(p) => p,
+        // Says itself which sequence and what to do.
+        Err(e @ p2net_kitti::KittiError::MissingPoses { .. }) => return Err(e.into()),
+        Err(e) => return Err(bad(format!("poses and calibration: {e}"))),
+    };
     let last = *seq.frames.last().expect("not empty") as usize;
     if poses.len() <= last {
         return Err(bad(format!(
@@ -102,7 +106,7 @@ pub fn prepare_sequence<E: From<crate::RefinerError>>(
                     let input = InputFrame {
                         scan,
                         scores: sc,
-                        world_from_velo: poses.world_from_velo(frame as usize),
+                        world_from_velo: Some(poses.world_from_velo(frame as usize)),
                         label: Some(format!("sequence {} frame {frame}", seq.id)),
                     };
                     if pos % stride == 0 {

@@ -185,16 +185,16 @@ fn bad_frames(good: &InputFrame) -> Vec<(&'static str, InputFrame)> {
     f.scores.data[7] = f32::NAN;
     out.push(("nan score", f));
     let mut f = good.clone();
-    f.world_from_velo = DMat4::from_scale(DVec3::splat(2.0));
+    f.world_from_velo = Some(DMat4::from_scale(DVec3::splat(2.0)));
     out.push(("scaled pose", f));
     let mut f = good.clone();
-    f.world_from_velo = DMat4::from_scale(DVec3::new(1.0, 1.0, -1.0));
+    f.world_from_velo = Some(DMat4::from_scale(DVec3::new(1.0, 1.0, -1.0)));
     out.push(("reflection", f));
     let mut f = good.clone();
-    f.world_from_velo.x_axis.w = 0.5;
+    f.world_from_velo.as_mut().unwrap().x_axis.w = 0.5;
     out.push(("projective row", f));
     let mut f = good.clone();
-    f.world_from_velo.w_axis.x = f64::NAN;
+    f.world_from_velo.as_mut().unwrap().w_axis.x = f64::NAN;
     out.push(("nan pose", f));
     out
 }
