@@ -115,10 +115,13 @@ pub enum BagError {
     },
     #[error("{path}: topic {topic:?} already exists; name the output topic otherwise")]
     OutputTopicExists { path: PathBuf, topic: String },
-    #[error(
-        "poses from LiDAR odometry are not available in this build (no p2net-odometry); use /tf or a poses file"
-    )]
-    OdometryUnavailable,
+    #[error("{path}: topic {topic:?}, message {index}: odometry: {err}")]
+    Odometry {
+        path: PathBuf,
+        topic: String,
+        index: u64,
+        err: p2net_odometry::OdometryError,
+    },
     #[error(transparent)]
     Kitti(#[from] p2net_kitti::KittiError),
     #[error(transparent)]

@@ -8,6 +8,7 @@
 
 mod cdr;
 mod cloud;
+mod clouds;
 mod error;
 mod export;
 mod frames;
@@ -23,6 +24,7 @@ pub use cloud::{
     CloudPoints, CloudProblem, ScoreFields, cloud_points, cloud_scores, encode_refined,
     refined_fields,
 };
+pub use clouds::Clouds;
 pub use error::{BagError, Result, TransformMissing};
 pub use export::{ExportOptions, ExportSummary, export, identity_calib};
 pub use info::{BagInfo, CloudLayout, TopicInfo, info};

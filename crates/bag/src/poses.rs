@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use glam::DMat4;
 use p2net_kitti::{Scan, SequencePoses, read_calib, read_poses};
+use p2net_odometry::{Odometry, OdometryConfig};
 
 use crate::info::BagInfo;
 use crate::msg::Header;
@@ -21,8 +22,9 @@ pub enum PoseSource {
     /// `calib.txt` beside it, the identity without one), line i for cloud
     /// message i.
     File(PathBuf),
-    /// Poses estimated from the clouds themselves: the `p2net-odometry`
-    /// crate, not part of this build yet ([`BagError::OdometryUnavailable`]).
+    /// Poses estimated from the clouds themselves: `p2net-odometry`'s
+    /// [`Odometry`] (KISS-ICP's method, its default parameters) over the
+    /// finite points of each cloud in message order.
     Odometry,
 }
 
@@ -49,6 +51,7 @@ enum PoseKind {
         fixed_frame: Option<String>,
     },
     List(Vec<DMat4>),
+    Odometry(Box<Odometry>),
 }
 
 impl Poses {
@@ -87,7 +90,14 @@ impl Poses {
                 let poses = SequencePoses::new(cam_from_velo, &read_poses(file)?);
                 PoseKind::List((0..poses.len()).map(|i| poses.world_from_velo(i)).collect())
             }
-            PoseSource::Odometry => return Err(BagError::OdometryUnavailable),
+            PoseSource::Odometry => PoseKind::Odometry(Box::new(
+                Odometry::new(OdometryConfig::default()).map_err(|err| BagError::Odometry {
+                    path: path.to_path_buf(),
+                    topic: topic.to_string(),
+                    index: 0,
+                    err,
+                })?,
+            )),
         };
         Ok(Poses {
             kind,
@@ -99,7 +109,7 @@ impl Poses {
 
     /// The pose of cloud message `index` (`header` its header, `scan` its
     /// points: what an odometry would need).
-    pub fn world_from_velo(&mut self, index: u64, header: &Header, _scan: &Scan) -> Result<DMat4> {
+    pub fn world_from_velo(&mut self, index: u64, header: &Header, scan: &Scan) -> Result<DMat4> {
         let absolute = match &mut self.kind {
             PoseKind::Tf { tree, fixed_frame } => {
                 let fixed = fixed_frame
@@ -117,6 +127,19 @@ impl Poses {
                             msg,
                         }))
                     })?
+            }
+            PoseKind::Odometry(odometry) => {
+                let what = format!("{}, message {index}", self.topic);
+                // In the first cloud's frame already: used as it is.
+                return odometry
+                    .register(&scan.xyz, None, &what)
+                    .map(|e| e.world_from_sensor)
+                    .map_err(|err| BagError::Odometry {
+                        path: self.path.clone(),
+                        topic: self.topic.clone(),
+                        index,
+                        err,
+                    });
             }
             PoseKind::List(list) => {
                 *list

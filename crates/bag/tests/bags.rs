@@ -316,17 +316,13 @@ fn bad_input_is_a_typed_error_naming_topic_and_message() {
         }) => {}
         other => panic!("{other:?}"),
     }
-    // Poses: odometry is not in this build; a fixed frame tf lacks.
+    // Poses: a fixed frame tf lacks.
     let options = ExportOptions {
         topic: "/points".into(),
         out: out.clone(),
         sequence: "00".into(),
-        poses: PoseSource::Odometry,
+        poses: PoseSource::default(),
     };
-    assert!(matches!(
-        export(&basic, &options, &mut ()),
-        Err(BagError::OdometryUnavailable)
-    ));
     let options = ExportOptions {
         poses: PoseSource::Tf {
             fixed_frame: Some("nowhere".into()),
@@ -454,6 +450,24 @@ fn real_bag(writer: &str, sequence: &str, frames: usize) {
             "{writer}: {name} differs"
         );
     }
+    // Poses from the odometry instead of /tf: within 0.2 m of tf's.
+    let odo = tmp.path().join("odometry");
+    let options = ExportOptions {
+        topic: topic.into(),
+        out: odo.clone(),
+        sequence: sequence.into(),
+        poses: PoseSource::Odometry,
+    };
+    export(&bag, &options, &mut ()).unwrap();
+    let read = |root: &Path| {
+        p2net_kitti::read_poses(&root.join("sequences").join(sequence).join("poses.txt")).unwrap()
+    };
+    let (from_tf, from_odometry) = (read(&out), read(&odo));
+    assert_eq!(from_odometry.len(), frames);
+    for (i, (a, b)) in from_tf.iter().zip(&from_odometry).enumerate() {
+        let d = (a.w_axis.truncate() - b.w_axis.truncate()).length();
+        assert!(d < 0.2, "{writer}: frame {i}: odometry {d:.3} m from tf");
+    }
     // The Refiner on the exported dataset (what `p2net refine` runs).
     let mut refiner = temporal_vote();
     let ds = Dataset::open(&out).unwrap();
@@ -540,5 +554,111 @@ fn real_kitti_bag_from_mcap_ros2_support() {
 fn real_kitti_bag_from_rosbags() {
     if have_python() {
         real_bag("rosbags", "01", 10);
+    }
+}
+
+/// The child of [`memory_stays_flat_with_the_bag_s_length`]: with
+/// `P2NET_BAG_MEMORY_CHILD=export|refine` and `P2NET_BAG_MEMORY_BAG`,
+/// `P2NET_BAG_MEMORY_OUT`, one pass over the bag, then its peak RSS
+/// (VmHWM) printed; without them, nothing.
+#[test]
+fn memory_child() {
+    let Ok(mode) = std::env::var("P2NET_BAG_MEMORY_CHILD") else {
+        return;
+    };
+    let bag = PathBuf::from(std::env::var("P2NET_BAG_MEMORY_BAG").unwrap());
+    let out = PathBuf::from(std::env::var("P2NET_BAG_MEMORY_OUT").unwrap());
+    let frames = if mode == "export" {
+        export_to(&bag, &out, "/points", "00").unwrap().frames
+    } else {
+        let mut refiner = temporal_vote();
+        refine(
+            &bag,
+            &out,
+            &mut refiner,
+            &refine_options("/points"),
+            &mut (),
+        )
+        .unwrap()
+        .frames
+    };
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let hwm = status.lines().find(|l| l.starts_with("VmHWM:")).unwrap();
+    let kb: u64 = hwm.split_whitespace().nth(1).unwrap().parse().unwrap();
+    println!("P2NET_BAG_MEMORY frames {frames} peak_kb {kb}");
+}
+
+/// Peak RSS (kB) of a child process doing one `mode` pass over `bag`.
+fn child_peak_kb(mode: &str, bag: &Path, out: &Path) -> u64 {
+    let o = Command::new(std::env::current_exe().unwrap())
+        .args(["memory_child", "--exact", "--nocapture", "--test-threads=1"])
+        .env("P2NET_BAG_MEMORY_CHILD", mode)
+        .env("P2NET_BAG_MEMORY_BAG", bag)
+        .env("P2NET_BAG_MEMORY_OUT", out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // The harness prints its "test memory_child ... " on the same line.
+    let line = stdout
+        .lines()
+        .find_map(|l| l.split_once("P2NET_BAG_MEMORY").map(|(_, rest)| rest))
+        .unwrap_or_else(|| panic!("no peak in the child's output: {stdout}"));
+    println!("{mode} {}: {line}", bag.display());
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let at = words.iter().position(|w| *w == "peak_kb").unwrap();
+    words[at + 1].parse().unwrap()
+}
+
+/// Streamed: export and refine of 1,000 small clouds peak within 10 % or
+/// 8 MB of the same on 100 clouds.
+#[test]
+fn memory_stays_flat_with_the_bag_s_length() {
+    if std::env::var("P2NET_BAG_MEMORY_CHILD").is_ok() || !have_python() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let mut bags = Vec::new();
+    for clouds in [100usize, 1000] {
+        let bag = tmp.path().join(format!("{clouds}.mcap"));
+        let expected = tmp.path().join(format!("{clouds}-expected"));
+        python(&[
+            "synthetic",
+            s(&bag),
+            s(&expected),
+            "--case",
+            "basic",
+            "--compression",
+            "zstd",
+            "--clouds",
+            &clouds.to_string(),
+            "--points",
+            "600",
+            "--seed",
+            "31",
+        ]);
+        bags.push(bag);
+    }
+    for mode in ["export", "refine"] {
+        let out = |i: usize| {
+            tmp.path().join(format!(
+                "{mode}-{i}{}",
+                if mode == "refine" { ".mcap" } else { "" }
+            ))
+        };
+        let small = child_peak_kb(mode, &bags[0], &out(0));
+        let large = child_peak_kb(mode, &bags[1], &out(1));
+        let allowed = (small + small / 10).max(small + 8 * 1024);
+        println!(
+            "{mode}: peak RSS {small} kB with 100 clouds, {large} kB with 1,000 (allowed {allowed})"
+        );
+        assert!(
+            large <= allowed,
+            "{mode}: {large} kB with 1,000 clouds against {small} kB with 100"
+        );
     }
 }

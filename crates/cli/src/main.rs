@@ -3,6 +3,7 @@
 
 mod ablate;
 mod args;
+mod bag;
 mod bench;
 mod calibrate;
 mod common;
@@ -63,6 +64,8 @@ enum Command {
     Demo(demo::Args),
     /// Train and score P²Net variants (previous frames, neighbours, spatial) beside the baselines: one table
     Ablate(ablate::Args),
+    /// ROS 2 bags (MCAP): info, export to the SemanticKITTI layout, refine, import labels
+    Bag(bag::Args),
 }
 
 /// glibc gives freed blocks above its mmap threshold (128 KiB, adapting up
@@ -120,6 +123,7 @@ fn main() {
         Command::Subset(a) => subset::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Ablate(a) => ablate::run(a),
+        Command::Bag(a) => bag::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
