@@ -589,9 +589,69 @@ fn calibrate<'py>(
     py.import("json")?.call_method1("loads", (text,))
 }
 
+/// `p2net.read_bag(path, topic)`: the clouds of a PointCloud2 topic of a
+/// ROS 2 bag (MCAP), streamed.
+#[pyclass(name = "BagClouds", module = "p2net")]
+struct PyBagClouds {
+    inner: Mutex<p2net_bag::Clouds>,
+}
+
+fn bag_error(e: p2net_bag::BagError) -> PyErr {
+    match e {
+        p2net_bag::BagError::Io { .. } => PyOSError::new_err(e.to_string()),
+        p2net_bag::BagError::Kitti(k) => kitti_error(k),
+        e => value_error(e),
+    }
+}
+
+#[pymethods]
+impl PyBagClouds {
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    /// `(stamp, points)`: the header stamp in seconds and the finite
+    /// points as `(N, 4)` float32 x, y, z, intensity (0 without one).
+    fn __next__<'py>(&self, py: Python<'py>) -> PyResult<Option<(f64, Bound<'py, PyArray2<f32>>)>> {
+        let next = py.detach(|| {
+            let mut clouds = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+            clouds.next().map(|c| {
+                c.map(|p| {
+                    let scan = p.scan();
+                    let mut v = Vec::with_capacity(scan.len() * 4);
+                    for (q, r) in scan.xyz.iter().zip(&scan.remission) {
+                        v.extend_from_slice(&[q[0], q[1], q[2], *r]);
+                    }
+                    (p.header.stamp.seconds(), scan.len(), v)
+                })
+            })
+        });
+        match next {
+            None => Ok(None),
+            Some(Err(e)) => Err(bag_error(e)),
+            Some(Ok((stamp, n, v))) => Ok(Some((
+                stamp,
+                Array2::from_shape_vec((n, 4), v)
+                    .expect("n x 4")
+                    .into_pyarray(py),
+            ))),
+        }
+    }
+}
+
+#[pyfunction]
+fn read_bag(path: PathBuf, topic: &str) -> PyResult<PyBagClouds> {
+    let clouds = p2net_bag::Clouds::open(&path, topic).map_err(bag_error)?;
+    Ok(PyBagClouds {
+        inner: Mutex::new(clouds),
+    })
+}
+
 #[pymodule]
 fn _p2net(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyRefiner>()?;
+    m.add_class::<PyBagClouds>()?;
+    m.add_function(wrap_pyfunction!(read_bag, m)?)?;
     m.add_function(wrap_pyfunction!(read_scan, m)?)?;
     m.add_function(wrap_pyfunction!(write_scan, m)?)?;
     m.add_function(wrap_pyfunction!(read_labels, m)?)?;

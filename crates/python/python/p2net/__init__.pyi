@@ -1,7 +1,7 @@
 """Type stubs of p2net (the Rust extension p2net._p2net)."""
 
 from os import PathLike
-from typing import Any, Dict, Literal, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, Literal, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -94,6 +94,24 @@ class Refiner:
     @property
     def pushed(self) -> int:
         """Frames pushed since the last reset."""
+
+class BagClouds(Iterator[Tuple[float, npt.NDArray[np.float32]]]):
+    """What :func:`read_bag` returns: an iterator over a topic's clouds."""
+
+    def __iter__(self) -> "BagClouds": ...
+    def __next__(self) -> Tuple[float, npt.NDArray[np.float32]]: ...
+
+def read_bag(path: _Path, topic: str) -> BagClouds:
+    """The clouds of a ``sensor_msgs/msg/PointCloud2`` topic of a ROS 2 bag
+    (MCAP), streamed in file order: ``(stamp, points)`` per message, the
+    header stamp in seconds and the finite points as ``(N, 4)`` float32
+    x, y, z, intensity (0 where the cloud has none; NaN points left out, as
+    ``p2net bag export`` writes them). Any field datatype, order, padding
+    and byte order, organized or not; zstd, lz4 or uncompressed chunks. A
+    topic that is not in the bag (the message lists its PointCloud2 topics),
+    one of another type, a cloud without x/y/z or a truncated file raise
+    ``ValueError`` naming the topic and message index; ``OSError`` when the
+    file cannot be read."""
 
 def read_scan(path: _Path) -> npt.NDArray[np.float32]:
     """A ``velodyne/NNNNNN.bin``: ``(N, 4)`` float32 x, y, z, remission."""
