@@ -121,6 +121,14 @@ fn cloud_bytes(big: bool, f64_xyz: bool) -> Vec<u8> {
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("bag codec, 122k points");
     g.sample_size(20);
+    // glibc raises its mmap threshold after the first large free, so a
+    // cloud's buffers come from the heap from then on (as in `bag refine`
+    // after its first frames): a warm-up pass before anything is timed.
+    for (big, f64_xyz) in [(false, false), (true, true)] {
+        let msg = cloud_bytes(big, f64_xyz);
+        let cloud = PointCloud2::decode(&msg).unwrap();
+        black_box(cloud_points(&cloud).unwrap().scan());
+    }
     for (name, big, f64_xyz) in [("f32 LE", false, false), ("f64 xyz BE", true, true)] {
         let msg = cloud_bytes(big, f64_xyz);
         let cloud = PointCloud2::decode(&msg).unwrap();
