@@ -1,7 +1,7 @@
 //! `p2net bench`: median time per frame of every pipeline stage (the
-//! paper's Table IV). The timing loop is `p2net_temporal::bench`; later
-//! stages (the P²Net network, ...) join by passing a
-//! `p2net_temporal::bench::Stage` in `extra_stages` below.
+//! paper's Table IV, and the odometry). The timing loop is
+//! `p2net_temporal::bench`; the stages after the features (the odometry,
+//! the networks) are `p2net_temporal::bench::Stage`s.
 
 use std::cell::RefCell;
 use std::path::PathBuf;
@@ -27,6 +27,8 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    #[command(flatten)]
+    pub poses: crate::poses::PosesArg,
     /// Sequence id, e.g. 08
     #[arg(long, value_name = "XX")]
     pub sequence: String,
@@ -83,9 +85,30 @@ impl Stage for SegmenterStage {
     }
 }
 
-/// Stages timed after the features of each frame: the networks asked for.
+/// The LiDAR odometry on the frame's scan (what `--poses odometry`
+/// costs per frame, on top of the stages that use the poses).
+struct OdometryStage {
+    odometry: p2net_odometry::Odometry,
+}
+
+impl Stage for OdometryStage {
+    fn name(&self) -> &str {
+        "odometry"
+    }
+    fn run(&mut self, step: &StreamStep, _features: &Features) -> Result<(), StageError> {
+        let what = format!("frame {} of the bench", self.odometry.frames());
+        self.odometry
+            .register(&step.current.scan.xyz, None, &what)?;
+        Ok(())
+    }
+}
+
+/// Stages timed after the features of each frame, before the networks
+/// asked for: the odometry.
 fn extra_stages() -> Vec<Box<dyn Stage>> {
-    Vec::new()
+    let odometry = p2net_odometry::Odometry::new(p2net_odometry::OdometryConfig::default())
+        .expect("the default odometry config is valid");
+    vec![Box::new(OdometryStage { odometry })]
 }
 
 /// Where the P²Net stages of one run record what they see: the reference
@@ -212,6 +235,13 @@ pub fn run(args: Args) -> Result<()> {
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
     let seq = one_sequence(&ds, &args.sequence)?;
+    // `--poses odometry`: estimated into a temporary cache (bench writes
+    // no files).
+    let cache = tempfile::tempdir().context("a temporary directory for the odometry's poses")?;
+    let ds = args
+        .poses
+        .dataset(&ds, std::slice::from_ref(&seq.id), cache.path())?;
+    let seq = ds.sequence(&seq.id)?;
     let poses = seq.poses()?;
     let scores = match &args.scores {
         Some(p) => Some(Dataset::open(p).context("--scores")?),
@@ -524,6 +554,7 @@ mod tests {
         // The command itself, on the same data.
         let args = Args {
             dataset: tmp.path().to_path_buf(),
+            poses: crate::poses::PosesArg::default(),
             sequence: "00".into(),
             scores: None,
             frames: Some(2),

@@ -24,6 +24,8 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout (with labels)
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    #[command(flatten)]
+    pub poses: crate::poses::PosesArg,
     /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy
     #[arg(long, value_name = "DIR")]
     pub scores: PathBuf,
@@ -58,7 +60,22 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .map(p2net_kitti::parse_sequence_list)
         .transpose()?;
+    // The poses of the sequences calibrated on (the run's validation ones
+    // by default), estimated into the run directory with `odometry`.
+    let poses_at = if args.poses.poses.is_some() {
+        let ids = match &sequences {
+            Some(ids) => ids.clone(),
+            None => p2net_models::load_run_config(&args.model)?.val_sequences,
+        };
+        let ds = p2net_kitti::Dataset::open(&args.dataset).context("--dataset")?;
+        args.poses
+            .dataset(&ds, &ids, &args.model.join("odometry"))?
+            .poses_at
+    } else {
+        None
+    };
     let options = CalibrateOptions {
+        poses_at,
         weights: which,
         sequences,
         frame_stride: args.frame_stride,

@@ -38,6 +38,7 @@ pub fn run(args: Args) -> Result<()> {
     let ds = Dataset::open(&t.dataset).context("--dataset")?;
     let scores = Dataset::open(&t.scores).context("--scores")?;
     let train_ids = p2net_kitti::parse_sequence_list(&t.train)?;
+    let ds = t.poses.dataset(&ds, &train_ids, &t.out.join("odometry"))?;
     let options = RefinerOptions {
         config: config.clone(),
         ..RefinerOptions::default()

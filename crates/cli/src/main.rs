@@ -12,6 +12,7 @@ mod eval;
 mod export;
 mod features;
 mod info;
+mod poses;
 mod predict;
 mod refine;
 mod render;
@@ -63,6 +64,8 @@ enum Command {
     Demo(demo::Args),
     /// Train and score P²Net variants (previous frames, neighbours, spatial) beside the baselines: one table
     Ablate(ablate::Args),
+    /// Estimate the poses of a dataset without them from its scans (LiDAR odometry, KISS-ICP's method)
+    Odometry(poses::Args),
 }
 
 /// glibc gives freed blocks above its mmap threshold (128 KiB, adapting up
@@ -120,6 +123,7 @@ fn main() {
         Command::Subset(a) => subset::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Ablate(a) => ablate::run(a),
+        Command::Odometry(a) => poses::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

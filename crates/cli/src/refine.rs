@@ -123,6 +123,8 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    #[command(flatten)]
+    pub poses: crate::poses::PosesArg,
     /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy
     #[arg(long, value_name = "DIR")]
     pub scores: PathBuf,
@@ -186,6 +188,7 @@ pub fn run(args: Args) -> Result<()> {
     let ds = Dataset::open(&args.dataset).context("--dataset")?;
     let scores_ds = Dataset::open(&args.scores).context("--scores")?;
     let ids = args.shard.sequences(&args.sequences)?;
+    let ds = args.poses.dataset(&ds, &ids, &args.out)?;
 
     // The model first: a wrong one is refused before any work.
     if args.method == Method::P2net && args.model.is_none() {

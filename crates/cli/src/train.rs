@@ -20,6 +20,8 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout (with labels/ for the sequences used)
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    #[command(flatten)]
+    pub poses: crate::poses::PosesArg,
     /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy (the segmenter's probabilities)
     #[arg(long, value_name = "DIR")]
     pub scores: PathBuf,
@@ -192,6 +194,10 @@ pub fn run_with(args: Args, teacher: Option<Teacher>) -> Result<()> {
         p2net_kitti::parse_sequence_list(&args.val)?
     };
     let device = device_from_name(&args.device)?;
+    let all_ids: Vec<String> = train_ids.iter().chain(&val_ids).cloned().collect();
+    let ds = args
+        .poses
+        .dataset(&ds, &all_ids, &args.out.join("odometry"))?;
     // `--paper` is the paper's network, otherwise the defaults are the
     // recommended refiner (docs/strong-segmenters.md).
     let (layout, hidden, head) = if args.paper {

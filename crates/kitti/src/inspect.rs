@@ -161,8 +161,9 @@ pub fn inspect_sequence(ds: &Dataset, id: &str, config: &LabelConfig) -> Sequenc
     if calib && let Err(e) = read_calib(&seq.calib_path()) {
         problems.push(e.to_string());
     }
-    if poses != calib {
-        problems.push("poses.txt and calib.txt must come together to align frames".into());
+    // A calib.txt without poses is a dataset for `--poses odometry`.
+    if poses && !calib {
+        problems.push("poses.txt needs calib.txt beside it to align frames".into());
     }
     let times = seq.times_path().is_file();
     if times {

@@ -280,8 +280,7 @@ impl AdaptiveThreshold {
 
     fn update(&mut self, deviation: &DAffine3, max_range: f64, min_motion: f64) {
         let theta = se3::rotation_angle(deviation);
-        let error =
-            deviation.translation.length() + 2.0 * max_range * (theta / 2.0).sin();
+        let error = deviation.translation.length() + 2.0 * max_range * (theta / 2.0).sin();
         if error > min_motion {
             self.sse += error * error;
             self.samples += 1;

@@ -176,6 +176,15 @@ pub struct SequenceSummary {
     pub dropped_non_finite: usize,
 }
 
+impl SequenceSummary {
+    /// Frames with at least one flag.
+    pub fn flagged_frames(&self) -> usize {
+        let mut frames: Vec<u32> = self.flagged.iter().map(|(f, _)| *f).collect();
+        frames.dedup();
+        frames.len()
+    }
+}
+
 impl OdometryReport {
     pub fn summary(&self) -> SequenceSummary {
         let positions: Vec<DVec3> = self

@@ -2,17 +2,14 @@
 //! (sequences 00 and 01, 10 scans each), their SuMa poses hidden from it
 //! and compared afterwards.
 
-use std::path::PathBuf;
+#[path = "../../kitti/tests/support/realdata.rs"]
+mod realdata;
 
 use p2net_kitti::Dataset;
 use p2net_odometry::{OdometryConfig, estimate_sequence, relative_errors};
 
-fn realdata() -> Option<Dataset> {
-    let root =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/realdata/mini-kitti");
-    root.join("sequences/00/velodyne")
-        .is_dir()
-        .then(|| Dataset::new(root))
+fn dataset(test: &str) -> Option<Dataset> {
+    realdata::mini_kitti(test).map(Dataset::new)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -27,8 +24,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 #[test]
 fn real_kitti_relative_errors_against_suma() {
-    let Some(ds) = realdata() else {
-        eprintln!("skipped: no ../shared/realdata/mini-kitti");
+    let Some(ds) = dataset("real_kitti_relative_errors_against_suma") else {
         return;
     };
     for id in ["00", "01"] {
@@ -114,8 +110,7 @@ fn alignment(seq: &p2net_kitti::Sequence, poses: &[glam::DMat4], t: usize) -> f6
 
 #[test]
 fn real_kitti_alignment_figure_against_suma() {
-    let Some(ds) = realdata() else {
-        eprintln!("skipped: no ../shared/realdata/mini-kitti");
+    let Some(ds) = dataset("real_kitti_alignment_figure_against_suma") else {
         return;
     };
     for id in ["00", "01"] {

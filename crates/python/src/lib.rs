@@ -248,29 +248,38 @@ impl PyRefiner {
         })
     }
 
-    /// Refines the next frame: `(labels, probs)`.
-    #[pyo3(signature = (points, probs, pose, tr=None))]
+    /// Refines the next frame: `(labels, probs)`. `pose=None`: the
+    /// refiner's LiDAR odometry estimates it from the points (see `pose()`).
+    #[pyo3(signature = (points, probs, pose=None, tr=None))]
     fn push<'py>(
         &self,
         py: Python<'py>,
         points: &Bound<'py, PyAny>,
         probs: &Bound<'py, PyAny>,
-        pose: &Bound<'py, PyAny>,
+        pose: Option<&Bound<'py, PyAny>>,
         tr: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Refined<'py>> {
         let (pv, ps) = floats(points, "points")?;
         let scan = scan_from(pv, &ps, "points")?;
         let (sv, ss) = floats(probs, "probs")?;
         let scores = scores_from(sv, &ss, "probs")?;
-        let mut world_from_velo = matrix(pose, "pose")?;
-        if let Some(tr) = tr {
-            world_from_velo = world_from_velo_kitti(world_from_velo, matrix(tr, "tr")?);
-        }
+        let input = match pose {
+            Some(pose) => {
+                let mut world_from_velo = matrix(pose, "pose")?;
+                if let Some(tr) = tr {
+                    world_from_velo = world_from_velo_kitti(world_from_velo, matrix(tr, "tr")?);
+                }
+                InputFrame::new(scan, scores, world_from_velo)
+            }
+            None if tr.is_some() => {
+                return Err(value_error(
+                    "tr: given without a pose (it converts a camera-frame pose)",
+                ));
+            }
+            None => InputFrame::without_pose(scan, scores),
+        };
         let refined = py
-            .detach(|| {
-                self.lock()
-                    .push(InputFrame::new(scan, scores, world_from_velo))
-            })
+            .detach(|| self.lock().push(input))
             .map_err(refiner_error)?;
         Ok((
             Array1::from(refined.labels).into_pyarray(py),
@@ -300,7 +309,17 @@ impl PyRefiner {
         Ok(Some(d))
     }
 
-    /// Forgets the previous frames (a new sequence starts).
+    /// The last pushed frame's pose (`world_from_velo`, 4 x 4): the one
+    /// given, or the odometry's estimate; `None` before the first push.
+    fn pose<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        let p = self.lock().pose()?;
+        let rows = Array2::from_shape_vec((4, 4), p.transpose().to_cols_array().to_vec())
+            .expect("16 values");
+        Some(rows.into_pyarray(py))
+    }
+
+    /// Forgets the previous frames and the odometry's map (a new sequence
+    /// starts).
     fn reset(&self) {
         self.lock().reset();
     }

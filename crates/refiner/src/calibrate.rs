@@ -36,6 +36,9 @@ pub struct CalibrateOptions {
     /// labels as the float32 network on every point gives them.
     pub min_agreement: f64,
     pub config: LabelConfig,
+    /// Where the poses are read from, when not from the dataset's own
+    /// (`--poses`).
+    pub poses_at: Option<p2net_kitti::PosesAt>,
 }
 
 impl Default for CalibrateOptions {
@@ -47,6 +50,7 @@ impl Default for CalibrateOptions {
             tolerance: 0.1,
             min_agreement: 0.998,
             config: LabelConfig::semantic_kitti(),
+            poses_at: None,
         }
     }
 }
@@ -158,7 +162,8 @@ pub fn calibrate(
             "no sequences to calibrate on: the run has no validation sequences; give some",
         ));
     }
-    let ds = Dataset::open(dataset)?;
+    let mut ds = Dataset::open(dataset)?;
+    ds.poses_at.clone_from(&options.poses_at);
     let scores_ds = Dataset::open(scores)?;
     let mut seqs = Vec::new();
     for id in &ids {

@@ -19,7 +19,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use p2net_kitti::{atomic_write_bytes, parse_sequence_list};
+use p2net_kitti::{Dataset, PosesAt, atomic_write_bytes, parse_sequence_list};
 use p2net_temporal::bench::machine;
 use serde::{Deserialize, Serialize};
 
@@ -117,6 +117,8 @@ pub struct Args {
     /// Dataset root in SemanticKITTI layout (with labels/)
     #[arg(long, value_name = "DIR")]
     pub dataset: PathBuf,
+    #[command(flatten)]
+    pub poses: crate::poses::PosesArg,
     /// Scores root: SCORES/sequences/XX/scores/NNNNNN.npy
     #[arg(long, value_name = "DIR")]
     pub scores: PathBuf,
@@ -203,6 +205,10 @@ struct Settings {
     val_stride: usize,
     device: String,
     config: Option<String>,
+    /// `--poses` as the steps get it: a file or directory (with
+    /// `odometry`, the odometry's cache under the output directory).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    poses: Option<String>,
 }
 
 /// One row of the study.
@@ -357,6 +363,14 @@ impl Paths {
 }
 
 /// The three steps of a row: train (P²Net), refine, eval.
+/// `--poses` for the steps, where the study was given one.
+fn poses_flag(st: &Settings) -> Vec<String> {
+    st.poses
+        .iter()
+        .flat_map(|p| ["--poses".to_string(), p.clone()])
+        .collect()
+}
+
 fn steps(st: &Settings, args: &Args, p: &Paths, v: &Variant) -> Vec<Step> {
     let name = v.name();
     let mut steps = Vec::new();
@@ -373,7 +387,8 @@ fn steps(st: &Settings, args: &Args, p: &Paths, v: &Variant) -> Vec<Step> {
     .arg("--scores", &st.scores)
     .arg("--sequences", &st.test)
     .arg("--out", p.refined(&name).display())
-    .arg("--device", &st.device);
+    .arg("--device", &st.device)
+    .args(poses_flag(st));
     match v {
         Variant::Baseline(m) => refine = refine.arg("--method", m),
         Variant::P2net { flags, .. } => {
@@ -410,6 +425,7 @@ fn steps(st: &Settings, args: &Args, p: &Paths, v: &Variant) -> Vec<Step> {
             )
             .arg("--val-stride", st.val_stride)
             .arg("--device", &st.device)
+            .args(poses_flag(st))
             .args(flags.iter().cloned())
             .resumes(&run);
             steps.push(with_config(train));
@@ -447,7 +463,28 @@ pub fn run(args: Args) -> Result<()> {
     if !args.val.trim().is_empty() {
         parse_sequence_list(&args.val).context("--val")?;
     }
+    // `--poses odometry` runs once, here; every step reads its cache.
+    let poses = match &args.poses.poses {
+        None => None,
+        Some(_) => {
+            let lists: Vec<&str> = [args.train.as_str(), &args.val, &args.test]
+                .into_iter()
+                .filter(|l| !l.trim().is_empty())
+                .collect();
+            let ids = parse_sequence_list(&lists.join(","))?;
+            let ds = Dataset::open(&args.dataset).context("--dataset")?;
+            match args
+                .poses
+                .dataset(&ds, &ids, &args.out.join("odometry"))?
+                .poses_at
+            {
+                Some(PosesAt::File(p) | PosesAt::Dir(p)) => Some(p.display().to_string()),
+                None => None,
+            }
+        }
+    };
     let st = Settings {
+        poses,
         dataset: args.dataset.display().to_string(),
         scores: args.scores.display().to_string(),
         train: args.train.clone(),
@@ -497,8 +534,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     for (v, eval) in variants.iter().zip(evals) {
         let eval = eval.context("internal: a row without its eval")?;
-        let (ms, params, layout) =
-            time_row(&args, &paths, &config, v).with_context(|| format!("timing {}", v.name()))?;
+        let (ms, params, layout) = time_row(&args, &paths, &config, v, st.poses.as_deref())
+            .with_context(|| format!("timing {}", v.name()))?;
         rows.push(Row {
             name: v.name(),
             flags: v.flags(),

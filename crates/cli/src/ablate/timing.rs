@@ -87,9 +87,15 @@ pub(super) fn time_row(
     p: &Paths,
     config: &LabelConfig,
     v: &Variant,
+    poses: Option<&str>,
 ) -> Result<(f64, u64, Option<FeatureLayout>)> {
     let q = config.num_classes();
     let ds = Dataset::open(&args.dataset)?;
+    let ds = match poses.map(std::path::PathBuf::from) {
+        Some(p) if p.is_dir() => ds.with_poses(p2net_kitti::PosesAt::Dir(p)),
+        Some(p) => ds.with_poses(p2net_kitti::PosesAt::File(p)),
+        None => ds,
+    };
     let scores = Dataset::open(&args.scores)?;
     let test = parse_sequence_list(&args.test)?;
     let seq = one_sequence(&ds, &test[0])?;

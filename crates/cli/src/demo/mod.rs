@@ -38,6 +38,8 @@ pub struct Args {
     /// one (the paper's split by default)
     #[arg(long, value_name = "DIR", conflicts_with_all = ["frames", "beams", "azimuth_steps"])]
     dataset: Option<PathBuf>,
+    #[command(flatten)]
+    poses: crate::poses::PosesArg,
     /// Training sequences [default: simulated 00-02; --dataset 00-03,06,07,09,10, the paper's]
     #[arg(long, value_name = "LIST")]
     train: Option<String>,
@@ -140,6 +142,10 @@ pub(crate) struct Settings {
     bench_sequence: String,
     bench_frames: usize,
     device: String,
+    /// `--poses`: `odometry` (estimated by a step of its own), or a file
+    /// or directory (canonical); every step that reads poses gets it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    poses: Option<String>,
 }
 
 /// With `--dataset`: where the data is and which of its frames are used.
@@ -242,6 +248,16 @@ impl Settings {
             prev: 2,
             bench_frames: a.bench_frames.unwrap_or(if a.quick { 4 } else { 6 }),
             device: a.device.clone(),
+            poses: match a.poses.poses.as_deref() {
+                None => None,
+                Some("odometry") => Some("odometry".into()),
+                Some(path) => Some(
+                    std::fs::canonicalize(path)
+                        .with_context(|| format!("--poses {path}"))?
+                        .display()
+                        .to_string(),
+                ),
+            },
         })
     }
 
@@ -309,6 +325,19 @@ impl Step {
         self.args.push(flag.to_string());
         self.args.push(value.to_string());
         self
+    }
+
+    /// Whether the step's command reads poses (takes `--poses`).
+    pub(crate) fn reads_poses(&self) -> bool {
+        matches!(
+            self.args[0].as_str(),
+            "refine" | "train" | "distill" | "calibrate" | "bench" | "ablate"
+        )
+    }
+
+    pub(crate) fn push_arg(&mut self, flag: &str, value: &str) {
+        self.args.push(flag.to_string());
+        self.args.push(value.to_string());
     }
 
     pub(crate) fn switch(mut self, flag: &str) -> Step {

@@ -38,12 +38,37 @@ pub(super) fn plan(st: &Settings, p: &Paths) -> Vec<Step> {
         None => simulate_steps(st, p),
         Some(ds) => dataset_steps(st, ds, p),
     };
+    let poses = match st.poses.as_deref() {
+        None => None,
+        Some("odometry") => {
+            steps.push(
+                Step::new(
+                    "odometry",
+                    "estimate the poses from the scans (p2net odometry)",
+                    "odometry",
+                )
+                .arg("--dataset", p.data().display())
+                .arg("--sequences", st.all_sequences())
+                .arg("--out", p.at("odometry").display())
+                .switch("--json"),
+            );
+            Some(p.at("odometry").display().to_string())
+        }
+        Some(given) => Some(given.to_string()),
+    };
     for seg in &st.segmenters {
         steps.extend(segmenter_steps(st, p, seg));
     }
     steps.extend(cross_steps(st, p));
     steps.push(bench_step(st, p));
     steps.push(ablation_step(st, p));
+    if let Some(poses) = poses {
+        for step in &mut steps {
+            if step.reads_poses() {
+                step.push_arg("--poses", &poses);
+            }
+        }
+    }
     steps
 }
 

@@ -54,7 +54,7 @@ class Refiner:
         self,
         points: _Floats,
         probs: _Floats,
-        pose: _Floats,
+        pose: Optional[_Floats] = None,
         tr: Optional[_Floats] = None,
     ) -> Tuple[npt.NDArray[np.uint32], npt.NDArray[np.float32]]:
         """Refines the next frame; returns ``(labels, probs)``.
@@ -66,7 +66,11 @@ class Refiner:
         - ``pose``: ``(4, 4)`` or ``(3, 4)`` ``world_from_velo``, the LiDAR's
           pose in its world; with ``tr`` (KITTI ``calib.txt`` Tr,
           cam_from_velo) ``pose`` is the camera pose of ``poses.txt``
-          instead and ``world_from_velo = inv(tr) @ pose @ tr``.
+          instead and ``world_from_velo = inv(tr) @ pose @ tr``; ``None``:
+          the refiner's LiDAR odometry estimates it from ``points`` (the
+          world is then the first scan's frame; ``pose()`` returns the
+          estimate). A sequence is pushed all with poses or all without
+          until ``reset()``.
 
         ``labels`` are raw SemanticKITTI ids (uint32, as written to
         ``predictions/NNNNNN.label``), ``probs`` the refined ``(N, q)``
@@ -81,8 +85,12 @@ class Refiner:
         to their own scores), ``features``, ``network``. ``None`` before the first
         push and for the methods without a history stage (none, knn-vote,
         rangenet-knn and its temporal version)."""
+    def pose(self) -> Optional[npt.NDArray[np.float64]]:
+        """The last pushed frame's ``(4, 4)`` ``world_from_velo``: the one
+        given, or the odometry's estimate; ``None`` before the first push."""
     def reset(self) -> None:
-        """Forgets the previous frames: the next push starts a new sequence."""
+        """Forgets the previous frames and the odometry's map: the next push
+        starts a new sequence."""
     @property
     def method(self) -> str: ...
     @property
