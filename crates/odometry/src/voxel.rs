@@ -59,14 +59,51 @@ pub type KeyBuild = BuildHasherDefault<KeyHasher>;
 
 /// The first point of `points` in each voxel of `size`, in input order
 /// (KISS-ICP's downsampling: original coordinates, not voxel centres).
+///
+/// The voxels are split among the threads by a bit of their key's hash:
+/// each thread walks all keys in order and keeps the first point of each
+/// of its own voxels, so the points kept are the same whatever the number
+/// of threads, and merging the threads' (ascending) index lists keeps the
+/// input order.
 pub fn voxel_downsample(points: &[DVec3], size: f64) -> Vec<DVec3> {
+    use rayon::prelude::*;
     let inv = 1.0 / size;
-    let mut seen: HashSet<VoxelKey, KeyBuild> =
-        HashSet::with_capacity_and_hasher(points.len() / 2, KeyBuild::default());
+    let keys: Vec<VoxelKey> = points.par_iter().map(|&p| key_of(p, inv)).collect();
+    let parts = rayon::current_num_threads().clamp(1, 8) as u64;
+    if parts == 1 || points.len() < 16_384 {
+        let mut seen: HashSet<VoxelKey, KeyBuild> =
+            HashSet::with_capacity_and_hasher(points.len() / 2, KeyBuild::default());
+        return points
+            .iter()
+            .zip(&keys)
+            .filter(|&(_, k)| seen.insert(*k))
+            .map(|(&p, _)| p)
+            .collect();
+    }
+    let part_of = |k: VoxelKey| (k.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 40) % parts;
+    let kept: Vec<Vec<u32>> = (0..parts)
+        .into_par_iter()
+        .map(|part| {
+            let mut seen: HashSet<VoxelKey, KeyBuild> = HashSet::with_capacity_and_hasher(
+                points.len() / (2 * parts as usize),
+                KeyBuild::default(),
+            );
+            keys.iter()
+                .enumerate()
+                .filter(|&(_, &k)| part_of(k) == part && seen.insert(k))
+                .map(|(i, _)| i as u32)
+                .collect()
+        })
+        .collect();
+    let mut flags = vec![false; points.len()];
+    for i in kept.iter().flatten() {
+        flags[*i as usize] = true;
+    }
     points
         .iter()
-        .copied()
-        .filter(|&p| seen.insert(key_of(p, inv)))
+        .zip(flags)
+        .filter(|&(_, keep)| keep)
+        .map(|(&p, _)| p)
         .collect()
 }
 
@@ -251,6 +288,38 @@ mod tests {
             DVec3::new(1.2, 0.9, 0.99), // same as the previous
         ];
         assert_eq!(voxel_downsample(&pts, 1.0), vec![pts[0], pts[2], pts[3]]);
+    }
+
+    #[test]
+    fn parallel_downsample_equals_a_serial_scan() {
+        // 50k points (over the serial cut-off) from a fixed LCG seed.
+        let mut state = 12_345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 40.0 - 20.0
+        };
+        let pts: Vec<DVec3> = (0..50_000)
+            .map(|_| DVec3::new(next(), next(), next() * 0.1))
+            .collect();
+        let mut seen = std::collections::BTreeSet::new();
+        let serial: Vec<DVec3> = pts
+            .iter()
+            .copied()
+            .filter(|&p| seen.insert(voxel_of(p, 1.0 / 0.7)))
+            .collect();
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            assert_eq!(
+                pool.install(|| voxel_downsample(&pts, 0.7)),
+                serial,
+                "{threads} threads"
+            );
+        }
     }
 
     #[test]

@@ -600,6 +600,7 @@ fn calibrate<'py>(
         tolerance,
         min_agreement,
         config: label_config(config)?,
+        poses_at: None,
     };
     let done = py
         .detach(|| p2net_refiner::calibrate(&run_dir, &dataset, &scores, &options, &mut |_, _| {}))

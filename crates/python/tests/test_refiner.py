@@ -181,3 +181,30 @@ def test_timing_of_the_last_push(sim):
     pts = sim.scan(sequence, frame)
     none.push(pts, sim.probs(sequence, frame), np.eye(4))
     assert none.timing() is None
+
+
+def test_push_without_poses_tracks_them_with_the_odometry(sim):
+    sequence = SEQUENCES[0]
+    truth = sim.poses(sequence)
+    r = p2net.Refiner(method="temporal-vote")
+    assert r.pose() is None
+    errors = []
+    for frame in sim.frames(sequence):
+        r.push(sim.scan(sequence, frame), sim.probs(sequence, frame))
+        est = r.pose()
+        assert est.shape == (4, 4) and est.dtype == np.float64
+        # The odometry's world is the first scan's frame.
+        expected = np.linalg.inv(truth[0]) @ truth[frame]
+        errors.append(np.linalg.norm(est[:3, 3] - expected[:3, 3]))
+    print("odometry position errors (m):", np.round(errors, 3))
+    assert max(errors) < 0.2, errors
+    # A sequence is pushed all with poses or all without.
+    frame = sim.frames(sequence)[0]
+    with pytest.raises(ValueError, match="pose given after frames without one"):
+        r.push(sim.scan(sequence, frame), sim.probs(sequence, frame), truth[frame])
+    with pytest.raises(ValueError, match="tr: given without a pose"):
+        r.push(sim.scan(sequence, frame), sim.probs(sequence, frame), tr=np.eye(4)[:3])
+    r.reset()
+    assert r.pose() is None
+    r.push(sim.scan(sequence, frame), sim.probs(sequence, frame), truth[frame])
+    np.testing.assert_array_equal(r.pose(), truth[frame])
