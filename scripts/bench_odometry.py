@@ -49,8 +49,13 @@ def rel_errors(est, ref):
         rr = np.linalg.inv(ref[t]) @ ref[t + 1]
         e = np.linalg.inv(rr) @ re
         trans.append(float(np.linalg.norm(e[:3, 3])))
-        c = np.clip((np.trace(e[:3, :3]) - 1) / 2, -1, 1)
-        rot.append(float(np.degrees(np.arccos(c))))
+        # The angle from the skew part and the trace together: arccos of
+        # the trace alone turns the reference's departure from
+        # orthonormality (KITTI's Tr has 7 digits) into ~0.02 deg.
+        r = e[:3, :3]
+        s = np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+        c = (np.trace(r) - 1) / 2
+        rot.append(float(np.degrees(np.arctan2(s, c))))
     return trans, rot
 
 
