@@ -13,6 +13,7 @@ mod eval;
 mod export;
 mod features;
 mod info;
+mod poses;
 mod predict;
 mod refine;
 mod render;
@@ -66,6 +67,8 @@ enum Command {
     Ablate(ablate::Args),
     /// ROS 2 bags (MCAP): info, export to the SemanticKITTI layout, refine, import labels
     Bag(bag::Args),
+    /// Estimate the poses of a dataset without them from its scans (LiDAR odometry, KISS-ICP's method)
+    Odometry(poses::Args),
 }
 
 /// glibc gives freed blocks above its mmap threshold (128 KiB, adapting up
@@ -124,6 +127,7 @@ fn main() {
         Command::Demo(a) => demo::run(a),
         Command::Ablate(a) => ablate::run(a),
         Command::Bag(a) => bag::run(a),
+        Command::Odometry(a) => poses::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
