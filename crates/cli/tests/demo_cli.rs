@@ -5,8 +5,6 @@
 
 #[path = "reference/official.rs"]
 mod official;
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
 
 use std::process::Command;
 
@@ -196,7 +194,7 @@ fn tiny_demo_writes_the_report_and_resumes() {
 /// 01, the official metric, `p2net bench` on real scans.
 #[test]
 fn demo_on_real_kitti_frames() {
-    let Some(root) = realdata::mini_kitti("demo_on_real_kitti_frames") else {
+    let Some(root) = p2net_testkit::mini_kitti("demo_on_real_kitti_frames") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
@@ -352,7 +350,7 @@ fn demo_on_a_broken_dataset_stops_before_training() {
 /// pool head, and no paper's Table III (no PointNet here).
 #[test]
 fn demo_refines_an_external_segmenters_scores() {
-    let Some(root) = realdata::mini_kitti("demo_refines_an_external_segmenters_scores") else {
+    let Some(root) = p2net_testkit::mini_kitti("demo_refines_an_external_segmenters_scores") else {
         return;
     };
     let scores = root.join("../3d-mininet-tiny/scores");

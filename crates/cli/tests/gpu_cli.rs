@@ -44,7 +44,7 @@ fn gpu_or_skip(test: &str) -> bool {
             panic!("P2NET_REQUIRE_GPU is set, but: {why}")
         }
         Err(why) => {
-            p2net_cpu::report_skip(test, &why);
+            p2net_testkit::skip(p2net_testkit::Group::Gpu, test, &why);
             false
         }
     }

@@ -4,9 +4,6 @@
 //! kNN post-processing (`3d-mininet-tiny/knn/`) on >= 99.9 % of every
 //! frame's points; its flags are range-checked at parse time.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use std::path::Path;
 use std::process::Command;
 
@@ -39,19 +36,9 @@ fn refine(kitti: &Path, scores: &Path, out: &Path, flags: &[&str]) {
 #[test]
 fn refine_rangenet_knn_reproduces_the_reference_labels() {
     let test = "refine_rangenet_knn_reproduces_the_reference_labels";
-    let Some(kitti) = realdata::mini_kitti(test) else {
+    let Some((kitti, mininet)) = p2net_testkit::mini_kitti_and_mininet(test) else {
         return;
     };
-    let mininet = kitti.join("../3d-mininet-tiny");
-    if !mininet.join("knn/sequences").is_dir() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "{test}: {} must be present in CI",
-            mininet.display()
-        );
-        println!("{test}: skipped: {} is not here", mininet.display());
-        return;
-    }
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("knn");
     refine(

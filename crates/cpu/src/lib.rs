@@ -361,33 +361,6 @@ pub fn describe() -> String {
     )
 }
 
-/// For tests of one tier: `Some(tier)` where this CPU runs it; otherwise
-/// `None`, after writing `skipped: <test>: this CPU has no <tier> (...)`
-/// straight to the process's stderr, which the test harness does not
-/// capture, so that the skip shows in every test log (CI's included).
-pub fn tier_or_skip(tier: CpuTier, test: &str) -> Option<CpuTier> {
-    if tier.supported() {
-        return Some(tier);
-    }
-    report_skip(
-        test,
-        &format!(
-            "this CPU has no {tier} tier (needs {}; has: {})",
-            tier.needs(),
-            features().names().join(" ")
-        ),
-    );
-    None
-}
-
-/// Writes `skipped: <test>: <why>` straight to the process's stderr (not
-/// captured by the test harness), for a test or part of one that cannot
-/// run on this CPU.
-pub fn report_skip(test: &str, why: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "skipped: {test}: {why}");
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

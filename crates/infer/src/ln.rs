@@ -184,7 +184,8 @@ mod tests {
     /// every length included; the tiers it lacks are reported as skipped.
     #[test]
     fn every_tier_gives_the_scalar_polynomials_bits() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let v = values();
         let want: Vec<u32> = v.iter().map(|&p| ln_floored_poly(p).to_bits()).collect();
         for tier in [CpuTier::Scalar, CpuTier::Avx2, CpuTier::Avx512] {

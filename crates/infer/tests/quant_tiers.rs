@@ -8,8 +8,9 @@
 //! AMX adds its first layer's bf16 sums in another order: it is compared
 //! within a tolerance in p2net-models' `tests/quant.rs`, not here.
 
-use p2net_cpu::{CpuTier, tier_or_skip};
+use p2net_cpu::CpuTier;
 use p2net_infer::{ActivationRanges, FoldedNet, Kernel, QuantNet, Reduced};
+use p2net_testkit::tier_or_skip;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -87,7 +88,11 @@ fn int8_every_tier_equals_scalar_bit_for_bit() {
                 continue;
             }
             if !kernel.available(Reduced::Int8) {
-                p2net_cpu::report_skip(&name, &format!("this CPU has no {}", kernel.name()));
+                p2net_testkit::skip(
+                    p2net_testkit::Group::CpuTier,
+                    &name,
+                    &format!("this CPU has no {}", kernel.name()),
+                );
                 continue;
             }
             let fast = scalar.clone().with_kernel(kernel).unwrap();

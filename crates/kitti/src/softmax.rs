@@ -227,7 +227,8 @@ mod tests {
     /// Every tier this CPU has (the ones it lacks say skipped).
     #[test]
     fn exp_within_two_ulp_of_float64_and_flushed_below_the_threshold() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         for tier in [CpuTier::Avx2, CpuTier::Avx512] {
             let name = format!("softmax::exp_within_two_ulp[{tier}]");
             if let Some(tier) = tier_or_skip(tier, &name) {

@@ -93,7 +93,7 @@ fn device_net_on_wgpu_equals_the_host_network() {
         Err(e) if std::env::var_os("P2NET_REQUIRE_GPU").is_some() => {
             panic!("P2NET_REQUIRE_GPU is set, but: {e}")
         }
-        Err(e) => p2net_cpu::report_skip(name, &e.to_string()),
+        Err(e) => p2net_testkit::skip(p2net_testkit::Group::Gpu, name, &e.to_string()),
     }
 }
 

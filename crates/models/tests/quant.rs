@@ -93,6 +93,23 @@ fn bf16_rounding_is_nearest_even() {
     }
 }
 
+/// Whether AMX runs `precision` here: false after reporting the skip, a
+/// failure in CI where the CPU has the AMX tier but the kernel is refused
+/// (`P2NET_NO_AMX`, or the tier without this precision).
+fn amx_or_skip(precision: Reduced, test: &str) -> bool {
+    if p2net_testkit::tier_or_skip(p2net_cpu::CpuTier::Amx, test).is_none() {
+        return false;
+    }
+    if Kernel::amx_available(precision) {
+        return true;
+    }
+    let why = format!(
+        "the CPU has the amx tier, but AMX {precision:?} is not available (P2NET_NO_AMX set?)"
+    );
+    p2net_testkit::must_have(p2net_testkit::Group::CpuTier, test, &why);
+    false
+}
+
 #[test]
 fn int8_amx_matches_portable() {
     let (q, k) = (20, 2);
@@ -107,10 +124,7 @@ fn int8_amx_matches_portable() {
     let portable = QuantNet::int8(&fp32, &ranges, Kernel::Portable).unwrap();
     let cols = fp32.input_dim();
     let slow = portable.predict_logits(&x, n, cols).unwrap();
-    if p2net_cpu::tier_or_skip(p2net_cpu::CpuTier::Amx, "quant::int8 AMX against portable")
-        .is_none()
-        || !Kernel::amx_available(Reduced::Int8)
-    {
+    if !amx_or_skip(Reduced::Int8, "quant::int8 AMX against portable") {
         return;
     }
     let fast = portable
@@ -193,10 +207,7 @@ fn bf16_amx_matches_portable() {
     let slow = QuantNet::bf16(&fp32, Kernel::Portable)
         .predict_logits(&x, n, cols)
         .unwrap();
-    if p2net_cpu::tier_or_skip(p2net_cpu::CpuTier::Amx, "quant::bf16 AMX against portable")
-        .is_none()
-        || !Kernel::amx_available(Reduced::Bf16)
-    {
+    if !amx_or_skip(Reduced::Bf16, "quant::bf16 AMX against portable") {
         return;
     }
     let fast = QuantNet::bf16(&fp32, Kernel::Amx)

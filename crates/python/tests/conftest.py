@@ -23,6 +23,23 @@ FRAMES = 6
 METHODS = ("none", "temporal-vote", "knn-vote", "p2net")
 
 
+def pytest_runtest_logreport(report):
+    """A skipped test says so in scripts/test's summary: one line to
+    $P2NET_SKIP_LOG (as p2net-testkit's `skip` writes), its group the
+    reason's first word where that is one of the summary's groups
+    (`pytest.skip("gpu: no adapter")`), else "python"."""
+    log = os.environ.get("P2NET_SKIP_LOG")
+    if not (report.skipped and log):
+        return
+    why = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    why = why.removeprefix("Skipped: ")
+    group, _, rest = why.partition(": ")
+    if group not in ("cpu-tier", "gpu", "data", "aarch64", "tool") or not rest:
+        group, rest = "python", why
+    with open(log, "a") as f:
+        f.write(f"{group}\t{os.uname().machine}\t{report.nodeid}\t{' '.join(rest.split())}\n")
+
+
 def p2net_bin():
     path = os.environ.get("P2NET_BIN", os.path.join(ROOT, "target", "release", "p2net"))
     if not os.path.isfile(path):

@@ -3,9 +3,6 @@
 //! with the refiner still usable after it, KITTI poses, and real KITTI
 //! frames (../shared/realdata, read in place).
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use glam::{DMat4, DVec3};
 use p2net_infer::{FoldedLayer, FoldedNet};
 use p2net_kitti::{LabelConfig, Scan, Scores};
@@ -307,7 +304,8 @@ fn kitti_pose_is_tr_inverse_p_tr() {
 
 #[test]
 fn real_kitti_poses_are_rigid_and_frames_refine() {
-    let Some(root) = realdata::mini_kitti("real_kitti_poses_are_rigid_and_frames_refine") else {
+    let Some(root) = p2net_testkit::mini_kitti("real_kitti_poses_are_rigid_and_frames_refine")
+    else {
         return;
     };
     let ds = p2net_kitti::Dataset::open(&root).unwrap();

@@ -5,9 +5,6 @@
 //! repository; the second test recomputes those numbers when the frames are
 //! here).
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use p2net_kitti::{Dataset, LabelConfig, REAL_KITTI, ScanStats, StatsSummary};
 use p2net_sim::{SequenceSim, SimConfig};
 
@@ -147,7 +144,8 @@ fn default_simulation_resembles_real_kitti_frames() {
 /// frames (../shared/realdata, read in place).
 #[test]
 fn real_kitti_reference_matches_the_real_frames() {
-    let Some(root) = realdata::mini_kitti("real_kitti_reference_matches_the_real_frames") else {
+    let Some(root) = p2net_testkit::mini_kitti("real_kitti_reference_matches_the_real_frames")
+    else {
         return;
     };
     let config = LabelConfig::semantic_kitti();

@@ -850,7 +850,8 @@ mod tests {
     /// for bit; the tiers this CPU lacks are reported as skipped.
     #[test]
     fn every_tier_answers_as_the_scalar_scan() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let mut r = Lcg(11);
         let pts: Vec<[f32; 3]> = (0..20_000)
             .map(|_| {
@@ -908,7 +909,8 @@ mod tests {
     /// reported as skipped.
     #[test]
     fn k_nearest_match_brute_force_on_every_tier() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let seed = 21u64;
         println!("seed {seed}");
         let mut r = Lcg(seed);

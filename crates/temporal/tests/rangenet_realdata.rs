@@ -4,36 +4,15 @@
 //! degrees) the labels must be the ones its repository's kNN wrote
 //! (`3d-mininet-tiny/knn/`) on at least 99.9 % of every frame's points.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
-use std::path::PathBuf;
-
 use p2net_kitti::{Dataset, LabelConfig, read_labels, semantic_id};
 use p2net_temporal::{RangenetKnn, RangenetKnnStream, load_frame, rangenet_knn};
 
 const MIN_AGREEMENT: f64 = 0.999;
 
-/// The 3D-MiniNet-tiny folder (scores/ and knn/), or None with the reason
-/// printed (as the mini-kitti helper does for the scans).
-fn mininet(test: &str) -> Option<(PathBuf, PathBuf)> {
-    let kitti = realdata::mini_kitti(test)?;
-    let mininet = kitti.join("../3d-mininet-tiny");
-    if mininet.join("knn/sequences").is_dir() && mininet.join("scores/sequences").is_dir() {
-        return Some((kitti, mininet));
-    }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "{test}: {} must be present in CI",
-        mininet.display()
-    );
-    println!("{test}: skipped: {} is not here", mininet.display());
-    None
-}
-
 #[test]
 fn reproduces_the_reference_knn_labels_on_real_frames() {
-    let Some((kitti, mininet)) = mininet("reproduces_the_reference_knn_labels_on_real_frames")
+    let Some((kitti, mininet)) =
+        p2net_testkit::mini_kitti_and_mininet("reproduces_the_reference_knn_labels_on_real_frames")
     else {
         return;
     };
@@ -89,7 +68,9 @@ fn reproduces_the_reference_knn_labels_on_real_frames() {
 /// it (the previous frames vote only where they agree in range).
 #[test]
 fn temporal_version_runs_on_real_frames() {
-    let Some((kitti, mininet)) = mininet("temporal_version_runs_on_real_frames") else {
+    let Some((kitti, mininet)) =
+        p2net_testkit::mini_kitti_and_mininet("temporal_version_runs_on_real_frames")
+    else {
         return;
     };
     let q = LabelConfig::semantic_kitti().num_classes();

@@ -4,9 +4,6 @@
 //! most: the ground looks the same after a small shift along it, a wall does
 //! not.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use p2net_kitti::{Dataset, LabelConfig};
 use p2net_temporal::{FrameTree, brute_force_nearest, transform_points};
 
@@ -19,7 +16,7 @@ fn median(mut v: Vec<f32>) -> f32 {
 
 #[test]
 fn real_scans_align_with_their_poses() {
-    let Some(root) = realdata::mini_kitti("real_scans_align_with_their_poses") else {
+    let Some(root) = p2net_testkit::mini_kitti("real_scans_align_with_their_poses") else {
         return;
     };
     let seq = Dataset::open(&root).unwrap().sequence("00").unwrap();

@@ -37,7 +37,11 @@ pub fn official_metric(
                 std::env::var_os("CI").is_none(),
                 "the numpy reference must run in CI (python3 -m pip install numpy pyyaml): {why}"
             );
-            eprintln!("numpy reference unavailable, comparison skipped: {why}");
+            p2net_testkit::skip(
+                p2net_testkit::Group::Tool,
+                "the numpy reference evaluator",
+                &format!("it does not run here (python3 -m pip install numpy pyyaml): {why}"),
+            );
             None
         }
     }

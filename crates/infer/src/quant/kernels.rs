@@ -582,7 +582,8 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
 #[cfg(test)]
 mod tests {
     use super::*;
-    use p2net_cpu::{CpuTier, tier_or_skip};
+    use p2net_cpu::CpuTier;
+    use p2net_testkit::tier_or_skip;
 
     fn bf16_row_cases() -> Vec<f32> {
         let mut src: Vec<f32> = vec![
@@ -804,7 +805,7 @@ mod tests {
                 }
                 if !kernel.available(super::super::Reduced::Int8) {
                     let why = format!("this CPU has no {}", kernel.name());
-                    p2net_cpu::report_skip(&name, &why);
+                    p2net_testkit::skip(p2net_testkit::Group::CpuTier, &name, &why);
                     continue;
                 }
                 let mut fast = vec![0xaau8; size];
