@@ -206,7 +206,7 @@ impl Calibration {
         }
         let cal: Calibration = read_json(&path)?;
         if cal.weights != which.file_name() {
-            return Err(ModelError::file(
+            return Err(ModelError::bad_format(
                 &path,
                 format!(
                     "made for {}, but {} are loaded: run `p2net calibrate` with these weights",
@@ -217,7 +217,7 @@ impl Calibration {
         }
         let now = file_checksum(&run_dir.join(which.file_name()))?;
         if now != cal.weights_checksum {
-            return Err(ModelError::file(
+            return Err(ModelError::bad_format(
                 &path,
                 format!(
                     "made for other weights ({} has changed since): run `p2net calibrate` again",

@@ -29,11 +29,11 @@ fn tensor(
     shape: &[usize],
 ) -> Result<Vec<f32>> {
     let info = header.tensors.get(name).ok_or_else(|| {
-        ModelError::file(path, format!("no tensor {name:?}: not this run's network"))
+        ModelError::bad_format(path, format!("no tensor {name:?}: not this run's network"))
     })?;
     let want: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
     if info.dtype != "F32" || info.shape != want {
-        return Err(ModelError::file(
+        return Err(ModelError::bad_format(
             path,
             format!(
                 "tensor {name:?} is {} {:?}, the run's network needs F32 {want:?}",
@@ -53,7 +53,7 @@ fn tensor(
 /// folded.
 pub fn load_folded(config: &NetConfig, path: &Path) -> Result<FoldedNet> {
     if !path.is_file() {
-        return Err(ModelError::file(path, "weights not found"));
+        return Err(ModelError::not_found(path, "weights not found"));
     }
     config.validate()?;
     let bytes = p2net_kitti::read_file(path)?;
@@ -62,7 +62,7 @@ pub fn load_folded(config: &NetConfig, path: &Path) -> Result<FoldedNet> {
     let n_layers = widths.len() - 1;
     let expected = 2 * n_layers + 4 * (n_layers - 1);
     if header.tensors.len() != expected {
-        return Err(ModelError::file(
+        return Err(ModelError::bad_format(
             path,
             format!(
                 "{} tensors, the run's network ({:?}) has {expected}",

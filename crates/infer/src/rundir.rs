@@ -273,12 +273,12 @@ impl std::str::FromStr for Which {
 
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = p2net_kitti::read_text_file(path)?;
-    serde_json::from_str(&text).map_err(|e| ModelError::file(path, format!("bad JSON: {e}")))
+    serde_json::from_str(&text).map_err(|e| ModelError::bad_format(path, format!("bad JSON: {e}")))
 }
 
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let mut text = serde_json::to_string_pretty(value)
-        .map_err(|e| ModelError::file(path, format!("cannot serialise: {e}")))?;
+        .map_err(|e| ModelError::write(path, format!("cannot serialise: {e}")))?;
     text.push('\n');
     p2net_kitti::atomic_write_bytes(path, text.as_bytes())?;
     Ok(())
@@ -288,7 +288,7 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 pub fn load_config<N: NetShape>(run_dir: &Path) -> Result<RunConfig<N>> {
     let path = run_dir.join(CONFIG_FILE);
     if !path.is_file() {
-        return Err(ModelError::file(
+        return Err(ModelError::not_found(
             &path,
             format!("not found: is this a `p2net {}` run directory?", N::COMMAND),
         ));

@@ -18,9 +18,9 @@ pub fn atomic_write(
     }
     let file_name = path
         .file_name()
-        .ok_or_else(|| KittiError::Dataset {
+        .ok_or_else(|| KittiError::BadArgument {
             path: path.to_path_buf(),
-            msg: "not a file path".into(),
+            reason: "not a file path".into(),
         })?
         .to_string_lossy();
     let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));

@@ -53,9 +53,9 @@ impl Dataset {
         let ds = Dataset::new(root);
         let dir = ds.sequences_dir();
         if !dir.is_dir() {
-            return Err(KittiError::Dataset {
+            return Err(KittiError::NotFound {
                 path: ds.root.clone(),
-                msg: "not a SemanticKITTI dataset: no `sequences/` directory".into(),
+                reason: "not a SemanticKITTI dataset: no `sequences/` directory".into(),
             });
         }
         Ok(ds)
@@ -92,16 +92,16 @@ impl Dataset {
         let dir = self.sequence_dir(id);
         if !dir.is_dir() {
             let have = self.sequence_ids().unwrap_or_default().join(", ");
-            return Err(KittiError::Dataset {
+            return Err(KittiError::NotFound {
                 path: dir,
-                msg: format!("sequence {id} does not exist (present: {have})"),
+                reason: format!("sequence {id} does not exist (present: {have})"),
             });
         }
         let frames = list_frames(&dir.join("velodyne"), "bin")?;
         if frames.is_empty() {
-            return Err(KittiError::Dataset {
+            return Err(KittiError::NotFound {
                 path: dir.join("velodyne"),
-                msg: format!("sequence {id} has no scans (velodyne/NNNNNN.bin)"),
+                reason: format!("sequence {id} has no scans (velodyne/NNNNNN.bin)"),
             });
         }
         Ok(Sequence {

@@ -44,8 +44,16 @@ pub enum KittiError {
     Scores { path: PathBuf, msg: String },
     #[error("label config {path}: {msg}")]
     Config { path: PathBuf, msg: String },
-    #[error("{path}: {msg}")]
-    Dataset { path: PathBuf, msg: String },
+    /// A dataset directory, sequence or file that is not there.
+    #[error("{path}: {reason}")]
+    NotFound { path: PathBuf, reason: String },
+    /// A file whose contents are not what its kind must hold.
+    #[error("{path}: {reason}")]
+    BadFormat { path: PathBuf, reason: String },
+    /// A path or selection the operation refuses (no frames, an output
+    /// that would replace its source).
+    #[error("{path}: {reason}")]
+    BadArgument { path: PathBuf, reason: String },
     #[error("{path}: {len} bytes is more than the {max} bytes a file may have")]
     TooLarge { path: PathBuf, len: u64, max: u64 },
     #[error("{path}: not a safetensors file: {msg}")]
@@ -64,6 +72,13 @@ pub enum KittiError {
 }
 
 impl KittiError {
+    /// Whether the error is about a file that could not be read or written,
+    /// or is not there (the Python package raises `OSError` for these,
+    /// `ValueError` for a file that is there but wrong).
+    pub fn is_io(&self) -> bool {
+        matches!(self, KittiError::Io { .. } | KittiError::NotFound { .. })
+    }
+
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         KittiError::Io {
             path: path.into(),

@@ -41,8 +41,8 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>> {
 /// A text file, bounded like [`read_file`]; invalid UTF-8 is an error.
 pub fn read_text_file(path: &Path) -> Result<String> {
     let bytes = read_file(path)?;
-    String::from_utf8(bytes).map_err(|e| KittiError::Dataset {
+    String::from_utf8(bytes).map_err(|e| KittiError::BadFormat {
         path: path.to_path_buf(),
-        msg: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        reason: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
     })
 }

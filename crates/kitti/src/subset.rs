@@ -110,25 +110,25 @@ fn lines_of<T: Copy>(path: &Path, lines: &[T], frames: &[u32]) -> Result<Vec<T>>
             lines
                 .get(f as usize)
                 .copied()
-                .ok_or_else(|| KittiError::Dataset {
+                .ok_or_else(|| KittiError::BadFormat {
                     path: path.to_path_buf(),
-                    msg: format!("{} lines, no line for scan {f:06}", lines.len()),
+                    reason: format!("{} lines, no line for scan {f:06}", lines.len()),
                 })
         })
         .collect()
 }
 
-fn refuse<T>(path: PathBuf, msg: String) -> Result<T> {
-    Err(KittiError::Dataset { path, msg })
+fn refuse<T>(path: PathBuf, reason: String) -> Result<T> {
+    Err(KittiError::BadArgument { path, reason })
 }
 
 /// `dst` becomes a symbolic link to `src`, atomically (a link beside it,
 /// renamed over it), as the other outputs are written.
 fn link(src: &Path, dst: &Path) -> Result<()> {
     if !src.is_file() {
-        return Err(KittiError::Dataset {
+        return Err(KittiError::NotFound {
             path: src.to_path_buf(),
-            msg: "missing".into(),
+            reason: "missing".into(),
         });
     }
     let dir = dst.parent().expect("a file in a sequence directory");

@@ -204,7 +204,12 @@ fn poses_and_times() {
                 write_poses(&p, &poses).unwrap();
                 prop_assert_eq!(read_poses(&p).unwrap(), poses);
             }
-            Err(e @ (KittiError::Line { .. } | KittiError::Dataset { .. })) => {
+            Err(
+                e @ (KittiError::Line { .. }
+                | KittiError::BadFormat { .. }
+                | KittiError::NotFound { .. }
+                | KittiError::BadArgument { .. }),
+            ) => {
                 prop_assert!(names_file(&e, &p))
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),
@@ -215,7 +220,12 @@ fn poses_and_times() {
                 write_times(&p, &times).unwrap();
                 prop_assert_eq!(read_times(&p).unwrap(), times);
             }
-            Err(e @ (KittiError::Line { .. } | KittiError::Dataset { .. })) => {
+            Err(
+                e @ (KittiError::Line { .. }
+                | KittiError::BadFormat { .. }
+                | KittiError::NotFound { .. }
+                | KittiError::BadArgument { .. }),
+            ) => {
                 prop_assert!(names_file(&e, &p))
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),
@@ -265,7 +275,9 @@ fn calib() {
             Err(
                 e @ (KittiError::Line { .. }
                 | KittiError::Calib { .. }
-                | KittiError::Dataset { .. }),
+                | KittiError::BadFormat { .. }
+                | KittiError::NotFound { .. }
+                | KittiError::BadArgument { .. }),
             ) => prop_assert!(names_file(&e, &p)),
             Err(e) => prop_assert!(false, "untyped error {e}"),
         }

@@ -129,7 +129,13 @@ fn run_config_json() {
                 write(dir.path(), serde_json::to_string(&c).unwrap().as_bytes());
                 prop_assert_eq!(load_run_config(dir.path()).unwrap(), c);
             }
-            Err(e @ (ModelError::File { .. } | ModelError::Kitti(_))) => {
+            Err(
+                e @ (ModelError::NotFound { .. }
+                | ModelError::BadFormat { .. }
+                | ModelError::BadArgument { .. }
+                | ModelError::Write { .. }
+                | ModelError::Kitti(_)),
+            ) => {
                 prop_assert!(e.to_string().contains(&p.display().to_string()), "{}", e)
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),

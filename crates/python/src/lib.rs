@@ -30,9 +30,10 @@ fn value_error(msg: impl std::fmt::Display) -> PyErr {
 }
 
 fn kitti_error(e: KittiError) -> PyErr {
-    match e {
-        KittiError::Io { .. } => PyOSError::new_err(e.to_string()),
-        e => value_error(e),
+    if e.is_io() {
+        PyOSError::new_err(e.to_string())
+    } else {
+        value_error(e)
     }
 }
 

@@ -40,13 +40,12 @@ impl RefinerError {
     /// Whether the error is about reading or writing a file (the Python
     /// package raises `OSError` for these, `ValueError` for the rest).
     pub fn is_io(&self) -> bool {
-        matches!(
-            self,
-            RefinerError::Kitti(p2net_kitti::KittiError::Io { .. })
-                | RefinerError::Temporal(TemporalError::Kitti(p2net_kitti::KittiError::Io { .. }))
-                | RefinerError::Model(ModelError::Io { .. })
-        ) || matches!(self, RefinerError::Model(ModelError::File { msg, .. })
-            if msg.contains("not found"))
+        match self {
+            RefinerError::Kitti(e) => e.is_io(),
+            RefinerError::Temporal(e) => e.is_io(),
+            RefinerError::Model(e) => e.is_io(),
+            _ => false,
+        }
     }
 }
 

@@ -32,6 +32,19 @@ pub enum TemporalError {
         what: String,
         msg: String,
     },
-    #[error("{path}: {msg}")]
-    File { path: PathBuf, msg: String },
+    /// A file the stage needs that is not there.
+    #[error("{path}: {reason}")]
+    NotFound { path: PathBuf, reason: String },
+}
+
+impl TemporalError {
+    /// Whether the error is about a file that could not be read or written,
+    /// or is not there ([`p2net_kitti::KittiError::is_io`]).
+    pub fn is_io(&self) -> bool {
+        match self {
+            TemporalError::NotFound { .. } => true,
+            TemporalError::Kitti(e) => e.is_io(),
+            _ => false,
+        }
+    }
 }

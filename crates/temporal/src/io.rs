@@ -99,9 +99,9 @@ pub fn load_frame(
         Some(root) => {
             let path = root.frame_path(&seq.id, "scores", frame, "npy");
             if !path.is_file() {
-                return Err(TemporalError::File {
+                return Err(TemporalError::NotFound {
                     path,
-                    msg: format!(
+                    reason: format!(
                         "no scores for frame {frame} of sequence {} (expected this .npy file)",
                         seq.id
                     ),

@@ -284,9 +284,9 @@ fn open_run<T: Trainable>(
             progress = rundir::read_json(&progress_path)?;
             let p = resume_state(run_dir, STATE_MODEL, progress.epochs_done);
             let bytes = std::fs::read(&p).map_err(|e| ModelError::io(&p, e))?;
-            model = model
-                .load_state(bytes)
-                .map_err(|e| ModelError::file(&p, format!("model state does not fit: {e}")))?;
+            model = model.load_state(bytes).map_err(|e| {
+                ModelError::bad_format(&p, format!("model state does not fit: {e}"))
+            })?;
             let p = resume_state(run_dir, STATE_OPTIM, progress.epochs_done);
             optim = rundir::load_optim(optim, &p)?;
         }
@@ -294,7 +294,7 @@ fn open_run<T: Trainable>(
         rundir::write_json(&config_path, config)?;
     } else {
         if config_path.exists() {
-            return Err(ModelError::file(
+            return Err(ModelError::bad_argument(
                 &config_path,
                 "a run already exists here; use --resume to continue it or pick another --out",
             ));
@@ -310,7 +310,7 @@ fn open_run<T: Trainable>(
 fn save_weights<T: Trainable>(net: &T, path: &Path) -> Result<()> {
     let bytes = net
         .to_safetensors()
-        .map_err(|e| ModelError::file(path, format!("cannot serialise weights: {e}")))?;
+        .map_err(|e| ModelError::write(path, format!("cannot serialise weights: {e}")))?;
     let bytes = p2net_kitti::canonical_safetensors(path, &bytes)?;
     p2net_kitti::atomic_write_bytes(path, &bytes)?;
     Ok(())
@@ -335,7 +335,7 @@ fn commit_epoch<T: Trainable>(
     let sp = epoch_state(run_dir, STATE_MODEL, done);
     let bytes = model
         .state_bytes()
-        .map_err(|e| ModelError::file(&sp, format!("cannot serialise model state: {e}")))?;
+        .map_err(|e| ModelError::write(&sp, format!("cannot serialise model state: {e}")))?;
     p2net_kitti::atomic_write_bytes(&sp, &bytes)?;
     rundir::save_optim(optim, &epoch_state(run_dir, STATE_OPTIM, done))?;
     rundir::write_metrics(&run_dir.join(METRICS_FILE), rows)?;

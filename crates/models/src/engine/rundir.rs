@@ -58,7 +58,7 @@ pub(crate) fn read_metrics_rows(path: &Path, keep_below: usize) -> Result<Vec<St
         let epoch = match epoch {
             Some(e) if fields == columns || fields == OLD_METRICS_COLUMNS => e,
             _ => {
-                return Err(ModelError::file(
+                return Err(ModelError::bad_format(
                     path,
                     format!("line {}: bad row {line:?}", i + 1),
                 ));
@@ -87,7 +87,7 @@ pub(crate) fn save_optim(optim: &ModuleOptimizer, path: &Path) -> Result<()> {
     let bytes = optim
         .to_record()
         .into_bytes()
-        .map_err(|e| ModelError::file(path, format!("cannot serialise optimizer: {e:?}")))?;
+        .map_err(|e| ModelError::write(path, format!("cannot serialise optimizer: {e:?}")))?;
     p2net_kitti::atomic_write_bytes(path, &bytes)?;
     Ok(())
 }
@@ -95,7 +95,7 @@ pub(crate) fn save_optim(optim: &ModuleOptimizer, path: &Path) -> Result<()> {
 pub(crate) fn load_optim(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptimizer> {
     let bytes = std::fs::read(path).map_err(|e| ModelError::io(path, e))?;
     let record = OptimizerRecord::from_bytes(Bytes::from_bytes_vec(bytes))
-        .map_err(|e| ModelError::file(path, format!("bad optimizer state: {e:?}")))?;
+        .map_err(|e| ModelError::bad_format(path, format!("bad optimizer state: {e:?}")))?;
     Ok(optim.load_record(record))
 }
 

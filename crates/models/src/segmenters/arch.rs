@@ -236,11 +236,11 @@ pub fn load_run_config(run_dir: &Path) -> Result<SegRunConfig> {
 
 pub(crate) fn load_weights(arch: &ArchConfig, path: &Path, device: &Device) -> Result<Net> {
     if !path.is_file() {
-        return Err(ModelError::file(path, "weights not found"));
+        return Err(ModelError::not_found(path, "weights not found"));
     }
     let bytes = p2net_kitti::read_file(path)?;
     p2net_kitti::parse_safetensors_header(path, &bytes)?;
-    Net::from_safetensors(arch, bytes, device).map_err(|e| ModelError::file(path, e))
+    Net::from_safetensors(arch, bytes, device).map_err(|e| ModelError::bad_format(path, e))
 }
 
 #[cfg(test)]
