@@ -105,6 +105,10 @@ mod imp {
     }
 
     /// The products of [`block_32x32`] into tmm0..tmm3.
+    ///
+    /// # Safety
+    /// [`block_32x32`]'s: [`configure`] ran on this thread; `a`, `b0` and
+    /// `b1` are readable for `k_tiles` tiles.
     #[inline(always)]
     unsafe fn compute_32x32<const INT8: bool>(
         a: *const u8,
@@ -165,6 +169,10 @@ mod imp {
     }
 
     /// tmm0..tmm3 into `c`, row-major 32 x 32, 4 bytes each.
+    ///
+    /// # Safety
+    /// [`block_32x32`]'s: the tiles are configured and `c` is writable for
+    /// 32 x 32 x 4 bytes.
     #[inline(always)]
     unsafe fn store_32x32(c: *mut u8) {
         // SAFETY: block_32x32's contract: c writable for 32 x 32 x 4 bytes.

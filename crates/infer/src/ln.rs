@@ -84,6 +84,10 @@ pub(crate) fn log_scores_on(src: &[f32], dst: &mut [f32], tier: p2net_cpu::CpuTi
     }
 }
 
+/// [`log_scores_on`] 8 lanes at a time.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA (the `avx2` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn log_scores_avx2(src: &[f32], dst: &mut [f32]) {

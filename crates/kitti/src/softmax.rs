@@ -80,6 +80,9 @@ fn exp_flushed_scalar(data: &mut [f32]) {
 /// `x = n ln 2 + r` with `|r| <= ln 2 / 2`, `exp(r)` by its Taylor
 /// polynomial of degree 7 (truncation below 5e-9 relative), times `2^n`
 /// with `vscalefps`.
+///
+/// # Safety
+/// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn exp_flushed_avx512(data: &mut [f32]) {
@@ -106,6 +109,9 @@ unsafe fn exp_flushed_avx512(data: &mut [f32]) {
 /// [`exp_flushed_avx512`] with AVX2 and FMA, 8 lanes at a time: the same
 /// reduction and polynomial; `2^n` made by hand in the exponent bits
 /// (`n >= -126` for every `x >= EXP_FLUSH`, so `2^n` is a normal float).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA (the `avx2` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn exp_flushed_avx2(data: &mut [f32]) {

@@ -159,6 +159,10 @@ impl LeafTree {
         self.nearest_run_with::<SCALAR>(queries, index, dist2);
     }
 
+    /// [`LeafTree::nearest_run_with`] compiled for AVX-512.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn nearest_run_avx512(
@@ -170,6 +174,10 @@ impl LeafTree {
         self.nearest_run_with::<AVX512>(queries, index, dist2);
     }
 
+    /// [`LeafTree::nearest_run_with`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn nearest_run_avx2(&self, queries: &[[f32; 3]], index: &mut [u32], dist2: &mut [f32]) {
@@ -287,6 +295,10 @@ impl LeafTree {
         self.nearest_k_with::<SCALAR>(queries, k, index, dist2);
     }
 
+    /// [`LeafTree::nearest_k_with`] compiled for AVX-512.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn nearest_k_avx512(
@@ -299,6 +311,10 @@ impl LeafTree {
         self.nearest_k_with::<AVX512>(queries, k, index, dist2);
     }
 
+    /// [`LeafTree::nearest_k_with`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn nearest_k_avx2(
@@ -349,6 +365,10 @@ impl LeafTree {
 
     /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 8),
     /// infinity in the lanes beyond.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`). Slots `j..j + lanes` must
+    /// lie inside the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline]
@@ -382,6 +402,10 @@ impl LeafTree {
 
     /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 16),
     /// infinity in the lanes beyond.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`). Slots `j..j + lanes`
+    /// must lie inside the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -431,6 +455,10 @@ impl LeafTree {
 
     /// [`LeafTree::scan_scalar`] 16 slots at a time: the same arithmetic,
     /// so the same distances; the lowest slot wins a tie within the leaf.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`). `s..e` must lie inside
+    /// the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -456,6 +484,10 @@ impl LeafTree {
     /// [`LeafTree::scan_scalar`] 8 slots at a time with AVX2: the same
     /// arithmetic (subtract, multiply, add; no fused multiply-add), so the
     /// same distances; the lowest slot wins a tie within the leaf.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`). `s..e` must lie inside the
+    /// columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline]

@@ -332,6 +332,9 @@ pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
 /// The whole 16-lane part of [`to_bf16_row`]; returns how many it did.
 /// `vcvtneps2bf16` rounds to nearest even and flushes subnormals to zero,
 /// as [`f32_to_bf16`] does.
+///
+/// # Safety
+/// The CPU must have AVX-512 F, BW, VL and BF16.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
 unsafe fn to_bf16_avx512(src: &[f32], out: &mut [u8]) -> usize {
@@ -390,6 +393,9 @@ fn bf16_pack_avx2(
 
 /// The whole 16-lane part of [`to_bf16_row`] with AVX2; returns how many it
 /// did.
+///
+/// # Safety
+/// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn to_bf16_avx2(src: &[f32], out: &mut [u8]) -> usize {
@@ -492,6 +498,11 @@ fn epilogue(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, output: &mu
     unsafe { epilogue_avx512(layer, c, m0, n0, output) }
 }
 
+/// [`epilogue`] with AVX-512.
+///
+/// # Safety
+/// The CPU must have AVX-512 F, BW, VL and BF16 (implied by AMX,
+/// `amx::support`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
 unsafe fn epilogue_avx512(
