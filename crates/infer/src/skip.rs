@@ -53,13 +53,9 @@ fn nearest_block(row: &[f32], q: usize, j: usize) -> &[f32] {
     &row[j * (q + 5)..(j + 1) * (q + 5)]
 }
 
+/// [`p2net_kitti::valid_argmax`] and its score.
 fn valid_argmax(p: &[f32]) -> (usize, f32) {
-    let mut best = 1;
-    for c in 2..p.len() {
-        if p[c] > p[best] {
-            best = c;
-        }
-    }
+    let best = p2net_kitti::valid_argmax(p);
     (best, p[best])
 }
 

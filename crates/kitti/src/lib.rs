@@ -41,7 +41,7 @@ pub use safetensors::{
 pub use scan::{Scan, read_scan, write_scan};
 pub use scores::{
     PROBABILITY_SUM_TOLERANCE, ScoreDtype, Scores, are_probabilities, argmax, read_matrix,
-    read_scores, write_scores,
+    read_scores, valid_argmax, write_scores,
 };
 pub use seqlist::{Shard, format_sequence_id, parse_sequence_list};
 pub use softmax::{softmax_rows, softmax_rows_fast};

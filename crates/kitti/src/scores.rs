@@ -112,6 +112,13 @@ pub fn argmax(row: &[f32]) -> usize {
     best
 }
 
+/// The valid train id (1..q: 0, unlabeled, is never chosen) with a row's
+/// largest score, the first on ties: [`argmax`] of `row[1..]`, plus one.
+#[inline]
+pub fn valid_argmax(row: &[f32]) -> usize {
+    1 + argmax(&row[1..])
+}
+
 /// Where the data of an `.npy` file starts: after the magic, the version,
 /// the header length (2 bytes in version 1, 4 in versions 2 and 3) and the
 /// header.
