@@ -232,7 +232,7 @@ pub fn run(args: Args) -> Result<()> {
         max_frames: Some(count),
     };
     let report = bench_sequence(&seq, &poses, scores.as_ref(), opts, &mut extra, |_| {
-        bar.inc(1)
+        bar.inc(1);
     })?;
     bar.finish_and_clear();
     drop(extra);

@@ -83,7 +83,7 @@ pub fn run(args: Args) -> Result<()> {
     let total = (sequences.len() * cfg.frames) as u64;
     let bar = progress(total, "simulate");
     let summary = simulate_dataset(&args.out, &sequences, &cfg, |done| {
-        bar.set_position(done as u64)
+        bar.set_position(done as u64);
     })
     .with_context(|| format!("simulating into {}", args.out.display()))?;
     bar.finish_and_clear();

@@ -308,7 +308,7 @@ pub fn run_with(args: Args, teacher: Option<Teacher>) -> Result<()> {
         }
         match (summary.best_epoch, summary.best_miou, summary.initial_miou) {
             (Some(e), Some(m), _) => {
-                println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m)
+                println!("  best validation mIoU {:.2} % at epoch {e}", 100.0 * m);
             }
             (None, Some(m), Some(_)) => println!(
                 "  no epoch beat the untrained network (the segmenter's own scores, \

@@ -38,7 +38,7 @@ fn peak_rss(mut cmd: Command) -> u64 {
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     // SAFETY: pid is our own unreaped child; status and usage are valid
     // out-pointers for the duration of the call.
-    let got = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    let got = unsafe { libc::wait4(pid, &raw mut status, 0, &raw mut usage) };
     assert_eq!(got, pid, "wait4 failed");
     assert!(
         libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,

@@ -213,7 +213,7 @@ fn train_resume_refine_end_to_end() {
         "--json",
     ])));
     let text = e.to_string();
-    assert!(text.contains(&format!("{:.6}", refined)[..6]), "{text}");
+    assert!(text.contains(&format!("{refined:.6}")[..6]), "{text}");
 
     // Refusals: p2net without a model; a label config of another q.
     let err = run_err(p2net().args([

@@ -317,10 +317,10 @@ pub fn resolve_on(value: Option<&str>, no_amx: bool, native: CpuTier) -> Result<
         Some(v) if v.eq_ignore_ascii_case("native") => Ok(native),
         Some(v) => {
             let asked = CpuTier::parse(v)?;
-            if !asked.runs_on(native) {
-                Err(CpuError::Unsupported { asked, native })
-            } else {
+            if asked.runs_on(native) {
                 Ok(asked)
+            } else {
+                Err(CpuError::Unsupported { asked, native })
             }
         }
     }

@@ -210,7 +210,7 @@ fn poses_and_times() {
                 | KittiError::NotFound { .. }
                 | KittiError::BadArgument { .. }),
             ) => {
-                prop_assert!(names_file(&e, &p))
+                prop_assert!(names_file(&e, &p));
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),
         }
@@ -226,7 +226,7 @@ fn poses_and_times() {
                 | KittiError::NotFound { .. }
                 | KittiError::BadArgument { .. }),
             ) => {
-                prop_assert!(names_file(&e, &p))
+                prop_assert!(names_file(&e, &p));
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),
         }

@@ -136,7 +136,7 @@ fn run_config_json() {
                 | ModelError::Write { .. }
                 | ModelError::Kitti(_)),
             ) => {
-                prop_assert!(e.to_string().contains(&p.display().to_string()), "{}", e)
+                prop_assert!(e.to_string().contains(&p.display().to_string()), "{}", e);
             }
             Err(e) => prop_assert!(false, "untyped error {e}"),
         }

@@ -140,8 +140,7 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
     } else {
         obj.get_type()
             .name()
-            .map(|n| n.to_string())
-            .unwrap_or_else(|_| "an object".into())
+            .map_or_else(|_| "an object".into(), |n| n.to_string())
     }
 }
 

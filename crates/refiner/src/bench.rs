@@ -204,9 +204,12 @@ pub fn refine_total(r: &BenchReport, network: &str, own_rows: bool) -> Option<f6
     let per_frame: Vec<f64> = r
         .per_frame
         .iter()
-        .map(|t| match own_rows {
-            false => t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p],
-            true => t.ms[a] + (t.ms[n] - t.nn_variants_ms) + t.ms[p],
+        .map(|t| {
+            if own_rows {
+                t.ms[a] + (t.ms[n] - t.nn_variants_ms) + t.ms[p]
+            } else {
+                t.ms[a] + t.ms[n] + t.ms[f] + t.ms[p]
+            }
         })
         .collect();
     Some(median(&per_frame))

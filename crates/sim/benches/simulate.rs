@@ -19,10 +19,10 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             f = (f + 1) % cfg.frames;
             sim.scan(f).expect("frame")
-        })
+        });
     });
     g.bench_function("scene_build_20_frames", |b| {
-        b.iter(|| SequenceSim::new(&cfg, "00").expect("scene"))
+        b.iter(|| SequenceSim::new(&cfg, "00").expect("scene"));
     });
     g.finish();
 }

@@ -272,7 +272,7 @@ fn default_two_sequence_set() {
     assert!(moving_points > 100);
 
     assert!(pairs >= 10, "only {pairs} frame pairs with motion");
-    for (c, (a, b)) in per_class.iter_mut() {
+    for (c, (a, b)) in &mut per_class {
         println!(
             "raw {c}: {} points, median NN {:.4} m with poses, {:.4} m without",
             a.len(),

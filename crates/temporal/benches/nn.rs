@@ -30,16 +30,16 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("nn");
     g.sample_size(20);
     g.bench_function("build", |b| {
-        b.iter(|| FrameTree::build(black_box(&prev.1.xyz), "prev").unwrap())
+        b.iter(|| FrameTree::build(black_box(&prev.1.xyz), "prev").unwrap());
     });
     let tree = FrameTree::build(&prev.1.xyz, "prev").unwrap();
     let u_from_t = prev.0.inverse() * cur.0;
     let queries = transform_points(tree.rotation() * u_from_t, &cur.1.xyz);
     g.bench_function("align", |b| {
-        b.iter(|| transform_points(black_box(tree.rotation() * u_from_t), &cur.1.xyz))
+        b.iter(|| transform_points(black_box(tree.rotation() * u_from_t), &cur.1.xyz));
     });
     g.bench_function("query_all", |b| {
-        b.iter(|| tree.nearest_all_prepared(black_box(&queries)))
+        b.iter(|| tree.nearest_all_prepared(black_box(&queries)));
     });
     // kiddo on the unrotated coordinates, one thread, for comparison.
     type Plain = kiddo::ImmutableKdTree<f32, 3>;
@@ -57,7 +57,7 @@ fn bench(c: &mut Criterion) {
                         .item as u64
                 })
                 .sum::<u64>()
-        })
+        });
     });
     // The previous implementation, for the same-run ratio: kiddo over the
     // same rotated points, parallel chunks of 4096 queries in scan order.
@@ -79,10 +79,10 @@ fn bench(c: &mut Criterion) {
                         .sum::<u64>()
                 })
                 .sum::<u64>()
-        })
+        });
     });
     g.bench_function("build_kiddo_rotated", |b| {
-        b.iter(|| Plain::new_from_slice(black_box(tree.points())).unwrap())
+        b.iter(|| Plain::new_from_slice(black_box(tree.points())).unwrap());
     });
     // One query at a time: no previous neighbour to start from.
     g.bench_function("query_1thread_rotated_no_hint", |b| {
@@ -91,7 +91,7 @@ fn bench(c: &mut Criterion) {
                 .iter()
                 .map(|q| tree.nearest_one(q).0 as u64)
                 .sum::<u64>()
-        })
+        });
     });
     // A whole step: K = 2 previous frames, then the features.
     let mut stream = CorrespondenceStream::new(2).unwrap();
@@ -110,7 +110,7 @@ fn bench(c: &mut Criterion) {
     // kiddo (what it ran before), in the same run.
     let own = FrameTree::build(&cur.1.xyz, "cur").unwrap();
     g.bench_function("spatial8", |b| {
-        b.iter(|| nearest_others(black_box(&own), 8, None))
+        b.iter(|| nearest_others(black_box(&own), 8, None));
     });
     let k9 = std::num::NonZeroUsize::new(9).unwrap();
     g.bench_function("spatial8_search", |b| {
@@ -119,7 +119,7 @@ fn bench(c: &mut Criterion) {
             let (mut i, mut d) = (vec![0u32; n * 9], vec![0f32; n * 9]);
             own.nearest_k_into(black_box(own.points()), k9, &mut i, &mut d);
             i
-        })
+        });
     });
     let kiddo_own: Plain = Plain::new_from_slice(own.points()).unwrap();
     g.bench_function("spatial8_kiddo", |b| {
@@ -137,11 +137,11 @@ fn bench(c: &mut Criterion) {
                         .sum::<u64>()
                 })
                 .sum::<u64>()
-        })
+        });
     });
     let mut out = Features::empty();
     g.bench_function("features_k2", |b| {
-        b.iter(|| step.features_into(black_box(&mut out)))
+        b.iter(|| step.features_into(black_box(&mut out)));
     });
     g.bench_function("step_k2_build_query_features", |b| {
         b.iter(|| {
@@ -150,7 +150,7 @@ fn bench(c: &mut Criterion) {
             s.push("1", f[1].0, f[1].1.clone(), f[1].2.clone()).unwrap();
             let st = s.push("2", f[2].0, f[2].1.clone(), f[2].2.clone()).unwrap();
             st.features_into(&mut out);
-        })
+        });
     });
     g.finish();
 }

@@ -91,7 +91,7 @@ struct Best {
 impl LeafTree {
     /// Builds the tree over `points` (at least one, at most `u32::MAX`).
     pub(crate) fn build(points: &[[f32; 3]]) -> LeafTree {
-        assert!(!points.is_empty() && points.len() <= u32::MAX as usize);
+        assert!(!points.is_empty() && u32::try_from(points.len()).is_ok());
         let n = points.len();
         let mut levels = 0u32;
         while n.div_ceil(1 << levels) > LEAF {

@@ -114,11 +114,11 @@ impl FrameFigure<'_> {
                 .iter()
                 .zip(r)
                 .map(|(a, b)| {
-                    if p2net_kitti::semantic_id(*a) != p2net_kitti::semantic_id(*b) {
+                    if p2net_kitti::semantic_id(*a) == p2net_kitti::semantic_id(*b) {
+                        NEUTRAL
+                    } else {
                         changed += 1;
                         CHANGED
-                    } else {
-                        NEUTRAL
                     }
                 })
                 .collect();

@@ -114,19 +114,19 @@ pub(super) fn layer_x86(
                         Kind::Int8 if kernel == Kernel::Avx512Vnni => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Int8 if kernel == Kernel::AvxVnni => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_avxvnni(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u8i8_avxvnni(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Int8 => {
                             // Activations are u7 (ACTIVATION_MAX): every
                             // epilogue writing them clamps there.
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u7i8_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u7i8_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Bf16 => g::float_block_avx2::<false>(
                             wide_f32.as_ptr() as *const u8,
@@ -583,7 +583,7 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
                 }
                 Out::F32 => output[at * 4..at * 4 + 4].copy_from_slice(&v.to_le_bytes()),
                 Out::F32Relu => {
-                    output[at * 4..at * 4 + 4].copy_from_slice(&v.max(0.0).to_le_bytes())
+                    output[at * 4..at * 4 + 4].copy_from_slice(&v.max(0.0).to_le_bytes());
                 }
             }
         }

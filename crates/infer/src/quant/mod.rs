@@ -786,7 +786,7 @@ impl QuantNet {
                         None => self.input_bf16(&features[start * cols..], count, |r| r, s),
                         Some(rows) => {
                             let rows = &rows[start..start + count];
-                            self.input_bf16(features, count, |r| rows[r] as usize, s)
+                            self.input_bf16(features, count, |r| rows[r] as usize, s);
                         }
                     }
                     let w = self.output_width;
@@ -889,7 +889,7 @@ impl QuantNet {
                     &mut s.wide_f32,
                 ),
                 Kernel::RtenGemm if layer.kind == Kind::Int8 => {
-                    layer_rten(layer, src, rows_pad, target, &mut s.acc_i32)
+                    layer_rten(layer, src, rows_pad, target, &mut s.acc_i32);
                 }
                 Kernel::RtenGemm | Kernel::Portable => layer_portable(layer, src, rows_pad, target),
             }

@@ -107,9 +107,7 @@ pub(super) fn side_objects(
                 zs0 + b.r(1.0, 6.0)
             };
             while x < zs1 - 5.0 {
-                let thing = if !forced.is_empty() {
-                    forced.remove(0)
-                } else {
+                let thing = if forced.is_empty() {
                     let u = b.r(0.0, 1.0);
                     // Real parking lanes are half empty: cars are 2.3 % of
                     // the real points.
@@ -125,6 +123,8 @@ pub(super) fn side_objects(
                     } else {
                         Thing::Motorcycle
                     }
+                } else {
+                    forced.remove(0)
                 };
                 let l = thing.length();
                 if x + l > zs1 - 1.0 {
