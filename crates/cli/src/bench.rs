@@ -1,7 +1,8 @@
 //! `p2net bench`: median time per frame of every pipeline stage (the
-//! paper's Table IV). The timing loop is `p2net_temporal::bench`; later
-//! stages (the P²Net network, ...) join by passing a
-//! `p2net_temporal::bench::Stage` in `extra_stages` below.
+//! paper's Table IV). The timing loop is `p2net_temporal::bench`; the
+//! networks asked for (base segmenters, P²Net's reference and fast path,
+//! P²Net on `--device`) are `p2net_temporal::bench::Stage`s timed after
+//! each frame's features (`network_stages` below).
 
 use std::cell::RefCell;
 use std::path::PathBuf;
@@ -83,11 +84,6 @@ impl Stage for SegmenterStage {
     }
 }
 
-/// Stages timed after the features of each frame: the networks asked for.
-fn extra_stages() -> Vec<Box<dyn Stage>> {
-    Vec::new()
-}
-
 /// Where the P²Net stages of one run record what they see: the reference
 /// and the fast stage in `seen`, the stage on `--device` in `on_device`,
 /// with that network's description once loaded.
@@ -98,13 +94,14 @@ struct Seen {
     device_precision: Option<String>,
 }
 
+/// Stages timed after the features of each frame: the networks asked for.
 fn network_stages(
     args: &Args,
     config: &LabelConfig,
     record: &mut Seen,
 ) -> Result<Vec<Box<dyn Stage>>> {
     let seen = &record.seen;
-    let mut stages = extra_stages();
+    let mut stages: Vec<Box<dyn Stage>> = Vec::new();
     if !args.segmenter.is_empty() {
         // Opened once (a wgpu device lists its adapters first).
         let device = p2net_models::device_from_name(&args.device)?;
@@ -503,7 +500,7 @@ mod tests {
             layout: FeatureLayout::paper(2),
             max_frames: None,
         };
-        let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
+        let r = bench_sequence(&s, &poses, None, opts, &mut Vec::new(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
         let v = Outcome {
