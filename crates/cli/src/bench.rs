@@ -1,7 +1,9 @@
 //! `p2net bench`: median time per frame of every pipeline stage (the
 //! paper's Table IV, and the odometry). The timing loop is
-//! `p2net_temporal::bench`; the stages after the features (the odometry,
-//! the networks) are `p2net_temporal::bench::Stage`s.
+//! `p2net_temporal::bench`; the odometry and the networks asked for (base
+//! segmenters, P²Net's reference and fast path, P²Net on `--device`) are
+//! `p2net_temporal::bench::Stage`s timed after each frame's features
+//! (`network_stages` below).
 
 use std::cell::RefCell;
 use std::path::PathBuf;
@@ -103,12 +105,11 @@ impl Stage for OdometryStage {
     }
 }
 
-/// Stages timed after the features of each frame, before the networks
-/// asked for: the odometry.
-fn extra_stages() -> Vec<Box<dyn Stage>> {
+/// The odometry's stage, first after the features of each frame.
+fn odometry_stage() -> Box<dyn Stage> {
     let odometry = p2net_odometry::Odometry::new(p2net_odometry::OdometryConfig::default())
         .expect("the default odometry config is valid");
-    vec![Box::new(OdometryStage { odometry })]
+    Box::new(OdometryStage { odometry })
 }
 
 /// Where the P²Net stages of one run record what they see: the reference
@@ -121,13 +122,15 @@ struct Seen {
     device_precision: Option<String>,
 }
 
+/// Stages timed after the features of each frame: the odometry, then the
+/// networks asked for.
 fn network_stages(
     args: &Args,
     config: &LabelConfig,
     record: &mut Seen,
 ) -> Result<Vec<Box<dyn Stage>>> {
     let seen = &record.seen;
-    let mut stages = extra_stages();
+    let mut stages: Vec<Box<dyn Stage>> = vec![odometry_stage()];
     if !args.segmenter.is_empty() {
         // Opened once (a wgpu device lists its adapters first).
         let device = p2net_models::device_from_name(&args.device)?;
@@ -262,7 +265,7 @@ pub fn run(args: Args) -> Result<()> {
         max_frames: Some(count),
     };
     let report = bench_sequence(&seq, &poses, scores.as_ref(), opts, &mut extra, |_| {
-        bar.inc(1)
+        bar.inc(1);
     })?;
     bar.finish_and_clear();
     drop(extra);
@@ -533,7 +536,7 @@ mod tests {
             layout: FeatureLayout::paper(2),
             max_frames: None,
         };
-        let r = bench_sequence(&s, &poses, None, opts, &mut extra_stages(), |_| {}).unwrap();
+        let r = bench_sequence(&s, &poses, None, opts, &mut Vec::new(), |_| {}).unwrap();
         assert_eq!(r.frames, 3);
         assert_eq!(r.stages, ["load", "align", "nn", "features", "total"]);
         let v = Outcome {

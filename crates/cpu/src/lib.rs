@@ -317,10 +317,10 @@ pub fn resolve_on(value: Option<&str>, no_amx: bool, native: CpuTier) -> Result<
         Some(v) if v.eq_ignore_ascii_case("native") => Ok(native),
         Some(v) => {
             let asked = CpuTier::parse(v)?;
-            if !asked.runs_on(native) {
-                Err(CpuError::Unsupported { asked, native })
-            } else {
+            if asked.runs_on(native) {
                 Ok(asked)
+            } else {
+                Err(CpuError::Unsupported { asked, native })
             }
         }
     }
@@ -359,33 +359,6 @@ pub fn describe() -> String {
         "cpu tier {tier}; features: {}",
         features().names().join(" ")
     )
-}
-
-/// For tests of one tier: `Some(tier)` where this CPU runs it; otherwise
-/// `None`, after writing `skipped: <test>: this CPU has no <tier> (...)`
-/// straight to the process's stderr, which the test harness does not
-/// capture, so that the skip shows in every test log (CI's included).
-pub fn tier_or_skip(tier: CpuTier, test: &str) -> Option<CpuTier> {
-    if tier.supported() {
-        return Some(tier);
-    }
-    report_skip(
-        test,
-        &format!(
-            "this CPU has no {tier} tier (needs {}; has: {})",
-            tier.needs(),
-            features().names().join(" ")
-        ),
-    );
-    None
-}
-
-/// Writes `skipped: <test>: <why>` straight to the process's stderr (not
-/// captured by the test harness), for a test or part of one that cannot
-/// run on this CPU.
-pub fn report_skip(test: &str, why: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "skipped: {test}: {why}");
 }
 
 #[cfg(test)]

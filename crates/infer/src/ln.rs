@@ -84,6 +84,10 @@ pub(crate) fn log_scores_on(src: &[f32], dst: &mut [f32], tier: p2net_cpu::CpuTi
     }
 }
 
+/// [`log_scores_on`] 8 lanes at a time.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA (the `avx2` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn log_scores_avx2(src: &[f32], dst: &mut [f32]) {
@@ -184,7 +188,8 @@ mod tests {
     /// every length included; the tiers it lacks are reported as skipped.
     #[test]
     fn every_tier_gives_the_scalar_polynomials_bits() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let v = values();
         let want: Vec<u32> = v.iter().map(|&p| ln_floored_poly(p).to_bits()).collect();
         for tier in [CpuTier::Scalar, CpuTier::Avx2, CpuTier::Avx512] {

@@ -30,9 +30,10 @@ fn value_error(msg: impl std::fmt::Display) -> PyErr {
 }
 
 fn kitti_error(e: KittiError) -> PyErr {
-    match e {
-        KittiError::Io { .. } => PyOSError::new_err(e.to_string()),
-        e => value_error(e),
+    if e.is_io() {
+        PyOSError::new_err(e.to_string())
+    } else {
+        value_error(e)
     }
 }
 
@@ -139,8 +140,7 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
     } else {
         obj.get_type()
             .name()
-            .map(|n| n.to_string())
-            .unwrap_or_else(|_| "an object".into())
+            .map_or_else(|_| "an object".into(), |n| n.to_string())
     }
 }
 

@@ -91,7 +91,7 @@ struct Best {
 impl LeafTree {
     /// Builds the tree over `points` (at least one, at most `u32::MAX`).
     pub(crate) fn build(points: &[[f32; 3]]) -> LeafTree {
-        assert!(!points.is_empty() && points.len() <= u32::MAX as usize);
+        assert!(!points.is_empty() && u32::try_from(points.len()).is_ok());
         let n = points.len();
         let mut levels = 0u32;
         while n.div_ceil(1 << levels) > LEAF {
@@ -159,6 +159,10 @@ impl LeafTree {
         self.nearest_run_with::<SCALAR>(queries, index, dist2);
     }
 
+    /// [`LeafTree::nearest_run_with`] compiled for AVX-512.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn nearest_run_avx512(
@@ -170,6 +174,10 @@ impl LeafTree {
         self.nearest_run_with::<AVX512>(queries, index, dist2);
     }
 
+    /// [`LeafTree::nearest_run_with`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn nearest_run_avx2(&self, queries: &[[f32; 3]], index: &mut [u32], dist2: &mut [f32]) {
@@ -287,6 +295,10 @@ impl LeafTree {
         self.nearest_k_with::<SCALAR>(queries, k, index, dist2);
     }
 
+    /// [`LeafTree::nearest_k_with`] compiled for AVX-512.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn nearest_k_avx512(
@@ -299,6 +311,10 @@ impl LeafTree {
         self.nearest_k_with::<AVX512>(queries, k, index, dist2);
     }
 
+    /// [`LeafTree::nearest_k_with`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn nearest_k_avx2(
@@ -349,6 +365,10 @@ impl LeafTree {
 
     /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 8),
     /// infinity in the lanes beyond.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`). Slots `j..j + lanes` must
+    /// lie inside the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline]
@@ -382,6 +402,10 @@ impl LeafTree {
 
     /// Squared distances from `q` to slots `j..j + lanes` (`lanes` <= 16),
     /// infinity in the lanes beyond.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`). Slots `j..j + lanes`
+    /// must lie inside the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -431,6 +455,10 @@ impl LeafTree {
 
     /// [`LeafTree::scan_scalar`] 16 slots at a time: the same arithmetic,
     /// so the same distances; the lowest slot wins a tie within the leaf.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F (the `avx512` tier, `p2net_cpu`). `s..e` must lie inside
+    /// the columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -456,6 +484,10 @@ impl LeafTree {
     /// [`LeafTree::scan_scalar`] 8 slots at a time with AVX2: the same
     /// arithmetic (subtract, multiply, add; no fused multiply-add), so the
     /// same distances; the lowest slot wins a tie within the leaf.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`). `s..e` must lie inside the
+    /// columns.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[inline]
@@ -850,7 +882,8 @@ mod tests {
     /// for bit; the tiers this CPU lacks are reported as skipped.
     #[test]
     fn every_tier_answers_as_the_scalar_scan() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let mut r = Lcg(11);
         let pts: Vec<[f32; 3]> = (0..20_000)
             .map(|_| {
@@ -908,7 +941,8 @@ mod tests {
     /// reported as skipped.
     #[test]
     fn k_nearest_match_brute_force_on_every_tier() {
-        use p2net_cpu::{CpuTier, tier_or_skip};
+        use p2net_cpu::CpuTier;
+        use p2net_testkit::tier_or_skip;
         let seed = 21u64;
         println!("seed {seed}");
         let mut r = Lcg(seed);

@@ -114,19 +114,19 @@ pub(super) fn layer_x86(
                         Kind::Int8 if kernel == Kernel::Avx512Vnni => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u8i8_vnni_avx512(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Int8 if kernel == Kernel::AvxVnni => {
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u8i8_avxvnni(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u8i8_avxvnni(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Int8 => {
                             // Activations are u7 (ACTIVATION_MAX): every
                             // epilogue writing them clamps there.
                             let b0 = layer.packed[(n0 / 16) * layer.k_pad * 16..].as_ptr();
                             let b1 = layer.packed[(n0 / 16 + 1) * layer.k_pad * 16..].as_ptr();
-                            g::u7i8_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32)
+                            g::u7i8_avx2(a.as_ptr(), lda, b0, b1, k / 4, cp as *mut i32);
                         }
                         Kind::Bf16 => g::float_block_avx2::<false>(
                             wide_f32.as_ptr() as *const u8,
@@ -332,6 +332,9 @@ pub(super) fn to_bf16_row(src: &[f32], out: &mut [u8], kernel: Kernel) {
 /// The whole 16-lane part of [`to_bf16_row`]; returns how many it did.
 /// `vcvtneps2bf16` rounds to nearest even and flushes subnormals to zero,
 /// as [`f32_to_bf16`] does.
+///
+/// # Safety
+/// The CPU must have AVX-512 F, BW, VL and BF16.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
 unsafe fn to_bf16_avx512(src: &[f32], out: &mut [u8]) -> usize {
@@ -390,6 +393,9 @@ fn bf16_pack_avx2(
 
 /// The whole 16-lane part of [`to_bf16_row`] with AVX2; returns how many it
 /// did.
+///
+/// # Safety
+/// The CPU must have AVX2 (the `avx2` tier, `p2net_cpu`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn to_bf16_avx2(src: &[f32], out: &mut [u8]) -> usize {
@@ -492,6 +498,11 @@ fn epilogue(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, output: &mu
     unsafe { epilogue_avx512(layer, c, m0, n0, output) }
 }
 
+/// [`epilogue`] with AVX-512.
+///
+/// # Safety
+/// The CPU must have AVX-512 F, BW, VL and BF16 (implied by AMX,
+/// `amx::support`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512bf16")]
 unsafe fn epilogue_avx512(
@@ -572,7 +583,7 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
                 }
                 Out::F32 => output[at * 4..at * 4 + 4].copy_from_slice(&v.to_le_bytes()),
                 Out::F32Relu => {
-                    output[at * 4..at * 4 + 4].copy_from_slice(&v.max(0.0).to_le_bytes())
+                    output[at * 4..at * 4 + 4].copy_from_slice(&v.max(0.0).to_le_bytes());
                 }
             }
         }
@@ -582,7 +593,8 @@ fn epilogue_scalar(layer: &TileLayer, c: &[u8; 4096], m0: usize, n0: usize, outp
 #[cfg(test)]
 mod tests {
     use super::*;
-    use p2net_cpu::{CpuTier, tier_or_skip};
+    use p2net_cpu::CpuTier;
+    use p2net_testkit::tier_or_skip;
 
     fn bf16_row_cases() -> Vec<f32> {
         let mut src: Vec<f32> = vec![
@@ -804,7 +816,7 @@ mod tests {
                 }
                 if !kernel.available(super::super::Reduced::Int8) {
                     let why = format!("this CPU has no {}", kernel.name());
-                    p2net_cpu::report_skip(&name, &why);
+                    p2net_testkit::skip(p2net_testkit::Group::CpuTier, &name, &why);
                     continue;
                 }
                 let mut fast = vec![0xaau8; size];
