@@ -142,10 +142,10 @@ fn bench(c: &mut Criterion) {
             b.iter(|| {
                 let cloud = PointCloud2::decode(black_box(&msg)).unwrap();
                 black_box(cloud_points(&cloud).unwrap().scan())
-            })
+            });
         });
         g.bench_function(format!("{name}: decode scores"), |b| {
-            b.iter(|| black_box(cloud_scores(&cloud, &points.kept, &fields, Q).unwrap()))
+            b.iter(|| black_box(cloud_scores(&cloud, &points.kept, &fields, Q).unwrap()));
         });
         g.bench_function(format!("{name}: encode refined"), |b| {
             b.iter(|| {
@@ -156,7 +156,7 @@ fn bench(c: &mut Criterion) {
                     &labels,
                     &confidence,
                 ))
-            })
+            });
         });
         g.bench_function(format!("{name}: decode + encode"), |b| {
             b.iter(|| {
@@ -172,7 +172,7 @@ fn bench(c: &mut Criterion) {
                     &labels,
                     &confidence,
                 ))
-            })
+            });
         });
     }
     g.finish();

@@ -189,7 +189,7 @@ pub fn info(path: &Path) -> Result<BagInfo> {
                         big_endian: cloud.is_bigendian,
                         min_points: n,
                         max_points: n,
-                    })
+                    });
                 }
                 Some(l) => {
                     l.organized |= cloud.height > 1;

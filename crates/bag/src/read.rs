@@ -134,7 +134,8 @@ impl BagReader {
                     let n = loop {
                         match self.file.read(buf) {
                             Ok(n) => break n,
-                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            // Interrupted: read again.
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                             Err(e) => return Some(Err(BagError::io(&self.path, e))),
                         }
                     };

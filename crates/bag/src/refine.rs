@@ -178,7 +178,7 @@ fn rewrite(
                     summary.copied += 1;
                 }
                 Item::Other(BagRecord::Metadata(meta)) => {
-                    writer.write_metadata(&meta).map_err(m)?
+                    writer.write_metadata(&meta).map_err(m)?;
                 }
                 Item::Other(BagRecord::Attachment(a)) => writer
                     .attach(&Attachment {

@@ -16,7 +16,6 @@ use p2net_refiner::{
 };
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/make_bags.py");
-const REAL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/realdata");
 
 /// Whether python3 has the packages; `false` (after saying why) skips.
 fn have_python() -> bool {
@@ -28,11 +27,13 @@ fn have_python() -> bool {
         Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
         Err(e) => format!("python3: {e}"),
     };
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "CI=true but the test bags cannot be written: {why} (pip install -r crates/python/requirements-test.txt)"
+    p2net_testkit::must_have(
+        p2net_testkit::Group::Tool,
+        "p2net-bag tests",
+        &format!(
+            "python3 lacks numpy/mcap/mcap-ros2-support/rosbags (pip install -r crates/python/requirements-test.txt): {why}"
+        ),
     );
-    eprintln!("skipped: python3 lacks numpy/mcap/mcap-ros2-support/rosbags: {why}");
     false
 }
 
@@ -265,7 +266,7 @@ fn bad_input_is_a_typed_error_naming_topic_and_message() {
     let (small, _) = synthetic(tmp.path(), "smallstep", "zstd", 2, 13);
     match export_to(&small, &out, "/points", "00") {
         Err(BagError::CloudLayout { msg, index: 0, .. }) => {
-            assert!(msg.contains("point_step"), "{msg}")
+            assert!(msg.contains("point_step"), "{msg}");
         }
         other => panic!("{other:?}"),
     }
@@ -411,18 +412,13 @@ fn a_truncated_bag_keeps_the_clouds_before_the_cut() {
 /// labels the Refiner gives on the exported dataset; both packages read
 /// the output back.
 fn real_bag(writer: &str, sequence: &str, frames: usize) {
-    let real = Path::new(REAL);
-    let kitti = real.join("mini-kitti/sequences").join(sequence);
-    let scores_root = real.join("3d-mininet-tiny/scores");
-    if !kitti.is_dir() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "no {}",
-            kitti.display()
-        );
-        eprintln!("skipped: no {}", kitti.display());
+    let Some((kitti_root, mininet)) =
+        p2net_testkit::mini_kitti_and_mininet(&format!("real_bag {writer} {sequence}"))
+    else {
         return;
-    }
+    };
+    let kitti = kitti_root.join("sequences").join(sequence);
+    let scores_root = mininet.join("scores");
     let tmp = tempfile::tempdir().unwrap();
     let bag = tmp.path().join(format!("{writer}.mcap"));
     let scores = scores_root.join("sequences").join(sequence).join("scores");

@@ -7,9 +7,6 @@
 //! python3's mcap packages or the real frames: `skipped: WHY` (a failure
 //! under `CI=true`).
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -54,11 +51,11 @@ fn have_python(test: &str) -> bool {
         Ok(o) => String::from_utf8_lossy(&o.stderr).trim().to_string(),
         Err(e) => format!("python3: {e}"),
     };
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "{test}: CI=true but the test bag cannot be written: {why}"
+    p2net_testkit::must_have(
+        p2net_testkit::Group::Tool,
+        test,
+        &format!("python3 lacks numpy/mcap/mcap-ros2-support/rosbags: {why}"),
     );
-    println!("{test}: skipped: python3 lacks numpy/mcap/mcap-ros2-support/rosbags: {why}");
     false
 }
 
@@ -93,7 +90,7 @@ fn bag_labels(bag: &Path, topic: &str) -> Vec<Vec<u32>> {
 #[test]
 fn bag_export_refine_import_match_the_dataset_commands() {
     let test = "bag_export_refine_import_match_the_dataset_commands";
-    let Some(real) = realdata::mini_kitti(test) else {
+    let Some(real) = p2net_testkit::mini_kitti(test) else {
         return;
     };
     if !have_python(test) {

@@ -5,8 +5,6 @@
 //! 3D-MiniNet-tiny's scores; `p2net odometry` writes the SemanticKITTI
 //! files, reuses them, and never writes over a dataset's own poses.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
 mod support;
 
 use std::path::Path;
@@ -55,19 +53,10 @@ fn refine_miou(dataset: &Path, scores: &Path, out: &Path, extra: &[&str]) -> f64
 #[test]
 fn a_dataset_without_poses_refines_with_poses_odometry() {
     let test = "a_dataset_without_poses_refines_with_poses_odometry";
-    let Some(kitti) = realdata::mini_kitti(test) else {
+    let Some((kitti, mininet)) = p2net_testkit::mini_kitti_and_mininet(test) else {
         return;
     };
-    let scores = kitti.join("../3d-mininet-tiny/scores");
-    if !scores.join("sequences").is_dir() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "{test}: {} must be present in CI",
-            scores.display()
-        );
-        println!("{test}: skipped: {} is not here", scores.display());
-        return;
-    }
+    let scores = mininet.join("scores");
     let tmp = tempfile::tempdir().unwrap();
     let bare = tmp.path().join("bare");
     without_poses(&kitti, &bare);
@@ -119,7 +108,7 @@ fn a_dataset_without_poses_refines_with_poses_odometry() {
 #[test]
 fn odometry_writes_reuses_and_never_overwrites() {
     let test = "odometry_writes_reuses_and_never_overwrites";
-    let Some(kitti) = realdata::mini_kitti(test) else {
+    let Some(kitti) = p2net_testkit::mini_kitti(test) else {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();

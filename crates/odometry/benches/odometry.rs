@@ -2,23 +2,12 @@
 //! (skipped, saying why, where they are absent): one frame's
 //! registration against the map of the frames before it.
 
-use std::path::PathBuf;
-
 use criterion::{Criterion, criterion_group, criterion_main};
 use p2net_kitti::Dataset;
 use p2net_odometry::{Odometry, OdometryConfig};
 
-fn realdata() -> Option<PathBuf> {
-    let root =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/realdata/mini-kitti");
-    root.join("sequences/00/velodyne").is_dir().then_some(root)
-}
-
 fn bench(c: &mut Criterion) {
-    let Some(root) = realdata() else {
-        eprintln!(
-            "skipped: odometry bench: no ../shared/realdata/mini-kitti beside the repository"
-        );
+    let Some(root) = p2net_testkit::mini_kitti("odometry bench") else {
         return;
     };
     let seq = Dataset::new(root).sequence("00").expect("sequence 00");
@@ -39,7 +28,7 @@ fn bench(c: &mut Criterion) {
             || odometry.clone(),
             |mut o| o.register(&last.xyz, None, "bench").unwrap(),
             criterion::BatchSize::LargeInput,
-        )
+        );
     });
 }
 

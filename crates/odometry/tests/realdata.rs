@@ -2,14 +2,11 @@
 //! (sequences 00 and 01, 10 scans each), their SuMa poses hidden from it
 //! and compared afterwards.
 
-#[path = "../../kitti/tests/support/realdata.rs"]
-mod realdata;
-
 use p2net_kitti::Dataset;
 use p2net_odometry::{OdometryConfig, estimate_sequence, relative_errors};
 
 fn dataset(test: &str) -> Option<Dataset> {
-    realdata::mini_kitti(test).map(Dataset::new)
+    p2net_testkit::mini_kitti(test).map(Dataset::new)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
