@@ -2,7 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-use glam::DMat4;
 use p2net_kitti::{
     Calib, Dataset, frame_file_name, write_calib, write_poses, write_scan, write_times,
 };
@@ -32,13 +31,6 @@ pub struct ExportSummary {
     /// The bag ends in the middle of a record: the clouds before it were
     /// exported.
     pub truncated: bool,
-}
-
-/// The `calib.txt` of a bag's sequence: the poses are the LiDAR's own, so
-/// `Tr` (and the camera projections, which no bag has) are the identity.
-pub fn identity_calib() -> Calib {
-    let p = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
-    Calib::new(DMat4::IDENTITY, [p; 4])
 }
 
 /// Writes `velodyne/NNNNNN.bin` (x, y, z, intensity; the finite points,
@@ -89,7 +81,7 @@ pub fn export(
     })?;
     write_times(&dir.join("times.txt"), &times)?;
     write_poses(&dir.join("poses.txt"), &world_from_velo)?;
-    write_calib(&dir.join("calib.txt"), &identity_calib())?;
+    write_calib(&dir.join("calib.txt"), &Calib::identity())?;
     progress.finish();
     Ok(summary)
 }

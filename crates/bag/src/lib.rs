@@ -26,7 +26,7 @@ pub use cloud::{
 };
 pub use clouds::Clouds;
 pub use error::{BagError, Result, TransformMissing};
-pub use export::{ExportOptions, ExportSummary, export, identity_calib};
+pub use export::{ExportOptions, ExportSummary, export};
 pub use info::{BagInfo, CloudLayout, TopicInfo, info};
 pub use msg::{
     Datatype, Header, POINTCLOUD2, POINTCLOUD2_DEFINITION, PointCloud2, PointField, TF_MESSAGE,

@@ -132,6 +132,14 @@ impl Calib {
         Calib { entries }
     }
 
+    /// The calibration of poses that are the LiDAR's own (a bag's, the
+    /// odometry's without a `calib.txt`): `Tr` and the camera matrices
+    /// (which such data has none of) the identity.
+    pub fn identity() -> Calib {
+        let p = mat_to_3x4(&DMat4::IDENTITY);
+        Calib::new(DMat4::IDENTITY, [p; 4])
+    }
+
     pub fn get(&self, key: &str) -> Option<&[f64; 12]> {
         self.entries.iter().find(|(k, _)| k == key).map(|(_, v)| v)
     }

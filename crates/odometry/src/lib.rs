@@ -220,7 +220,8 @@ pub struct FrameEstimate {
     /// The correspondence threshold used (3 sigma, m).
     pub threshold: f64,
     pub observability: f64,
-    /// Where the time went (`p2net bench`'s odometry stage).
+    /// Where the time went, by part (`p2net bench`'s `odometry` stage
+    /// times the whole call).
     pub times: OdometryTimes,
 }
 

@@ -278,11 +278,8 @@ pub fn write_sequence_poses(
     world_from_velo: &[DMat4],
     calib: Option<&Calib>,
 ) -> Result<PathBuf, KittiError> {
+    // The atomic writes below create the directory.
     let dir = root.join("sequences").join(id);
-    std::fs::create_dir_all(&dir).map_err(|err| KittiError::Io {
-        path: dir.clone(),
-        err,
-    })?;
     let tr = calib.map_or(DMat4::IDENTITY, Calib::cam_from_velo);
     let velo_from_cam = tr.inverse();
     let cam: Vec<DMat4> = world_from_velo
@@ -293,9 +290,7 @@ pub fn write_sequence_poses(
     let calib = match calib {
         Some(c) => c,
         None => {
-            identity = Calib {
-                entries: vec![("Tr".into(), IDENTITY_3X4)],
-            };
+            identity = Calib::identity();
             &identity
         }
     };
@@ -303,8 +298,6 @@ pub fn write_sequence_poses(
     write_poses(&dir.join("poses.txt"), &cam)?;
     Ok(dir)
 }
-
-const IDENTITY_3X4: [f64; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
 
 /// What the poses of a cache were estimated from: the scans (frame
 /// numbers, file sizes and modification times) and the configuration. A
